@@ -10,6 +10,7 @@ import time
 
 import pytest
 import zmq
+import zmq.auth
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 import rlbench
@@ -185,11 +186,111 @@ def test_addresses_off_loopback_need_to_be_asked_for(address):
     assert result.returncode == 2 and "--listen" in result.stderr
 
 
-def test_tcp_on_loopback(listen):
-    address = listen("mountain-car-v1", address="tcp://127.0.0.1:*")
+@pytest.fixture
+def keys(tmp_path):
+    """CURVE keys made by `rlbench keygen`: the server's, an authorized client's, and a stranger's."""
+    def keygen(folder, name):
+        subprocess.run([sys.executable, "-m", "rlbench_server", "keygen", str(folder), name], check=True,
+                       capture_output=True, timeout=30)
+        return {key: value.decode() for key, value in
+                zip(("public", "secret"), zmq.auth.load_certificate(folder / f"{name}.key_secret"))}
+    server = keygen(tmp_path / "server", "server")
+    client = keygen(tmp_path / "authorized", "alice")
+    stranger = keygen(tmp_path / "strangers", "mallory")
+    options = ("--curve-secret", str(tmp_path / "server" / "server.key_secret"),
+               "--authorized-keys", str(tmp_path / "authorized"))
+    return dict(server=server, client=client, stranger=stranger, options=options)
+
+
+def test_tcp_on_loopback_with_an_authorized_key(listen, keys):
+    address = listen("mountain-car-v1", *keys["options"], address="tcp://127.0.0.1:*")
     assert address.startswith("tcp://127.0.0.1:")
-    with rlbench.connect(address, access="seeded-generative", timeout=10) as session:
+    with rlbench.connect(address, access="seeded-generative", timeout=10, server_key=keys["server"]["public"],
+                         client_key=keys["client"]["secret"]) as session:
         assert session.start(seed=7)[0].tolist() == [-0.4749809066790666, 0.0]
+
+
+def test_keys_come_from_the_environment_too(listen, keys, monkeypatch):
+    address = listen("kakade-two-state-v1", *keys["options"], address="tcp://127.0.0.1:*")
+    monkeypatch.setenv("RLBENCH_SERVER_KEY", keys["server"]["public"])
+    monkeypatch.setenv("RLBENCH_CLIENT_KEY", keys["client"]["secret"])
+    with rlbench.connect(address, access="reset", timeout=10) as session:
+        assert session.reset() == 0
+
+
+@pytest.mark.parametrize("who", ["no keys", "a stranger's key", "the wrong server key"])
+def test_tcp_refuses_clients_without_the_right_credentials(listen, keys, who):
+    address = listen("kakade-two-state-v1", *keys["options"], address="tcp://127.0.0.1:*")
+    credentials = {
+        "no keys": {},
+        "a stranger's key": dict(server_key=keys["server"]["public"], client_key=keys["stranger"]["secret"]),
+        "the wrong server key": dict(server_key=keys["stranger"]["public"], client_key=keys["client"]["secret"]),
+    }[who]
+    started = time.monotonic()
+    with pytest.raises(rlbench.Unauthorized) as refused:
+        rlbench.connect(address, access="reset", timeout=10, **credentials)
+    assert refused.value.code == rlbench.ErrorCode.UNAUTHORIZED and refused.value.fatal
+    assert time.monotonic() - started < 5  # refused by the handshake, not by the deadline
+    with rlbench.connect(address, access="reset", timeout=10, server_key=keys["server"]["public"],
+                         client_key=keys["client"]["secret"]) as session:
+        assert session.reset() == 0  # and the server goes on serving
+
+
+def test_a_tcp_server_will_not_start_without_keys():
+    result = subprocess.run(serve_command("kakade-two-state-v1", "--listen", "tcp://127.0.0.1:*"),
+                            capture_output=True, text=True, timeout=30)
+    assert result.returncode == 2 and "--curve-secret" in result.stderr
+
+
+def test_a_client_killed_mid_call_leaves_no_session_behind(listen):
+    address = listen("mountain-car-v1", "--max-sessions", "1", "--budget", "1000000", "--max-batch", "200000")
+    # A seeded batch of 200,000 samples keeps the server busy for a while; the client dies meanwhile.
+    script = ("import sys, numpy as np, rlbench\n"
+              "from rlbench.wire import encode\n"
+              f"s = rlbench.connect({address!r}, access='seeded-generative')\n"
+              "n = 200_000\n"
+              "s._transport.send(encode({'type': 'sample', 'id': 9, 'states': np.zeros((n, 2)),\n"
+              "    'actions': np.zeros(n, dtype=np.int64), 'seeds': np.arange(n, dtype=np.uint64)}))\n"
+              "print('sent', flush=True)\n"
+              "sys.stdin.read()\n")
+    client = subprocess.Popen([sys.executable, "-c", script], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                              text=True)
+    assert client.stdout.readline() == "sent\n"
+    client.kill()
+    client.wait(timeout=10)
+    # With room for one session only, a leaked session would make this hello a limit_exceeded.
+    with rlbench.connect(address, access="reset", timeout=60) as session:
+        assert session.reset().shape == (2,)
+
+
+def resident_kibibytes(pid: int) -> int:
+    with open(f"/proc/{pid}/status") as status:
+        return next(int(line.split()[1]) for line in status if line.startswith("VmRSS:"))
+
+
+MEMORY_BOUND_KIB = 2 * 1024  # 2 KiB a session; measured: about 0.2 MiB in all
+
+
+def test_a_thousand_sessions_opened_and_closed_leave_the_memory_bounded(tmp_path):
+    process, address = start_listening("mountain-car-v1", f"ipc://{tmp_path}/cycles.sock", "--max-sessions", "5")
+
+    def cycle(number: int) -> None:
+        session = rlbench.connect(address, access="reset", timeout=10)
+        session.reset(), session.step(number % 3)
+        if number % 2:
+            session.close()  # polite
+        else:
+            session._transport.close()  # vanishes without a word; the server must notice
+
+    for number in range(100):  # warm-up: allocator pools, imports, caches
+        cycle(number)
+    before = resident_kibibytes(process.pid)
+    for number in range(1000):
+        cycle(number)
+    growth = resident_kibibytes(process.pid) - before
+    print(f"server RSS grew by {growth} KiB over 1000 sessions")
+    assert growth < MEMORY_BOUND_KIB
+    stop(process)
 
 
 def test_a_stopping_server_tells_its_sessions_and_then_exits(tmp_path):

@@ -1,4 +1,4 @@
-"""The `rlbench` command line: list, info, check, serve and run."""
+"""The `rlbench` command line: list, info, check, serve, run and keygen."""
 
 from __future__ import annotations
 
@@ -14,6 +14,7 @@ import click
 from rlbench.access import ACCESS_MODELS, derivable_from, includes
 from rlbench.spaces import Box, Discrete
 from rlbench.wire import MAX_FRAME_BYTES, StreamTransport
+from rlbench.zmq_transport import CLIENT_KEY_VARIABLE, SERVER_KEY_VARIABLE
 from rlbench_server import registry, runner
 from rlbench_server.problem import Problem
 from rlbench_server.serve import serve_stream
@@ -52,6 +53,8 @@ def _session_options(function):
                      help="Fix the evaluation secret (reproducible scores); by default it is random."),
         click.option("--max-frame", type=click.IntRange(min=1024, max=MAX_FRAME_BYTES), default=MAX_FRAME_BYTES,
                      show_default=True, help="Largest message the server accepts, in bytes."),
+        click.option("--max-batch", type=click.IntRange(min=1), default=SessionConfig.max_batch, show_default=True,
+                     help="Most items in one batched call (start, sample, reset, step); more get limit_exceeded."),
     ]
     for option in reversed(options):
         function = option(function)
@@ -175,14 +178,19 @@ def check(problem, kwargs, as_json):
               help="With --listen: drop a session that sent nothing for this many seconds.")
 @click.option("--max-sessions", type=click.IntRange(min=1), default=1000, show_default=True,
               help="With --listen: the most sessions held at once.")
-def serve(problem, access, kwargs, budget, episodes, seed, eval_secret, max_frame, result_path, listen,
-          allow_remote, idle_timeout, max_sessions):
+@click.option("--curve-secret", type=click.Path(exists=True, dir_okay=False), default=None,
+              help="With --listen: the server's CURVE certificate (NAME.key_secret from `rlbench keygen`). "
+                   "Required on tcp.")
+@click.option("--authorized-keys", type=click.Path(exists=True, file_okay=False), default=None,
+              help="With --listen: the folder of client certificates (NAME.key) allowed in. Required on tcp.")
+def serve(problem, access, kwargs, budget, episodes, seed, eval_secret, max_frame, max_batch, result_path, listen,
+          allow_remote, idle_timeout, max_sessions, curve_secret, authorized_keys):
     """Serve PROBLEM to one client on stdin/stdout, or to many with --listen."""
     logging.basicConfig(level=logging.WARNING, format="rlbench serve: %(message)s")
     instance = _make(problem, kwargs)
     _require_access(instance, access)
     config = SessionConfig(budget=budget, evaluation_episodes=episodes, seed=seed, max_frame=max_frame,
-                           access=None if access is None else derivable_from(access))
+                           max_batch=max_batch, access=None if access is None else derivable_from(access))
     if eval_secret is not None:
         config.eval_secret = _secret(eval_secret)
     try:
@@ -190,21 +198,36 @@ def serve(problem, access, kwargs, budget, episodes, seed, eval_secret, max_fram
     except ValueError as error:  # invalid tables or factors: `rlbench check` says more
         raise click.ClickException(f"{instance.name()} cannot be served: {error}") from None
     if listen is not None:
-        _serve_zmq(hosted, config, listen, allow_remote, idle_timeout, max_sessions, result_path)
+        curve = _curve_keys(listen, curve_secret, authorized_keys)
+        _serve_zmq(hosted, config, listen, allow_remote, idle_timeout, max_sessions, result_path, curve)
         return
+    if curve_secret or authorized_keys:
+        raise click.BadParameter("CURVE keys apply to --listen only", param_hint="--curve-secret")
     # The protocol owns the real stdout; anything a problem prints goes to stderr instead.
     protocol_out = os.dup(1)
     os.dup2(2, 1)
     serve_stream(hosted, config, StreamTransport(0, protocol_out, max_frame), result_path)
 
 
-def _serve_zmq(hosted, config, address, allow_remote, idle_timeout, max_sessions, result_directory) -> None:
+def _curve_keys(address: str, server_secret: str | None, authorized_keys: str | None):
+    """The CURVE keys of a --listen server: both or neither, and always both on tcp."""
+    from rlbench_server.zmq_server import CurveKeys
+
+    if bool(server_secret) != bool(authorized_keys):
+        raise click.BadParameter("--curve-secret and --authorized-keys go together", param_hint="--curve-secret")
+    if address.startswith("tcp://") and not server_secret:
+        raise click.BadParameter("a tcp server refuses unauthenticated clients: pass --curve-secret and "
+                                 "--authorized-keys (`rlbench keygen` makes them)", param_hint="--listen")
+    return CurveKeys(server_secret, authorized_keys) if server_secret else None
+
+
+def _serve_zmq(hosted, config, address, allow_remote, idle_timeout, max_sessions, result_directory, curve) -> None:
     from rlbench_server.zmq_server import ZmqServer, check_address
 
     try:
         check_address(address, allow_remote)
         server = ZmqServer(hosted, config, address, idle_timeout=idle_timeout, max_sessions=max_sessions,
-                           result_directory=result_directory)
+                           result_directory=result_directory, curve=curve)
     except (ValueError, OSError) as error:  # zmq.ZMQError is an OSError
         raise click.BadParameter(str(error), param_hint="--listen") from None
     if result_directory:
@@ -214,6 +237,28 @@ def _serve_zmq(hosted, config, address, allow_remote, idle_timeout, max_sessions
         sys.stdout.flush()
 
     server.serve_forever(ready=announce)
+
+
+@main.command()
+@click.argument("folder", type=click.Path(file_okay=False))
+@click.argument("name")
+def keygen(folder, name):
+    """Make a CURVE key pair as FOLDER/NAME.key (public) and FOLDER/NAME.key_secret.
+
+    A server takes its NAME.key_secret with --curve-secret; a client's NAME.key goes into the
+    server's --authorized-keys folder. Clients take the keys as environment variables, which
+    this command prints.
+    """
+    import zmq.auth
+
+    os.makedirs(folder, exist_ok=True)
+    public_file, secret_file = zmq.auth.create_certificates(folder, name)
+    os.chmod(secret_file, 0o600)
+    public, secret = zmq.auth.load_certificate(secret_file)
+    click.echo(f"wrote {public_file} (public) and {secret_file} (secret, mode 0600)")
+    click.echo(f"as a server: --curve-secret {secret_file}; its clients set {SERVER_KEY_VARIABLE}='{public.decode()}'")
+    click.echo(f"as a client: {CLIENT_KEY_VARIABLE}='{secret.decode()}', and {public_file} goes into the "
+               f"server's --authorized-keys folder")
 
 
 def _secret(text: str) -> bytes:
@@ -230,7 +275,8 @@ def _secret(text: str) -> bytes:
 @click.option("--time-limit", type=click.FloatRange(min=0), default=None, help="Kill the agent after this many seconds.")
 @click.option("--json", "as_json", is_flag=True, help="Print the server's result record as JSON.")
 @click.argument("agent_command", nargs=-1, required=True)
-def run(problem, access, kwargs, budget, episodes, seed, eval_secret, max_frame, time_limit, as_json, agent_command):
+def run(problem, access, kwargs, budget, episodes, seed, eval_secret, max_frame, max_batch, time_limit, as_json,
+        agent_command):
     """Run AGENT_COMMAND against PROBLEM over pipes and print the server's score.
 
     Example: rlbench run --problem mountain-car-v1 --access reset -- python agents/random/random_agent.py
@@ -240,7 +286,8 @@ def run(problem, access, kwargs, budget, episodes, seed, eval_secret, max_frame,
         _secret(eval_secret)
     try:
         outcome = runner.run(problem, access, list(agent_command), kwargs=kwargs, budget=budget, episodes=episodes,
-                             seed=seed, eval_secret=eval_secret, max_frame=max_frame, time_limit=time_limit)
+                             seed=seed, eval_secret=eval_secret, max_frame=max_frame, max_batch=max_batch,
+                             time_limit=time_limit)
     except OSError as error:
         raise click.ClickException(f"cannot start the agent {agent_command[0]!r}: {error.strerror}") from None
     record = outcome.record

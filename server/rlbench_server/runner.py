@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 from rlbench.access import ACCESS_MODELS
 from rlbench.wire import MAX_FRAME_BYTES
+from rlbench_server.session import SessionConfig
 
 
 @dataclass
@@ -27,10 +28,10 @@ class RunOutcome:
 
 
 def server_command(problem: str, access: str, kwargs: dict, budget: int, episodes: int, seed: int | None,
-                   eval_secret: str | None, max_frame: int, result_path: str) -> list[str]:
+                   eval_secret: str | None, max_frame: int, max_batch: int, result_path: str) -> list[str]:
     command = [sys.executable, "-m", "rlbench_server", "serve", problem, "--access", access,
                "--kwargs", json.dumps(kwargs), "--budget", str(budget), "--episodes", str(episodes),
-               "--max-frame", str(max_frame), "--result", result_path]
+               "--max-frame", str(max_frame), "--max-batch", str(max_batch), "--result", result_path]
     if seed is not None:
         command += ["--seed", str(seed)]
     if eval_secret is not None:
@@ -39,7 +40,8 @@ def server_command(problem: str, access: str, kwargs: dict, budget: int, episode
 
 
 def run(problem: str, access: str, agent_command: list[str], *, budget: int, episodes: int,
-        kwargs: dict | None = None, seed: int | None = None, max_frame: int = MAX_FRAME_BYTES, eval_secret: str | None = None, time_limit: float | None = None,
+        kwargs: dict | None = None, seed: int | None = None, max_frame: int = MAX_FRAME_BYTES,
+        max_batch: int = SessionConfig.max_batch, eval_secret: str | None = None, time_limit: float | None = None,
         cwd: str | None = None) -> RunOutcome:
     """Serve `problem` to `agent_command` over pipes and return the server's result record."""
     if access not in ACCESS_MODELS:
@@ -51,7 +53,7 @@ def run(problem: str, access: str, agent_command: list[str], *, budget: int, epi
         try:
             server = subprocess.Popen(
                 server_command(problem, access, kwargs or {}, budget, episodes, seed, eval_secret, max_frame,
-                               result_path),
+                               max_batch, result_path),
                 stdin=to_server_read, stdout=to_agent_write)
             environment = dict(os.environ, RLBENCH_ADDRESS=f"fd:{to_agent_read},{to_server_write}",
                                RLBENCH_ACCESS=access)

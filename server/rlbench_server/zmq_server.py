@@ -1,20 +1,31 @@
 """Serving many sessions from one process over ZeroMQ (SPEC.md 2.3): `rlbench serve P --listen ADDR`.
 
-A ROUTER socket receives [identity, body]; each client socket (a DEALER, one identity) is one
-session, with its own state, budget and evaluation. One loop serves them all in turn, so a
+A ROUTER socket receives [identity, body]; each client connection (a DEALER, one identity) is
+one session, with its own state, budget and evaluation. One loop serves them all in turn, so a
 session's bad input or a problem's exception touches no other session: `Session.handle`
-never raises. Sessions idle for longer than `idle_timeout` seconds are dropped.
+never raises.
+
+A session ends with its connection. A monitor socket reports each closed connection by its file
+descriptor, and every message tells which descriptor it came from (ZMQ_SRCFD), so a client that
+is killed or closes its socket is forgotten at once. Sessions idle for longer than
+`idle_timeout` seconds are dropped too. With CURVE keys, ZeroMQ's ZAP handshake admits only
+the clients whose public keys are authorized; a refused client never reaches a session.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import os
 import signal
 import time
+from collections import OrderedDict
 
 import zmq
+import zmq.auth
+from zmq.auth.thread import ThreadAuthenticator
+from zmq.utils.monitor import parse_monitor_message
 
 from rlbench.errors import LimitExceeded, MalformedMessage, ServerClosing
 from rlbench.wire import decode, encode
@@ -25,6 +36,37 @@ log = logging.getLogger("rlbench.server")
 
 LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1", "[::1]")
 POLL_MILLISECONDS = 200
+REMEMBERED_CLOSED_CONNECTIONS = 4096  # identities whose late messages are ignored, not served
+
+
+@dataclasses.dataclass(frozen=True)
+class CurveKeys:
+    """The server's CURVE secret certificate and the folder of authorized client certificates.
+
+    Both are certificate files as `rlbench keygen` (pyzmq's `zmq.auth.create_certificates`)
+    writes them: `NAME.key_secret` for the server, one `NAME.key` per client in the folder.
+    """
+
+    server_secret_file: str
+    authorized_keys_folder: str
+
+    def load(self) -> tuple[bytes, bytes]:
+        """(public, secret) of the server; ValueError if the file holds no secret key."""
+        public, secret = zmq.auth.load_certificate(self.server_secret_file)
+        if secret is None:
+            raise ValueError(f"{self.server_secret_file} holds no secret key (use the .key_secret file)")
+        if not os.path.isdir(self.authorized_keys_folder):
+            raise ValueError(f"{self.authorized_keys_folder} is not a folder of client certificates")
+        return public, secret
+
+
+@dataclasses.dataclass
+class Held:
+    """A live session, when it last spoke, and the descriptor of its connection."""
+
+    session: Session
+    last_seen: float
+    descriptor: int | None
 
 
 def check_address(address: str, allow_remote: bool) -> None:
@@ -43,11 +85,13 @@ class ZmqServer:
     """The sessions of one ROUTER socket, keyed by the client's routing identity."""
 
     def __init__(self, hosted: Hosted, config: SessionConfig, address: str, *, idle_timeout: float = 300.0,
-                 max_sessions: int = 1000, result_directory: str | None = None):
+                 max_sessions: int = 1000, result_directory: str | None = None, curve: CurveKeys | None = None):
         self.hosted, self.config = hosted, config
         self.idle_timeout, self.max_sessions = idle_timeout, max_sessions
         self.result_directory = result_directory
-        self.sessions: dict[bytes, tuple[Session, float]] = {}
+        self.sessions: dict[bytes, Held] = {}
+        self._identity_on: dict[int, bytes] = {}  # descriptor -> the session's identity
+        self._closed: OrderedDict[bytes, None] = OrderedDict()  # identities of closed connections
         self._opened = 0
         self._signals = 0
         self._grace = 5.0
@@ -57,6 +101,18 @@ class ZmqServer:
         self.socket.setsockopt(zmq.MAXMSGSIZE, config.max_frame)  # larger messages drop the peer
         self.socket.setsockopt(zmq.ROUTER_HANDOVER, 1)
         self.socket.setsockopt(zmq.LINGER, 1000)
+        self.authenticator = None
+        if curve is not None:
+            public, secret = curve.load()
+            self.authenticator = ThreadAuthenticator(self.context)
+            self.authenticator.start()
+            self.authenticator.configure_curve(domain="*", location=curve.authorized_keys_folder)
+            self.socket.curve_server = True
+            self.socket.curve_publickey, self.socket.curve_secretkey = public, secret
+        self.monitor = self.socket.get_monitor_socket(zmq.EVENT_DISCONNECTED)
+        self.poller = zmq.Poller()
+        self.poller.register(self.monitor, zmq.POLLIN)
+        self.poller.register(self.socket, zmq.POLLIN)
         if address.startswith("ipc://"):
             previous = os.umask(0o077)  # the socket file is the client's credential: 0600
             try:
@@ -82,7 +138,9 @@ class ZmqServer:
         try:
             swept = time.monotonic()
             while self._signals == 0 or (self._signals == 1 and self.sessions and time.monotonic() < self._deadline):
-                if self.socket.poll(POLL_MILLISECONDS):
+                ready = dict(self.poller.poll(POLL_MILLISECONDS))
+                self.forget_disconnected()  # first: a closed descriptor may already be reused
+                if self.socket in ready:
                     self.handle_one()
                 if time.monotonic() - swept > POLL_MILLISECONDS / 1000:  # not on every message
                     self.expire_idle()
@@ -96,14 +154,16 @@ class ZmqServer:
 
     def handle_one(self) -> None:
         """Receive one message and answer it."""
-        frames = self.socket.recv_multipart()
-        identity, bodies = frames[0], frames[1:]
+        frames = self.socket.recv_multipart(copy=False)
+        identity, bodies = frames[0].bytes, [frame.bytes for frame in frames[1:]]
+        if identity in self._closed:  # sent just before its connection closed: nobody to answer
+            return
         if self._signals:  # winding down: whatever the request, its session is over
             reply = error_reply(ServerClosing("the server is shutting down; this session is closed"), None)
-            self.sessions.pop(identity, None)
+            self._drop(identity)
             self.socket.send_multipart([identity, encode(reply)])
             return
-        session = self._session(identity)
+        session = self._session(identity, _descriptor(frames[-1]))
         if session is None:
             reply = error_reply(LimitExceeded(f"this server holds at most {self.max_sessions} sessions"), None)
         elif len(bodies) != 1:
@@ -117,28 +177,62 @@ class ZmqServer:
                 write_record(session.record, os.path.join(self.result_directory, f"{session.id.hex()}.json"))
         self.socket.send_multipart([identity, encode(reply)])
         if session is not None and session.closed:
-            del self.sessions[identity]
+            self._drop(identity)
 
-    def _session(self, identity: bytes) -> Session | None:
+    def _session(self, identity: bytes, descriptor: int | None) -> Session | None:
         now = time.monotonic()
-        if identity in self.sessions:
-            session = self.sessions[identity][0]
-        elif len(self.sessions) >= self.max_sessions:
-            return None
-        else:
-            session = Session(self.hosted, self.config, number=self._opened)
+        held = self.sessions.get(identity)
+        if held is None:
+            if len(self.sessions) >= self.max_sessions:
+                return None
+            held = Held(Session(self.hosted, self.config, number=self._opened), now, descriptor)
             self._opened += 1
-        self.sessions[identity] = (session, now)
-        return session
+            self.sessions[identity] = held
+            if descriptor is not None:
+                self._identity_on[descriptor] = identity
+        held.last_seen = now
+        return held.session
+
+    def _drop(self, identity: bytes) -> None:
+        held = self.sessions.pop(identity, None)
+        if held is not None and self._identity_on.get(held.descriptor) == identity:
+            del self._identity_on[held.descriptor]
+
+    def forget_disconnected(self) -> None:
+        """Drop the session of every connection the monitor reports closed (killed clients too)."""
+        while self.monitor.poll(0):
+            event = parse_monitor_message(self.monitor.recv_multipart())
+            identity = self._identity_on.pop(event["value"], None)
+            if identity is None:
+                continue
+            held = self.sessions.pop(identity, None)
+            if held is not None:
+                log.info("session %s ended: its client disconnected", held.session.id.hex())
+            self._closed[identity] = None
+            if len(self._closed) > REMEMBERED_CLOSED_CONNECTIONS:
+                self._closed.popitem(last=False)
 
     def expire_idle(self) -> None:
         """Forget sessions that sent nothing for `idle_timeout` seconds (their clients may be gone)."""
         deadline = time.monotonic() - self.idle_timeout
-        for identity in [i for i, (_, last) in self.sessions.items() if last < deadline]:
-            log.info("session %s expired after %.0f s idle", self.sessions[identity][0].id.hex(), self.idle_timeout)
-            del self.sessions[identity]
+        for identity in [i for i, held in self.sessions.items() if held.last_seen < deadline]:
+            log.info("session %s expired after %.0f s idle", self.sessions[identity].session.id.hex(),
+                     self.idle_timeout)
+            self._drop(identity)
 
     def close(self) -> None:
         self.sessions.clear()
+        self.socket.disable_monitor()
+        self.monitor.close()
         self.socket.close()
+        if self.authenticator is not None:
+            self.authenticator.stop()
         self.context.term()
+
+
+def _descriptor(frame: zmq.Frame) -> int | None:
+    """The file descriptor of the connection a message came in on (ZMQ_SRCFD), if libzmq says."""
+    try:
+        return frame.get(zmq.SRCFD)
+    except (zmq.ZMQError, AttributeError):
+        return None

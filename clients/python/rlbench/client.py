@@ -318,20 +318,29 @@ def _access(access: str | None) -> str:
 
 
 def connect(address: str | None = None, access: str | None = None, *, timeout: float | None = None,
-            **options) -> Session:
+            server_key: str | None = None, client_key: str | None = None, **options) -> Session:
     """Open a session at `address` (default: $RLBENCH_ADDRESS) and `access` (default: $RLBENCH_ACCESS).
 
     Addresses: `fd:R,W` (pipes from a runner), `ipc:///PATH` or `tcp://HOST:PORT` (a server
     started with `rlbench serve --listen`; needs pyzmq). `timeout` is the deadline of each
-    reply over ZeroMQ (TimedOut past it).
+    reply over ZeroMQ (TimedOut past it). `server_key` and `client_key` (default:
+    $RLBENCH_SERVER_KEY and $RLBENCH_CLIENT_KEY) are the CURVE keys a tcp server asks for: its
+    public key and this client's secret key, as `rlbench keygen` prints them. A server that
+    refuses them raises Unauthorized.
     """
     address = address or os.environ.get(ADDRESS_VARIABLE)
     if not address:
         raise ValueError(f"no address given: pass address=... or set {ADDRESS_VARIABLE}")
     if address.startswith(("ipc://", "tcp://")):
-        from rlbench.zmq_transport import ZmqTransport
+        from rlbench.zmq_transport import CLIENT_KEY_VARIABLE, SERVER_KEY_VARIABLE, ZmqTransport
 
-        return Session(ZmqTransport(address, timeout), _access(access), **options)
+        transport = ZmqTransport(address, timeout, server_key=server_key or os.environ.get(SERVER_KEY_VARIABLE),
+                                 client_key=client_key or os.environ.get(CLIENT_KEY_VARIABLE))
+        try:
+            return Session(transport, _access(access), **options)
+        except BaseException:
+            transport.close()
+            raise
     read_fd, write_fd = parse_address(address)
     return Session(StreamTransport(read_fd, write_fd), _access(access), **options)
 

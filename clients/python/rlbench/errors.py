@@ -32,6 +32,7 @@ class ErrorCode(str, enum.Enum):
     LIMIT_EXCEEDED = "limit_exceeded"
     INTERNAL_ERROR = "internal_error"
     SERVER_CLOSING = "server_closing"
+    UNAUTHORIZED = "unauthorized"  # reported by clients: a refused peer never reaches a session
 
 
 FATAL_CODES = frozenset(
@@ -68,6 +69,12 @@ class TruncatedFrame(ConnectionClosed):
 
 class TimedOut(ConnectionClosed):
     """No reply came within the client's deadline; the session is given up."""
+
+
+class Unauthorized(ConnectionClosed):
+    """The transport refused this client: wrong or missing CURVE keys (SPEC.md 2.3, "Authentication")."""
+
+    code = ErrorCode.UNAUTHORIZED
 
 
 class MalformedMessage(RlbenchError):
