@@ -2,6 +2,7 @@
 
 import os
 import signal
+import socket as socket_module
 import stat
 import subprocess
 import sys
@@ -117,6 +118,7 @@ def test_bad_messages_get_typed_errors_and_the_session_goes_on(listen):
         return decode(socket.recv())
 
     assert call(b"\xc1")["code"] == "malformed_message"
+    assert call(encode({"type": "hello", "protocol": [1], "access": "reset"})[:-4])["code"] == "malformed_message"
     assert call(encode({"type": "ping"}), encode({"type": "ping"}))["code"] == "malformed_message"
     assert call(encode({"type": "teleport"}))["code"] == "unknown_message"
     assert call(encode({"type": "hello", "protocol": [1], "access": "reset"}))["type"] == "welcome"
@@ -138,6 +140,28 @@ def test_an_oversized_message_drops_only_its_sender(listen):
     socket.close()
     context.term()
     assert bystander.reset() == 0  # the other session is untouched
+    bystander.close()
+
+
+@pytest.mark.parametrize("family", ["ipc", "tcp"])
+def test_bytes_that_are_not_zeromq_close_only_their_own_connection(listen, keys, family):
+    """Garbage below the ZeroMQ layer (not ZMTP at all, or a greeting cut short) on the raw socket."""
+    if family == "ipc":
+        address = listen("kakade-two-state-v1")
+        target, kind = address.removeprefix("ipc://"), socket_module.AF_UNIX
+    else:
+        address = listen("kakade-two-state-v1", *keys["options"], address="tcp://127.0.0.1:*")
+        host, port = address.removeprefix("tcp://").rsplit(":", 1)
+        target, kind = (host, int(port)), socket_module.AF_INET
+    credentials = {} if family == "ipc" else dict(server_key=keys["server"]["public"],
+                                                  client_key=keys["client"]["secret"])
+    bystander = rlbench.connect(address, access="reset", timeout=10, **credentials)
+    for garbage in (b"GET / HTTP/1.1\r\n\r\n", b"\xff" + b"\0" * 8 + b"\x7f\x03", os.urandom(4096)):
+        with socket_module.socket(kind, socket_module.SOCK_STREAM) as raw:
+            raw.settimeout(5)
+            raw.connect(target)
+            raw.sendall(garbage)
+    assert bystander.reset() == 0 and bystander.step(0).observation in (0, 1)
     bystander.close()
 
 
