@@ -9,6 +9,7 @@ commands, and compares every answer with the Python reference testee's on an ide
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import shlex
@@ -117,6 +118,14 @@ def expectation_failures(scenario: dict, answers: list[object]) -> list[Mismatch
     return failures
 
 
+@functools.cache
+def reference_answers(name: str, transport: str) -> tuple:
+    """The Python reference's answers to one scenario (run once per process and transport)."""
+    with tempfile.TemporaryDirectory(prefix="rlbench-conformance-") as scratch:
+        scenario = next(s for s in SCENARIOS if s["name"] == name)
+        return tuple(run_testee(REFERENCE, scenario, transport, Path(scratch)))
+
+
 def check(testee: list[str], transport: str, names: list[str] | None = None) -> list[Mismatch]:
     """Every mismatch between `testee` and the reference over `transport` (empty: conformant)."""
     mismatches = []
@@ -125,7 +134,7 @@ def check(testee: list[str], transport: str, names: list[str] | None = None) -> 
         for scenario in SCENARIOS:
             if names and scenario["name"] not in names:
                 continue
-            reference = run_testee(REFERENCE, scenario, transport, scratch)
+            reference = list(reference_answers(scenario["name"], transport))
             mismatches += expectation_failures(scenario, reference)
             answers = run_testee(testee, scenario, transport, scratch) if testee != REFERENCE else reference
             for number, (line, want, got) in enumerate(zip(scenario["commands"], reference, answers), start=1):
