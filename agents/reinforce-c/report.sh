@@ -1,0 +1,18 @@
+#!/usr/bin/env bash
+# The numbers behind this agent's published results: learning curves and server scores
+# against the random agent, with fixed seeds and evaluation secret. Run from the repo root
+# after `make test` (or `make -C agents/reinforce-c` and `make install`).
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+RUN=".venv/bin/rlbench run --access reset --seed 1 --eval-secret $(printf 'ab%.0s' {1..32})"
+scratch=$(mktemp -d)
+for problem in kakade-two-state-v1 mccallum-maze-v1; do
+  echo "== $problem"
+  $RUN --problem "$problem" -- agents/reinforce-c/build/reinforce --curve "$scratch/$problem.csv" 2>/dev/null
+  $RUN --problem "$problem" -- .venv/bin/python agents/random/random_agent.py 2>/dev/null
+  echo "learning curve (ten rows of the CSV, evenly spaced):"
+  rows=$(($(wc -l < "$scratch/$problem.csv") - 1))
+  awk -F, -v every=$(( rows >= 10 ? rows / 10 : 1 )) 'NR == 1 || (NR - 1) % every == 0' "$scratch/$problem.csv" \
+    | column -t -s,
+done
+rm -rf "$scratch"
