@@ -1,6 +1,7 @@
 """Budgets and accounting, and scoring by the server (SPEC.md, "Budget", "Evaluation")."""
 
 import hashlib
+import sys
 
 import numpy as np
 import pytest
@@ -41,6 +42,7 @@ def test_past_the_budget_calls_are_refused_and_nothing_is_done(spawn):
         session.start(seed=0)
     record = session.evaluate(lambda o: 0)
     assert record["samples_used"] == 5 and record["counts"]["sample"] == 5
+    assert record["budget_refusals"] == 2
 
 
 def test_budget_covers_reset_and_step(spawn):
@@ -74,6 +76,23 @@ def test_the_record_names_everything_a_leaderboard_needs(spawn):
     assert record["wall_time_s"] > 0
     material = bytes.fromhex(TEST_SECRET) + bytes.fromhex(record["session"])
     assert record["eval_seed_commitment"] == "sha256:" + hashlib.sha256(material).hexdigest()
+
+
+def test_the_result_file_reveals_the_secret_behind_the_commitment(tmp_path):
+    """The agent's record keeps the secret; the pipe server's file record reveals it, and it checks out."""
+    from rlbench_server import runner
+
+    agent = [sys.executable, "-c", "import rlbench; s = rlbench.connect(); print(sorted(s.evaluate(lambda o: 0)))"]
+    outcome = runner.run("kakade-two-state-v1", "reset", agent, budget=10, episodes=2)
+    record = outcome.record
+    secret = bytes.fromhex(record["eval_secret"])
+    assert len(secret) == 32 and record["eval_seed_commitment"] == (
+        "sha256:" + hashlib.sha256(secret + bytes.fromhex(record["session"])).hexdigest())
+
+
+def test_the_agent_never_sees_the_secret(spawn):
+    session = spawn("kakade-two-state-v1", "reset", "--episodes", "2")
+    assert "eval_secret" not in session.evaluate(lambda o: 0)
 
 
 def test_evaluation_returns_come_with_a_t_interval(spawn):

@@ -42,7 +42,8 @@ def serve_stream(hosted: Hosted, config: SessionConfig, transport: Transport,
         except MalformedMessage as error:
             reply = error_reply(error, None)
         if session.record is not None and result_path is not None:
-            write_record(session.record, result_path)
+            # This secret served this session alone, which is over: the file reveals it.
+            write_record({**session.record, "eval_secret": config.eval_secret.hex()}, result_path)
             result_path = None
         if not _send(transport, reply):
             break

@@ -103,6 +103,7 @@ class Session:
         self.record: dict | None = None
         self.counts = {"start": 0, "sample": 0, "reset": 0, "step": 0}
         self.used = 0
+        self.budget_refusals = 0
         entropy = int.from_bytes(config.eval_secret, "big")
         spawn_key = () if config.seed is None else (config.seed,)
         self.generator = np.random.default_rng(np.random.SeedSequence(entropy, spawn_key=spawn_key))
@@ -153,6 +154,7 @@ class Session:
     def _charge(self, kind: str, count: int) -> None:
         """Refuse the call unless `count` more samples fit the budget (nothing is spent yet)."""
         if self.used + count > self.config.budget:
+            self.budget_refusals += 1
             raise BudgetExhausted(f"{kind} of {count} would exceed the budget: "
                                   f"{self.used} of {self.config.budget} samples used")
 
@@ -470,6 +472,7 @@ class Session:
             "samples_used": self.used,
             "budget": self.config.budget,
             "counts": dict(self.counts),
+            "budget_refusals": self.budget_refusals,
             "instances": self.instances,
             "training_seed": self.config.seed,
             "eval_seed_commitment": self._seeds.commitment,
