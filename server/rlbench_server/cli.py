@@ -1,4 +1,4 @@
-"""The `rlbench` command line: list, info, check, serve, run and keygen."""
+"""The `rlbench` command line: list, info, check, serve, run, keygen and leaderboard."""
 
 from __future__ import annotations
 
@@ -259,6 +259,51 @@ def keygen(folder, name):
     click.echo(f"as a server: --curve-secret {secret_file}; its clients set {SERVER_KEY_VARIABLE}='{public.decode()}'")
     click.echo(f"as a client: {CLIENT_KEY_VARIABLE}='{secret.decode()}', and {public_file} goes into the "
                f"server's --authorized-keys folder")
+
+
+def _names(context, parameter, values: tuple[str, ...]) -> list[str] | None:
+    """Repeatable options that also take comma-separated lists."""
+    names = [name for value in values for name in value.split(",") if name]
+    return names or None
+
+
+@main.command()
+@click.option("--agents", multiple=True, callback=_names, help="Agents to run (default: every agent's manifest).")
+@click.option("--tracks", multiple=True, callback=_names, help="Tracks to run (default: every track).")
+@click.option("--tracks-file", type=click.Path(exists=True, dir_okay=False), default="leaderboard/tracks.toml",
+              show_default=True, help="The versioned track definitions.")
+@click.option("--agents-dir", type=click.Path(exists=True, file_okay=False), default="agents", show_default=True,
+              help="The folder of agent packages, each with an agent.toml.")
+@click.option("--out", type=click.Path(file_okay=False), default="results/leaderboard", show_default=True,
+              help="Where results.jsonl, leaderboard.md, index.html and the logs go.")
+@click.option("--workers", type=click.IntRange(min=1), default=os.cpu_count() or 1, show_default=True,
+              help="Cells run at once on this machine.")
+@click.option("--seeds", type=click.IntRange(min=1), default=None,
+              help="Run only the first N training seeds of each track (a quick look; the track says how many count).")
+@click.option("--dask", "dask_address", default=None, metavar="ADDRESS",
+              help="Send the cells to this Dask distributed scheduler instead of local workers.")
+def leaderboard(agents, tracks, tracks_file, agents_dir, out, workers, seeds, dask_address):
+    """Run every (agent, track, seed) cell not yet recorded in OUT, then write the tables and the page."""
+    from pathlib import Path
+
+    from rlbench_server import leaderboard as board
+    from rlbench_server import report
+    from rlbench_server.manifest import load_agents, load_tracks
+
+    try:
+        chosen_tracks = load_tracks(Path(tracks_file), tracks)
+        chosen_agents = load_agents(Path(agents_dir), agents)
+    except ValueError as error:
+        raise click.ClickException(str(error)) from None
+    out = Path(out)
+    cells = board.grid(chosen_agents, chosen_tracks, seeds)
+    todo = board.pending(cells, out)
+    click.echo(f"{len(cells)} cells, {len(cells) - len(todo)} already recorded in {out}", err=True)
+    with click.progressbar(length=len(todo), label="running cells", show_eta=True, file=sys.stderr) as bar:
+        board.run_grid(cells, out, workers=workers, dask_address=dask_address, progress=bar.update)
+    table, page = report.write(out, board.read_rows(out), chosen_tracks)
+    click.echo(table.read_text())
+    click.echo(f"page: {page.resolve()}")
 
 
 def _secret(text: str) -> bytes:

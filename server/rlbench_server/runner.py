@@ -42,8 +42,12 @@ def server_command(problem: str, access: str, kwargs: dict, budget: int, episode
 def run(problem: str, access: str, agent_command: list[str], *, budget: int, episodes: int,
         kwargs: dict | None = None, seed: int | None = None, max_frame: int = MAX_FRAME_BYTES,
         max_batch: int = SessionConfig.max_batch, eval_secret: str | None = None, time_limit: float | None = None,
-        cwd: str | None = None) -> RunOutcome:
-    """Serve `problem` to `agent_command` over pipes and return the server's result record."""
+        cwd: str | None = None, environment: dict | None = None, agent_output: int | None = None) -> RunOutcome:
+    """Serve `problem` to `agent_command` over pipes and return the server's result record.
+
+    The agent gets `environment` (default: this process's) plus its RLBENCH_ variables. Its
+    stdout and stderr go to the descriptor `agent_output` (default: stdout to our stderr).
+    """
     if access not in ACCESS_MODELS:
         raise ValueError(f"unknown access model {access!r}; one of {', '.join(ACCESS_MODELS)}")
     with tempfile.TemporaryDirectory(prefix="rlbench-run-") as scratch:
@@ -55,13 +59,15 @@ def run(problem: str, access: str, agent_command: list[str], *, budget: int, epi
                 server_command(problem, access, kwargs or {}, budget, episodes, seed, eval_secret, max_frame,
                                max_batch, result_path),
                 stdin=to_server_read, stdout=to_agent_write)
-            environment = dict(os.environ, RLBENCH_ADDRESS=f"fd:{to_agent_read},{to_server_write}",
-                               RLBENCH_ACCESS=access)
+            environment = dict(os.environ if environment is None else environment,
+                               RLBENCH_ADDRESS=f"fd:{to_agent_read},{to_server_write}", RLBENCH_ACCESS=access)
             if seed is not None:
                 environment["RLBENCH_SEED"] = str(seed)
             try:
                 agent = subprocess.Popen(agent_command, pass_fds=(to_agent_read, to_server_write),
-                                         env=environment, stdout=sys.stderr.fileno(), cwd=cwd)
+                                         env=environment, cwd=cwd,
+                                         stdout=sys.stderr.fileno() if agent_output is None else agent_output,
+                                         stderr=agent_output)
             except OSError:
                 server.kill()
                 server.wait()

@@ -1,0 +1,135 @@
+"""Agent manifests (`agents/<name>/agent.toml`) and leaderboard tracks (`leaderboard/tracks.toml`).
+
+An agent in any language needs only a manifest: the runner builds it with its `build` command
+and runs it with its `run` command, both in the agent's folder. A track fixes everything a
+score depends on, so scores are only ever compared within one track and version.
+"""
+
+from __future__ import annotations
+
+import shlex
+import subprocess
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
+
+from rlbench.access import ACCESS_MODELS
+
+MINIMUM_SEEDS = 5
+
+
+@dataclass(frozen=True)
+class Agent:
+    """One agent package, as its manifest describes it."""
+
+    name: str
+    version: str
+    language: str
+    folder: Path
+    build: str
+    run: tuple[str, ...]
+    access: tuple[str, ...]
+    tracks: tuple[str, ...]
+    """Track names the agent enters; ("*",) enters every track at an access model it supports."""
+
+    def enters(self, track: "Track") -> bool:
+        return track.access in self.access and ("*" in self.tracks or track.name in self.tracks)
+
+    def build_it(self) -> subprocess.CompletedProcess | None:
+        """Run the build command in the agent's folder (None if there is nothing to build)."""
+        if not self.build:
+            return None
+        return subprocess.run(self.build, shell=True, cwd=self.folder, capture_output=True, text=True)
+
+
+@dataclass(frozen=True)
+class Track:
+    """A problem, an access model, a budget, the evaluation, the seeds and the limits."""
+
+    name: str
+    version: int
+    problem: str
+    access: str
+    budget: int
+    episodes: int
+    seeds: int
+    time_limit_s: float
+    memory_mb: int
+    random_score: float
+    best_score: float
+    kwargs: dict = field(default_factory=dict)
+    description: str = ""
+
+    @property
+    def key(self) -> str:
+        return f"{self.name}-v{self.version}"
+
+    def normalise(self, score: float) -> float:
+        """0 for the random agent's score, 1 for the best known one."""
+        return (score - self.random_score) / (self.best_score - self.random_score)
+
+
+def _required(table: dict, name: str, where: str):
+    if name not in table:
+        raise ValueError(f"{where}: missing `{name}`")
+    return table[name]
+
+
+def load_agent(manifest: Path) -> Agent:
+    """Read `agent.toml`; ValueError names the file and the field at fault."""
+    table = tomllib.loads(manifest.read_text())
+    where = str(manifest)
+    access = tuple(_required(table, "access", where))
+    unknown = [model for model in access if model not in ACCESS_MODELS]
+    if unknown:
+        raise ValueError(f"{where}: unknown access models {unknown}")
+    run = shlex.split(_required(table, "run", where))
+    if not run:
+        raise ValueError(f"{where}: `run` is empty")
+    return Agent(name=_required(table, "name", where), version=str(_required(table, "version", where)),
+                 language=_required(table, "language", where), folder=manifest.parent.resolve(),
+                 build=table.get("build", ""), run=tuple(run), access=access,
+                 tracks=tuple(table.get("tracks", ["*"])))
+
+
+def load_agents(folder: Path, names: list[str] | None = None) -> list[Agent]:
+    """Every `folder/*/agent.toml`, or only those named."""
+    agents = [load_agent(path) for path in sorted(folder.glob("*/agent.toml"))]
+    if names:
+        missing = set(names) - {agent.name for agent in agents}
+        if missing:
+            raise ValueError(f"no agent named {', '.join(sorted(missing))} in {folder}")
+        agents = [agent for agent in agents if agent.name in names]
+    return agents
+
+
+def load_tracks(path: Path, names: list[str] | None = None) -> list[Track]:
+    """The tracks of a tracks file, or only those named; ValueError on a malformed track."""
+    table = tomllib.loads(path.read_text())
+    if table.get("format") != 1:
+        raise ValueError(f"{path}: expected `format = 1`")
+    tracks = []
+    for entry in table.get("track", []):
+        where = f"{path}: track {entry.get('name', '?')}"
+        fields = {name: _required(entry, name, where) for name in (
+            "name", "version", "problem", "access", "budget", "episodes", "seeds", "time_limit_s",
+            "memory_mb", "random_score", "best_score")}
+        track = Track(**fields, kwargs=entry.get("kwargs", {}), description=entry.get("description", ""))
+        if track.access not in ACCESS_MODELS:
+            raise ValueError(f"{where}: unknown access model {track.access!r}")
+        if track.seeds < MINIMUM_SEEDS:
+            raise ValueError(f"{where}: a track needs at least {MINIMUM_SEEDS} training seeds")
+        if track.best_score == track.random_score:
+            raise ValueError(f"{where}: best_score equals random_score, so scores cannot be normalised")
+        tracks.append(track)
+    if names:
+        missing = set(names) - {track.name for track in tracks}
+        if missing:
+            raise ValueError(f"no track named {', '.join(sorted(missing))} in {path}")
+        tracks = [track for track in tracks if track.name in names]
+    return tracks

@@ -1,0 +1,295 @@
+"""`rlbench leaderboard`: manifests, tracks, isolation, failure rows, resumption, Dask, statistics, output."""
+
+import itertools
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rlbench_server import leaderboard as board
+from rlbench_server import report, runner
+from rlbench_server.manifest import load_agent, load_agents, load_tracks
+from rlbench_server.statistics import (iqm, optimality_gap, probability_of_improvement, stratified_bootstrap_ci,
+                                       tie_groups)
+
+ROOT = Path(__file__).resolve().parents[1]
+GAMMA, HORIZON = 0.9, 100
+ALWAYS_STAY_TWO_STATE = (1 - GAMMA**HORIZON) / (1 - GAMMA)
+
+TRACK = """
+format = 1
+[[track]]
+name = "tiny"
+version = 3
+problem = "kakade-two-state-v1"
+access = "reset"
+budget = {budget}
+episodes = 3
+seeds = 5
+time_limit_s = {time_limit}
+memory_mb = 2048
+random_score = 7.0
+best_score = 18.0
+"""
+
+STAY = """
+import rlbench
+with rlbench.connect() as session:
+    session.evaluate(lambda observation: 0)
+"""
+
+
+def make_agent(folder: Path, name: str, script: str, build: str = "") -> Path:
+    """An agent package holding one Python script and its manifest."""
+    home = folder / name
+    home.mkdir(parents=True)
+    (home / "agent.py").write_text(textwrap.dedent(script))
+    (home / "agent.toml").write_text(f'name = "{name}"\nversion = "1.2"\nlanguage = "python"\nbuild = "{build}"\n'
+                                     f'run = "python agent.py"\naccess = ["reset"]\ntracks = ["tiny"]\n')
+    return home
+
+
+@pytest.fixture
+def arena(tmp_path):
+    """arena(budget=..., time_limit=...) -> (agents folder, tracks file, out folder)."""
+    def _arena(budget: int = 50, time_limit: float = 60):
+        tracks = tmp_path / "tracks.toml"
+        tracks.write_text(TRACK.format(budget=budget, time_limit=time_limit))
+        return tmp_path / "agents", tracks, tmp_path / "out"
+    return _arena
+
+
+def run_board(agents: Path, tracks: Path, out: Path, *options: str, **popen) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "rlbench_server", "leaderboard", "--agents-dir", str(agents),
+                             "--tracks-file", str(tracks), "--out", str(out), *options],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **popen)
+
+
+def rows_of(agents, tracks, out, *options) -> list[dict]:
+    process = run_board(agents, tracks, out, *options)
+    stdout, stderr = process.communicate(timeout=300)
+    assert process.returncode == 0, stderr
+    return board.read_rows(out)
+
+
+# ---- manifests and tracks ----------------------------------------------------------------
+
+def test_every_agent_in_the_repository_has_a_valid_manifest():
+    agents = load_agents(ROOT / "agents")
+    assert {"random", "value-iteration", "reinforce-c"} <= {agent.name for agent in agents}
+    for agent in agents:
+        assert agent.version and agent.language and agent.run and agent.access
+
+
+def test_the_track_file_loads_and_every_track_has_enough_seeds():
+    tracks = load_tracks(ROOT / "leaderboard/tracks.toml")
+    assert len(tracks) >= 3 and all(track.seeds >= 5 for track in tracks)
+    assert len({track.key for track in tracks}) == len(tracks)
+
+
+def test_a_track_with_too_few_seeds_is_refused(tmp_path):
+    path = tmp_path / "tracks.toml"
+    path.write_text(TRACK.format(budget=5, time_limit=5).replace("seeds = 5", "seeds = 2"))
+    with pytest.raises(ValueError, match="at least 5"):
+        load_tracks(path)
+
+
+def test_a_manifest_without_a_run_command_names_the_field(tmp_path):
+    (tmp_path / "agent.toml").write_text('name = "x"\nversion = "1"\nlanguage = "c"\naccess = ["reset"]\n')
+    with pytest.raises(ValueError, match="`run`"):
+        load_agent(tmp_path / "agent.toml")
+
+
+def test_the_grid_holds_each_entered_track_for_each_seed(arena):
+    agents, tracks, _ = arena()
+    make_agent(agents, "stay", STAY)
+    cells = board.grid(load_agents(agents), load_tracks(tracks))
+    assert [cell.seed for cell in cells] == [0, 1, 2, 3, 4]
+
+
+# ---- one cell, in isolation --------------------------------------------------------------
+
+def test_a_clean_run_is_an_ok_row_with_everything_a_record_needs(arena):
+    agents, tracks, out = arena()
+    make_agent(agents, "stay", STAY)
+    rows = rows_of(agents, tracks, out, "--seeds", "1")
+    assert len(rows) == 1
+    row = rows[0]
+    assert row["status"] == "ok" and row["score"] == pytest.approx(ALWAYS_STAY_TWO_STATE, rel=1e-12)
+    assert row["normalised_score"] == pytest.approx((ALWAYS_STAY_TWO_STATE - 7) / 11, rel=1e-12)
+    for field, value in {"agent": "stay", "agent_version": "1.2", "language": "python", "track": "tiny",
+                         "track_version": 3, "seed": 0, "problem_id": "kakade-two-state", "problem_version": 1,
+                         "access": "reset", "protocol_version": 1, "budget": 50, "samples_used": 0}.items():
+        assert row[field] == value, field
+    assert len(row["returns"]) == 3 and row["hostname"] and row["wall_time_s"] > 0
+    assert row["eval_seed_commitment"].startswith("sha256:") and len(row["eval_secret"]) == 64
+
+
+def test_the_agent_environment_holds_no_secret(arena):
+    agents, tracks, out = arena()
+    make_agent(agents, "snoop", """
+        import json, os, rlbench
+        print("ENVIRONMENT", json.dumps(dict(os.environ)))
+        with rlbench.connect() as session:
+            session.evaluate(lambda observation: 0)
+    """)
+    row = rows_of(agents, tracks, out, "--seeds", "1")[0]
+    log = next((out / "logs").glob("snoop-*.log")).read_text()
+    environment = json.loads(log.split("ENVIRONMENT ", 1)[1].splitlines()[0])
+    assert row["eval_secret"] not in log
+    assert set(environment) <= {"PATH", "HOME", "LANG", "LC_ALL", "TMPDIR", "RLBENCH_ADDRESS", "RLBENCH_ACCESS",
+                                "RLBENCH_SEED"}
+    assert "--eval-secret" not in runner.server_command("p", "reset", {}, 1, 1, 0, None, 1024, 16, "r.json")
+
+
+def test_a_crashing_agent_is_a_crash_row(arena):
+    agents, tracks, out = arena()
+    make_agent(agents, "crasher", "raise SystemExit(3)\n")
+    rows = rows_of(agents, tracks, out, "--seeds", "2")
+    assert [row["status"] for row in rows] == ["crash", "crash"] and "code 3" in rows[0]["detail"]
+    assert rows[0]["score"] is None
+
+
+def test_an_agent_that_does_not_build_is_a_row_too(arena):
+    agents, tracks, out = arena()
+    make_agent(agents, "broken", STAY, build="exit 7")
+    rows = rows_of(agents, tracks, out, "--seeds", "1")
+    assert rows[0]["status"] == "build_failed" and "code 7" in rows[0]["detail"]
+
+
+def test_an_agent_past_its_budget_is_refused_and_recorded_so(arena):
+    agents, tracks, out = arena(budget=5)
+    make_agent(agents, "greedy", """
+        import rlbench
+        with rlbench.connect() as session:
+            session.reset()
+            for _ in range(10):
+                try:
+                    session.step(0)
+                except rlbench.BudgetExhausted:
+                    pass
+            session.evaluate(lambda observation: 0)
+    """)
+    row = rows_of(agents, tracks, out, "--seeds", "1")[0]
+    assert row["status"] == "over_budget" and row["budget_refusals"] == 6 and row["samples_used"] == 5
+
+
+def test_an_agent_past_its_time_limit_is_a_timeout_row(arena):
+    agents, tracks, out = arena(time_limit=1)
+    make_agent(agents, "sleeper", "import time\ntime.sleep(60)\n")
+    started = time.monotonic()
+    row = rows_of(agents, tracks, out, "--seeds", "1")[0]
+    assert row["status"] == "timeout" and time.monotonic() - started < 30
+
+
+def test_a_forged_score_changes_nothing(arena):
+    agents, tracks, out = arena()
+    make_agent(agents, "forger", """
+        import json, sys, rlbench
+        fake = {"status": "complete", "score": 1e9, "returns": [1e9] * 3}
+        print(json.dumps(fake)); print(json.dumps(fake), file=sys.stderr)
+        with rlbench.connect() as session:
+            session.evaluate(lambda observation: 0)
+        print(json.dumps(fake))
+    """)
+    row = rows_of(agents, tracks, out, "--seeds", "1")[0]
+    assert row["status"] == "ok" and row["score"] == pytest.approx(ALWAYS_STAY_TWO_STATE, rel=1e-12)
+
+
+# ---- resumption and parallelism --------------------------------------------------------------
+
+def test_a_killed_leaderboard_resumes_without_running_a_recorded_cell_twice(arena):
+    agents, tracks, out = arena()
+    home = make_agent(agents, "counted", """
+        import os, time, rlbench
+        with open("runs.log", "a") as runs:
+            runs.write(os.environ["RLBENCH_SEED"] + "\\n")
+        time.sleep(0.5)
+        with rlbench.connect() as session:
+            session.evaluate(lambda observation: 0)
+    """)
+    process = run_board(agents, tracks, out, "--workers", "1", start_new_session=True)
+    deadline = time.monotonic() + 120
+    while len(board.read_rows(out)) < 2 and time.monotonic() < deadline:
+        time.sleep(0.1)
+    os.killpg(process.pid, signal.SIGKILL)
+    process.communicate(timeout=30)
+    before = board.read_rows(out)
+    assert 2 <= len(before) < 5
+    after = rows_of(agents, tracks, out, "--workers", "1")
+    assert len(after) == 5 and len({board.row_key(row) for row in after}) == 5
+    assert after[:len(before)] == before
+    runs = (home / "runs.log").read_text().split()
+    for row in before:
+        assert runs.count(str(row["seed"])) == 1  # recorded cells never ran again
+    rerun = rows_of(agents, tracks, out)
+    assert rerun == after  # nothing left to run
+
+
+def test_dask_gives_the_records_local_workers_give(arena, tmp_path):
+    distributed = pytest.importorskip("distributed")
+    agents, tracks, out = arena()
+    make_agent(agents, "random", (ROOT / "agents/random/random_agent.py").read_text())
+    cells = board.grid(load_agents(agents), load_tracks(tracks))
+    local = board.run_grid(cells, tmp_path / "local", workers=2)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster:
+        remote = board.run_grid(cells, tmp_path / "dask", dask_address=cluster.scheduler_address)
+
+    def essence(rows):  # the deterministic part: two-state's dynamics are deterministic
+        return sorted((r["seed"], r["status"], r["score"], tuple(r["returns"])) for r in rows)
+
+    assert len(local) == 5 and essence(local) == essence(remote)
+    assert len({r["score"] for r in local}) > 1  # the seeds really did differ
+
+
+# ---- statistics, by hand ----------------------------------------------------------------------
+
+def test_iqm_is_the_mean_of_the_middle_half():
+    assert iqm([1, 2, 3, 4, 5, 6, 7, 8]) == 4.5  # mean of 3, 4, 5, 6
+    assert iqm([0, 0, 1, 100]) == 0.5  # mean of 0, 1
+    assert iqm([2.0, 4.0]) == 3.0  # nothing to trim from two
+
+
+def test_optimality_gap_and_probability_of_improvement_by_hand():
+    assert optimality_gap([0.5, 1.2, 0.0]) == pytest.approx((0.5 + 0.0 + 1.0) / 3)
+    # Track 1: 0.5 beats 0.4 and ties 0.5 -> (1 + 0.5) / 2; track 2: 0 beats nothing -> 0.
+    assert probability_of_improvement([[0.5], [0.0]], [[0.4, 0.5], [1.0]]) == pytest.approx((0.75 + 0.0) / 2)
+
+
+def test_the_stratified_bootstrap_interval_matches_the_exact_bootstrap_distribution():
+    strata = [[0.0, 1.0, 3.0], [10.0, 20.0]]
+    # Every resample: 3^3 choices in the first stratum times 2^2 in the second, all equally likely.
+    exact = np.array([np.mean(a + b) for a in itertools.product(strata[0], repeat=3)
+                      for b in itertools.product(strata[1], repeat=2)])
+    low, high = stratified_bootstrap_ci(strata, np.mean, repetitions=20000)
+    assert low == pytest.approx(np.percentile(exact, 2.5), abs=0.3)
+    assert high == pytest.approx(np.percentile(exact, 97.5), abs=0.3)
+    assert stratified_bootstrap_ci([[2.0, 2.0], [5.0]], iqm) == (3.0, 3.0)  # no spread, no width
+
+
+def test_overlapping_intervals_share_a_rank():
+    ranks = tie_groups([("a", 0.9, (0.8, 1.0)), ("b", 0.85, (0.7, 0.95)), ("c", 0.2, (0.1, 0.3)),
+                        ("d", 0.15, (0.05, 0.25))])
+    assert ranks == [(1, "a"), (1, "b"), (3, "c"), (3, "d")]
+
+
+# ---- output ---------------------------------------------------------------------------------------
+
+def test_the_markdown_and_the_page_hold_a_table_per_track(arena):
+    agents, tracks, out = arena()
+    make_agent(agents, "stay", STAY)
+    make_agent(agents, "crasher", "raise SystemExit(1)\n")
+    rows = rows_of(agents, tracks, out, "--seeds", "2")
+    text = (out / "leaderboard.md").read_text()
+    assert "## tiny-v3" in text and "| 1 | stay 1.2 (python) |" in text and "crash" in text
+    page = (out / "index.html").read_text()
+    assert page.count("<table>") == 3 and "<svg" in page and "http" not in page  # no network dependencies
+    assert report.per_track(rows, load_tracks(tracks)[0])[0].runs_ok == 2
