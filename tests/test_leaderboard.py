@@ -293,3 +293,16 @@ def test_the_markdown_and_the_page_hold_a_table_per_track(arena):
     page = (out / "index.html").read_text()
     assert page.count("<table>") == 3 and "<svg" in page and "http" not in page  # no network dependencies
     assert report.per_track(rows, load_tracks(tracks)[0])[0].runs_ok == 2
+
+
+def test_headless_chromium_renders_the_page(arena):
+    sys.path.insert(0, str(ROOT / "leaderboard"))
+    import check_page
+
+    agents, tracks, out = arena()
+    make_agent(agents, "stay", STAY)
+    rows_of(agents, tracks, out, "--seeds", "2")
+    assert check_page.main(out / "index.html") == 0
+    assert check_page.png_size(out / "screenshot.png") == (1200, 1600)
+    gutted = (out / "index.html").read_text().replace("<table>", "<div>")
+    assert check_page.problems(gutted, (out / "index.html").read_text())  # a page without tables fails

@@ -7,6 +7,7 @@ score depends on, so scores are only ever compared within one track and version.
 
 from __future__ import annotations
 
+import fnmatch
 import shlex
 import subprocess
 import sys
@@ -35,10 +36,10 @@ class Agent:
     run: tuple[str, ...]
     access: tuple[str, ...]
     tracks: tuple[str, ...]
-    """Track names the agent enters; ("*",) enters every track at an access model it supports."""
+    """Track names (or shell-style patterns) the agent enters, at access models it supports; "*" is every track."""
 
     def enters(self, track: "Track") -> bool:
-        return track.access in self.access and ("*" in self.tracks or track.name in self.tracks)
+        return track.access in self.access and any(fnmatch.fnmatchcase(track.name, p) for p in self.tracks)
 
     def build_it(self) -> subprocess.CompletedProcess | None:
         """Run the build command in the agent's folder (None if there is nothing to build)."""
