@@ -4,12 +4,33 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
-PACKAGES := clients/python server problems[gym] agents/random agents/value-iteration
+PACKAGES := clients/python server[dask] problems[gym] agents/random agents/value-iteration
 RUN := $(BIN)/rlbench run
+# The C and Rust clients link Debian's msgpack-c and libzmq; valgrind checks the C one;
+# headless Chromium checks the leaderboard page.
+NATIVE_PACKAGES := libmsgpack-dev libzmq3-dev pkg-config valgrind chromium
+CARGO := cargo --quiet
+RUST_PACKAGES := clients/rust agents/sparse-sampling-rust
 
-.PHONY: install demo test bench clean
+.PHONY: install native c c-agents rust demo test bench leaderboard leaderboard-ci clean
 
 install: $(STAMP)
+
+# Installs the native packages when they are missing (as root: CI runs as root).
+native:
+	@if ! { pkg-config --exists msgpack libzmq && command -v valgrind && command -v chromium; } >/dev/null 2>&1; then \
+	  echo "installing $(NATIVE_PACKAGES) with apt-get"; \
+	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $(NATIVE_PACKAGES) >/dev/null; \
+	fi
+
+c: native
+	@$(MAKE) --no-print-directory -C clients/c all
+
+rust: native
+	@for package in $(RUST_PACKAGES); do $(CARGO) build --release --manifest-path $$package/Cargo.toml || exit 1; done
+
+c-agents: c
+	@$(MAKE) --no-print-directory -C agents/reinforce-c
 
 # pip's output goes to $(VENV)/install.log and is shown only if the install fails.
 $(STAMP): $(foreach p,$(PACKAGES),$(firstword $(subst [, ,$(p)))/pyproject.toml)
@@ -20,7 +41,7 @@ $(STAMP): $(foreach p,$(PACKAGES),$(firstword $(subst [, ,$(p)))/pyproject.toml)
 	 } > $(VENV)/install.log 2>&1 || { cat $(VENV)/install.log; exit 1; }
 	@touch $@
 
-demo: $(STAMP)
+demo: $(STAMP) c-agents rust
 	@echo "== value iteration (explicit) and the random agent (reset, trace) on Kakade's two-state MDP"
 	@$(RUN) --problem kakade-two-state-v1 --access explicit -- $(BIN)/python agents/value-iteration/value_iteration.py
 	@$(RUN) --problem kakade-two-state-v1 --access reset -- $(BIN)/python agents/random/random_agent.py
@@ -29,12 +50,37 @@ demo: $(STAMP)
 	@$(RUN) --problem mountain-car-v1 --access reset -- $(BIN)/python agents/random/random_agent.py
 	@$(RUN) --problem sysadmin-ring-v1 --access generative --episodes 20 -- $(BIN)/python agents/random/random_agent.py
 	@$(RUN) --problem gym:CartPole-v1 --access reset --episodes 20 -- $(BIN)/python agents/random/random_agent.py
+	@echo "== REINFORCE in C (reset) on the two-state MDP and McCallum's maze; sparse sampling in Rust (generative)"
+	@$(RUN) --problem kakade-two-state-v1 --access reset --budget 20000 -- agents/reinforce-c/build/reinforce
+	@$(RUN) --problem mccallum-maze-v1 --access reset --budget 50000 -- agents/reinforce-c/build/reinforce
+	@$(RUN) --problem kakade-two-state-v1 --access generative --episodes 20 -- \
+	  agents/sparse-sampling-rust/target/release/sparse-sampling --depth 3 --width 1
 
-test: $(STAMP)
+test: $(STAMP) c c-agents rust
+	@$(MAKE) --no-print-directory -C clients/c test valgrind
+	@for package in $(RUST_PACKAGES); do \
+	  manifest="--manifest-path $$package/Cargo.toml"; \
+	  $(CARGO) fmt --check $$manifest && $(CARGO) clippy --all-targets $$manifest -- -D warnings && \
+	  $(CARGO) test $$manifest || exit 1; \
+	done
 	$(BIN)/python -m pytest -q -n auto tests
 
-bench: $(STAMP)
+# The full leaderboard (every agent, every track, every seed); reruns resume where they stopped.
+leaderboard: $(STAMP) native
+	$(BIN)/rlbench leaderboard --out results/leaderboard
+	$(BIN)/python leaderboard/check_page.py results/leaderboard/index.html
+
+# The small one CI runs: four tracks at small budgets, two seeds each.
+leaderboard-ci: $(STAMP) native
+	$(BIN)/rlbench leaderboard --tracks-file leaderboard/tracks-ci.toml --seeds 2 --out results/leaderboard-ci
+	$(BIN)/python leaderboard/check_page.py results/leaderboard-ci/index.html
+
+bench: $(STAMP) c rust
 	$(BIN)/python benchmarks/round_trips.py
+	$(BIN)/python benchmarks/native_clients.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache .hypothesis
+	@$(MAKE) --no-print-directory -C clients/c clean
+	@$(MAKE) --no-print-directory -C agents/reinforce-c clean
+	@for package in $(RUST_PACKAGES); do $(CARGO) clean --manifest-path $$package/Cargo.toml; done

@@ -160,3 +160,46 @@ def test_a_planner_may_sample_during_evaluation(spawn):
     record = session.evaluate_batch(planner)
     assert record["score"] == pytest.approx(OPTIMAL_TWO_STATE)
     assert record["counts"]["sample"] == 100 * 2 * 2 * 2
+
+
+def test_a_checkpoint_scores_without_spending_and_the_session_goes_on(spawn):
+    session = spawn("kakade-two-state-v1", "reset", "--budget", "10", "--episodes", "3")
+    assert session.welcome["checkpoint_episodes"] == 10 and session.welcome["limits"]["max_checkpoints"] == 20
+    session.reset(), session.step(1)
+    checkpoint = session.evaluate(lambda o: 0, checkpoint=True)
+    assert checkpoint["status"] == "checkpoint" and checkpoint["checkpoint"] == 0
+    assert checkpoint["samples_used"] == 2 and checkpoint["episodes"] == 10
+    assert checkpoint["score"] == pytest.approx(ALWAYS_STAY_TWO_STATE, rel=1e-12)
+    assert session.step(0).observation == 1  # the training episode resumes in state 1
+    second = session.evaluate(lambda o: 1 if o == 0 else 0, checkpoint=True)  # switch once, then stay
+    assert second["checkpoint"] == 1 and second["score"] == pytest.approx(OPTIMAL_TWO_STATE, rel=1e-12)
+    record = session.evaluate(lambda o: 0)
+    assert record["samples_used"] == 3 and record["episodes"] == 3
+    assert [(c["samples_used"], c["episodes"]) for c in record["checkpoints"]] == [(2, 10), (3, 10)]
+
+
+def test_checkpoints_have_seeds_of_their_own():
+    session = in_process("mountain-car-v1", evaluation_episodes=4, checkpoint_episodes=4)
+    session.handle({"type": "hello", "protocol": [1], "access": "reset"})
+    first_checkpoint = session.handle({"type": "evaluate", "checkpoint": True})["observations"]
+    expected = [session.simulator.start(session._seeds.generator(2**63 + j))[1] for j in range(4)]
+    assert np.array_equal(first_checkpoint, np.stack(expected))
+    while session.handle({"type": "act", "actions": np.ones(4, dtype=np.int64)})["type"] == "observe":
+        pass
+    final = session.handle({"type": "evaluate"})["observations"]
+    assert not np.array_equal(final, first_checkpoint)
+    assert np.array_equal(final, np.stack([session.simulator.start(session._seeds.generator(j))[1] for j in range(4)]))
+
+
+def test_checkpoints_are_limited_and_need_episodes(spawn):
+    limited = in_process("kakade-two-state-v1", max_checkpoints=1, checkpoint_episodes=1)
+    limited.handle({"type": "hello", "protocol": [1], "access": "reset"})
+    assert limited.handle({"type": "evaluate", "checkpoint": True})["type"] == "observe"
+    for _ in range(100):  # the horizon
+        reply = limited.handle({"type": "act", "actions": np.zeros(1, dtype=np.int64)})
+    assert reply["type"] == "result" and reply["record"]["status"] == "checkpoint"
+    assert limited.handle({"type": "evaluate", "checkpoint": True})["code"] == "limit_exceeded"
+    assert limited.handle({"type": "evaluate", "checkpoint": 1})["code"] == "invalid_argument"
+    trace = spawn("kakade-two-state-v1", "trace", "--budget", "4")
+    with pytest.raises(rlbench.InvalidArgument, match="trace"):
+        trace.evaluate(lambda o: 0, checkpoint=True)

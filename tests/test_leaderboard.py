@@ -295,6 +295,22 @@ def test_the_markdown_and_the_page_hold_a_table_per_track(arena):
     assert report.per_track(rows, load_tracks(tracks)[0])[0].runs_ok == 2
 
 
+def test_checkpoints_become_learning_curves(arena):
+    agents, tracks, out = arena()
+    make_agent(agents, "learner", """
+        import rlbench
+        with rlbench.connect() as session:
+            session.evaluate(lambda observation: 0, checkpoint=True)
+            session.evaluate(lambda observation: 1 if observation == 0 else 0)  # the optimum
+    """)
+    row = rows_of(agents, tracks, out, "--seeds", "1")[0]
+    assert [c["samples_used"] for c in row["checkpoints"]] == [0]
+    assert row["checkpoints"][0]["normalised_score"] == pytest.approx((ALWAYS_STAY_TWO_STATE - 7) / 11, rel=1e-12)
+    curve = report.learning_curves([row], load_tracks(tracks)[0])["learner"]
+    assert curve == [(0.0, pytest.approx((ALWAYS_STAY_TWO_STATE - 7) / 11)), (0.0, pytest.approx(row["normalised_score"]))]
+    assert "Learning curves" in (out / "index.html").read_text()
+
+
 def test_headless_chromium_renders_the_page(arena):
     sys.path.insert(0, str(ROOT / "leaderboard"))
     import check_page

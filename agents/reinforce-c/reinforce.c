@@ -41,11 +41,14 @@ typedef struct settings {
     /* When set, the learning curve goes there as CSV: update, samples_used, mean_return (the
      * mean discounted return of the update's episodes). */
     const char *curve_path;
+    /* Checkpoint evaluations (SPEC.md 7.7) spread evenly over the budget: the server's own
+     * learning curve of this run, which the leaderboard plots. 0 takes none. */
+    long checkpoints;
 } settings;
 
 static const settings DEFAULTS = {
     .updates = 1000000, .episodes_per_update = 10, .learning_rate = 0.5, .trace_decay = -1.0,
-    .greedy_evaluation = 0, .seed = 1, .curve_path = NULL,
+    .greedy_evaluation = 0, .seed = 1, .curve_path = NULL, .checkpoints = 5,
 };
 
 /* ---- random numbers: splitmix64 -------------------------------------------------------- */
@@ -213,10 +216,11 @@ static int parse(int argc, char **argv, settings *s) {
         else if (!strcmp(argv[i], "--trace-decay")) s->trace_decay = atof(value);
         else if (!strcmp(argv[i], "--seed")) s->seed = strtoull(value, NULL, 10);
         else if (!strcmp(argv[i], "--curve")) s->curve_path = value;
+        else if (!strcmp(argv[i], "--checkpoints")) s->checkpoints = atol(value);
         else return 0;
         i++;
     }
-    return s->updates > 0 && s->episodes_per_update > 0;
+    return s->updates > 0 && s->episodes_per_update > 0 && s->checkpoints >= 0;
 }
 
 static int fail(rlb_session *session, rlb_error error, const char *what) {
@@ -230,7 +234,7 @@ int main(int argc, char **argv) {
     settings s = DEFAULTS;
     if (!parse(argc, argv, &s)) {
         fprintf(stderr, "usage: reinforce [--updates N] [--episodes-per-update M] [--learning-rate A] "
-                        "[--trace-decay G] [--seed S] [--curve FILE.csv] [--greedy-evaluation]\n");
+                        "[--trace-decay G] [--seed S] [--curve FILE.csv] [--checkpoints K] [--greedy-evaluation]\n");
         return 2;
     }
     const char *seed = getenv("RLBENCH_SEED");
@@ -258,7 +262,8 @@ int main(int argc, char **argv) {
     double gamma = s.trace_decay >= 0 ? s.trace_decay : welcome->discount;
     /* A reset and up to `horizon` steps: the most one episode can cost. */
     long episode_cost = welcome->horizon > 0 ? welcome->horizon + 1 : 1;
-    long samples_used = 0, update = 0;
+    long samples_used = 0, update = 0, checkpoints_taken = 0;
+    evaluation how = {&p, s.greedy_evaluation};
     while (update < s.updates && samples_used + episode_cost <= welcome->budget) {
         double return_sum = 0.0;
         long episodes = 0;
@@ -277,6 +282,16 @@ int main(int argc, char **argv) {
         update++;
         if (curve) fprintf(curve, "%ld,%ld,%.6f\n", update, samples_used, return_sum / (double)episodes);
         if (error != RLB_OK) break;
+        if (checkpoints_taken < s.checkpoints &&
+            samples_used >= (checkpoints_taken + 1) * (welcome->budget / (s.checkpoints + 1))) {
+            rlb_result point;
+            if (rlb_checkpoint(session, act, &how, &point) != RLB_OK) {
+                fprintf(stderr, "reinforce: no more checkpoints: %s\n", rlb_last_error_message(session));
+                s.checkpoints = checkpoints_taken;  /* the server said no; train on */
+            } else {
+                checkpoints_taken++;
+            }
+        }
     }
     if (curve) fclose(curve);
     free(trace);
@@ -288,7 +303,6 @@ int main(int argc, char **argv) {
     }
     fprintf(stderr, "reinforce: %ld updates, %ld samples\n", update, samples_used);
 
-    evaluation how = {&p, s.greedy_evaluation};
     rlb_result result;
     error = rlb_evaluate(session, act, &how, &result);
     policy_free(&p);

@@ -244,7 +244,7 @@ SYSADMIN_CPD = np.array([[[[1 - 0.0238, 0.0238], [0.0, 1.0]], [[1 - 0.0475, 0.04
                          [[[1 - 0.475, 0.475], [0.0, 1.0]], [[1 - 0.95, 0.95], [0.0, 1.0]]]])
 """SysAdmin's transition factor, axes (own, parent, reboot, next)."""
 
-LIMITS = {"max_frame": wire.MAX_FRAME_BYTES, "max_batch": 65536, "max_instances": 1024}
+LIMITS = {"max_frame": wire.MAX_FRAME_BYTES, "max_batch": 65536, "max_instances": 1024, "max_checkpoints": 20}
 MC_BOX = {"kind": "box", "low": f64([-1.2, -0.07]), "high": f64([0.5, 0.07])}
 OPTIMAL = 17.999468772022254
 STAY = 9.999734386011127
@@ -269,7 +269,7 @@ def message_vectors() -> list[dict]:
            "spaces": {"observation": {"kind": "discrete", "n": 2}, "action": {"kind": "discrete", "n": 2},
                       "state": {"kind": "discrete", "n": 2}},
            "reward_range": [0.0, 2.0], "discount": 0.9, "horizon": 100, "budget": 1000000,
-           "evaluation_episodes": 4, "instances": 1, "limits": LIMITS, "explicit_form": "tables"})
+           "evaluation_episodes": 4, "instances": 1, "limits": LIMITS, "checkpoint_episodes": 10, "explicit_form": "tables"})
     request("ping", "ping", {"type": "ping", "id": 2})
     reply("pong", "pong echoes the id right after type", {"type": "pong", "id": 2})
     request("tables", "ask for the explicit description", {"type": "tables", "id": 3})
@@ -299,7 +299,7 @@ def message_vectors() -> list[dict]:
                       "action": {"kind": "multi_discrete", "nvec": i64(2, 2)},
                       "state": {"kind": "multi_discrete", "nvec": i64(2, 2)}},
            "reward_range": [0.0, 2.0], "discount": 0.95, "horizon": 100, "budget": 1000000,
-           "evaluation_episodes": 4, "instances": 1, "limits": LIMITS, "explicit_form": "factored"})
+           "evaluation_episodes": 4, "instances": 1, "limits": LIMITS, "checkpoint_episodes": 10, "explicit_form": "factored"})
     request("start_seeds", "two seeded starts; seeds are uint64, here including 2**64-1",
             {"type": "start", "id": 4, "seeds": nd([7, 2**64 - 1], np.uint64)})
     reply("start_reply_discrete", "start states and observations of a Discrete problem: int64 of shape (N,)",
@@ -332,7 +332,7 @@ def message_vectors() -> list[dict]:
               "problem_version": 1, "problem_kwargs": {}, "access": "explicit", "protocol_version": 1, "criterion": "discounted_return",
               "score": 15.999535175519473, "ci95": [9.634853890516439, 22.364216460522506],
               "returns": [OPTIMAL, STAY, OPTIMAL, OPTIMAL], "episodes": 4, "samples_used": 7, "budget": 1000000,
-              "counts": {"start": 2, "sample": 3, "reset": 1, "step": 1}, "budget_refusals": 0, "instances": 1, "training_seed": 1,
+              "counts": {"start": 2, "sample": 3, "reset": 1, "step": 1}, "budget_refusals": 0, "checkpoints": [], "instances": 1, "training_seed": 1,
               "eval_seed_commitment": "sha256:43b49a2c3e0ff35075185aee16824380a6c26eb6e6e0f764f8acda42b22ce28e",
               "session": SESSION, "wall_time_s": 0.25}})
     request("close", "end the session", {"type": "close", "id": 11})
@@ -355,7 +355,7 @@ def message_vectors() -> list[dict]:
                           {"kind": "discrete", "n": 4},
                           {"kind": "multi_binary", "n": 2}]}},
            "reward_range": [0.0, 4.0], "discount": 1.0, "horizon": 5, "budget": 1000000,
-           "evaluation_episodes": 4, "instances": 1, "limits": LIMITS})
+           "evaluation_episodes": 4, "instances": 1, "limits": LIMITS, "checkpoint_episodes": 10})
     request("reset_composite", "reset the single instance", {"type": "reset", "id": 2})
     reply("reset_reply_dict", "a batch of a dict space is a map of batches, keys in the declared order",
           {"type": "reset_reply", "id": 2, "instances": i64(0),
@@ -375,7 +375,7 @@ def message_vectors() -> list[dict]:
            "access": "generative", "offered": ["seeded-generative", "generative", "reset", "trace"],
            "spaces": {"observation": MC_BOX, "action": {"kind": "discrete", "n": 3}, "state": MC_BOX},
            "reward_range": [-1.0, -1.0], "discount": 1.0, "horizon": 200, "budget": 100000,
-           "evaluation_episodes": 100, "instances": 3, "limits": LIMITS})
+           "evaluation_episodes": 100, "instances": 3, "limits": LIMITS, "checkpoint_episodes": 10})
     request("start_count", "two unseeded starts", {"type": "start", "id": 2, "count": 2})
     reply("start_reply_box", "start states of a Box problem: float64 of shape (N, 2)",
           {"type": "start_reply", "id": 2, "states": f64([[-0.4645606286049796, 0.0], [-0.5514026502914358, 0.0]]),
@@ -401,7 +401,7 @@ def message_vectors() -> list[dict]:
            "access": "trace", "offered": ["seeded-generative", "generative", "reset", "trace"],
            "spaces": {"observation": MC_BOX, "action": {"kind": "discrete", "n": 3}},
            "reward_range": [-1.0, -1.0], "discount": 1.0, "horizon": 200, "budget": 2,
-           "evaluation_episodes": 100, "instances": 2, "limits": LIMITS,
+           "evaluation_episodes": 100, "instances": 2, "limits": LIMITS, "checkpoint_episodes": 10,
            "observations": f64([[-0.4645606286049796, 0.0], [-0.5514026502914358, 0.0]])})
     request("step_trace", "a step of both instances", {"type": "step", "id": 2, "actions": i64(2, 0)})
     reply("step_reply_box", "Box observations (2, 2) and per-instance flags",
@@ -416,7 +416,7 @@ def message_vectors() -> list[dict]:
               "status": "complete", "problem": "mountain-car-v1", "problem_id": "mountain-car",
               "problem_version": 1, "problem_kwargs": {}, "access": "trace", "protocol_version": 1, "criterion": "average_reward",
               "score": -1.0, "ci95": [-1.0, -1.0], "returns": [-1.0, -1.0], "episodes": 2, "samples_used": 2,
-              "budget": 2, "counts": {"start": 0, "sample": 0, "reset": 0, "step": 2}, "budget_refusals": 0, "instances": 2,
+              "budget": 2, "counts": {"start": 0, "sample": 0, "reset": 0, "step": 2}, "budget_refusals": 0, "checkpoints": [], "instances": 2,
               "training_seed": None,
               "eval_seed_commitment": "sha256:43b49a2c3e0ff35075185aee16824380a6c26eb6e6e0f764f8acda42b22ce28e",
               "session": SESSION, "wall_time_s": 0.0625}})

@@ -128,6 +128,7 @@ def _row(cell: Cell, status: str, record: dict | None, started: float, detail: s
         "access": track.access, "protocol_version": record.get("protocol_version"),
         "score": record.get("score"), "normalised_score": None if "score" not in record else track.normalise(record["score"]),
         "returns": record.get("returns"), "samples_used": record.get("samples_used"), "budget": track.budget,
+        "checkpoints": [{**c, "normalised_score": track.normalise(c["score"])} for c in record.get("checkpoints", [])],
         "budget_refusals": record.get("budget_refusals"),
         "wall_time_s": wall, "steps_per_s": record["samples_used"] / wall if wall else None,
         "cell_time_s": time.time() - started, "hostname": socket.gethostname(),

@@ -10,6 +10,8 @@ import html
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from rlbench_server.manifest import Track
 from rlbench_server.statistics import (iqm, optimality_gap, probability_of_improvement, stratified_bootstrap_ci,
                                        tie_groups)
@@ -151,10 +153,69 @@ def _bars(entries: list[Entry]) -> str:
     return "".join(parts)
 
 
+CURVE_COLOURS = ("#4a7fb5", "#d9822b", "#3d9a50", "#b03a48", "#7b5ea7", "#6b6b6b")
+
+
+def learning_curves(rows: list[dict], track: Track) -> dict[str, list[tuple[float, float]]]:
+    """Per agent, (samples used, median normalised score over seeds) at each checkpoint index,
+    then at the final evaluation; only agents whose ok runs report checkpoints."""
+    curves = {}
+    for agent in sorted({r["agent"] for r in rows}):
+        runs = [r for r in rows if r["agent"] == agent and r["track"] == track.name
+                and r["track_version"] == track.version and r["status"] == "ok" and r.get("checkpoints")]
+        if not runs:
+            continue
+        points = []
+        for k in range(min(len(r["checkpoints"]) for r in runs)):
+            at = [r["checkpoints"][k] for r in runs]
+            points.append((float(np.mean([c["samples_used"] for c in at])),
+                           float(np.median([c["normalised_score"] for c in at]))))
+        points.append((float(np.mean([r["samples_used"] for r in runs])),
+                       float(np.median([r["normalised_score"] for r in runs]))))
+        curves[agent] = points
+    return curves
+
+
+def _curves_svg(curves: dict[str, list[tuple[float, float]]], budget: int) -> str:
+    """Inline SVG: normalised score (median over seeds) against samples used, one line per agent."""
+    width, height, left, bottom = 560, 220, 40, 30
+    low, high = -0.25, 1.25
+    right = max(budget, max(x for points in curves.values() for x, _ in points), 1)
+
+    def xy(x: float, y: float) -> str:
+        px = left + x / right * (width - left - 130)
+        py = 10 + (high - min(max(y, low), high)) / (high - low) * (height - bottom - 10)
+        return f"{px:.1f},{py:.1f}"
+
+    parts = [f'<svg role="img" class="curves" width="{width}" height="{height}" viewBox="0 0 {width} {height}">']
+    for tick in (0.0, 0.5, 1.0):
+        x0, y = xy(0, tick).split(",")
+        x1, _ = xy(right, tick).split(",")
+        parts.append(f'<line x1="{x0}" y1="{y}" x2="{x1}" y2="{y}" class="tick"/>'
+                     f'<text x="{left - 4}" y="{float(y) + 4:.1f}" text-anchor="end">{tick:g}</text>')
+    x_end, y_axis = xy(right, low).split(",")
+    parts.append(f'<text x="{x_end}" y="{float(y_axis) + 16:.1f}" text-anchor="end">{right:,} samples</text>')
+    for i, (agent, points) in enumerate(curves.items()):
+        colour = CURVE_COLOURS[i % len(CURVE_COLOURS)]
+        path = " ".join(xy(x, y) for x, y in points)
+        parts.append(f'<polyline points="{path}" fill="none" stroke="{colour}" stroke-width="2"/>'
+                     f'<text x="{width - 125}" y="{20 + 16 * i}" fill="{colour}">{html.escape(agent)}</text>')
+    parts.append("</svg>")
+    return "".join(parts)
+
+
 def _table(header: list[str], body: list[list[str]]) -> str:
     head = "".join(f"<th>{html.escape(h)}</th>" for h in header)
     rows = "".join("<tr>" + "".join(f"<td>{html.escape(cell)}</td>" for cell in row) + "</tr>" for row in body)
     return f"<table><thead><tr>{head}</tr></thead><tbody>{rows}</tbody></table>"
+
+
+def _curve_block(rows: list[dict], track: Track) -> str:
+    curves = learning_curves(rows, track)
+    if not curves:
+        return ""
+    return ("<h3>Learning curves</h3><p>Normalised score (median over seeds) at each checkpoint the agent "
+            "asked for (SPEC.md 7.7), ending at its final evaluation.</p>" + _curves_svg(curves, track.budget))
 
 
 STYLE = """body{font-family:sans-serif;max-width:60rem;margin:2rem auto;padding:0 1rem;color:#222}
@@ -175,7 +236,7 @@ def page(rows: list[dict], tracks: list[Track]) -> str:
                         f"{html.escape(track.access)}, budget {track.budget:,}, {track.episodes} evaluation episodes, "
                         f"{track.seeds} seeds.</p>"
                         + _table(["rank", "agent", "IQM (normalised)", "95% CI", "mean score", "ok runs"], body)
-                        + (_bars(entries) if entries else "") + "</section>")
+                        + (_bars(entries) if entries else "") + _curve_block(rows, track) + "</section>")
     overall = across_tracks(rows, tracks)
     overall_table = _table(["rank", "agent", "tracks", "IQM", "95% CI", "optimality gap", "P(improvement)"],
                            [[_rank_text(overall, e), f"{e.agent} {e.version}", str(e.tracks), f"{e.iqm:.3f}",

@@ -37,6 +37,10 @@ from rlbench_server.scoring import EvaluationSeeds, mean_with_ci95
 
 log = logging.getLogger("rlbench.server")
 
+# Checkpoint k's episode j is driven by evaluation seed index OFFSET + k * STRIDE + j (SPEC.md 10).
+CHECKPOINT_SEED_OFFSET = 2**63
+CHECKPOINT_SEED_STRIDE = 2**32
+
 
 @dataclass
 class SessionConfig:
@@ -58,10 +62,16 @@ class SessionConfig:
     """Most parallel instances a session may ask for at `hello`."""
     max_frame: int = MAX_FRAME_BYTES
     """Largest frame the server accepts, announced at the handshake."""
+    max_checkpoints: int = 20
+    """Most checkpoint evaluations (`evaluate` with `checkpoint`) a session may ask for."""
+    checkpoint_episodes: int = 10
+    """Episodes of one checkpoint evaluation."""
 
     def __post_init__(self):
-        if self.budget < 0 or self.evaluation_episodes < 1 or self.max_batch < 1 or self.max_instances < 1:
-            raise ValueError("budget must be >= 0; evaluation_episodes, max_batch and max_instances >= 1")
+        if self.budget < 0 or min(self.evaluation_episodes, self.max_batch, self.max_instances,
+                                  self.checkpoint_episodes) < 1 or self.max_checkpoints < 0:
+            raise ValueError("budget and max_checkpoints must be >= 0; evaluation_episodes, max_batch, "
+                             "max_instances and checkpoint_episodes >= 1")
 
 
 class Hosted:
@@ -104,6 +114,8 @@ class Session:
         self.counts = {"start": 0, "sample": 0, "reset": 0, "step": 0}
         self.used = 0
         self.budget_refusals = 0
+        self._checkpoints: list[dict] = []
+        self._checkpointing = False
         entropy = int.from_bytes(config.eval_secret, "big")
         spawn_key = () if config.seed is None else (config.seed,)
         self.generator = np.random.default_rng(np.random.SeedSequence(entropy, spawn_key=spawn_key))
@@ -221,7 +233,8 @@ class Session:
             "evaluation_episodes": self.config.evaluation_episodes,
             "instances": self.instances,
             "limits": {"max_frame": self.config.max_frame, "max_batch": self.config.max_batch,
-                       "max_instances": self.config.max_instances},
+                       "max_instances": self.config.max_instances, "max_checkpoints": self.config.max_checkpoints},
+            "checkpoint_episodes": self.config.checkpoint_episodes,
         }
         if self.access == "explicit":
             welcome["explicit_form"] = "factored" if self.hosted.factored is not None else "tables"
@@ -407,12 +420,25 @@ class Session:
     def _evaluate(self, message: dict) -> dict:
         if self.phase == "evaluating":
             raise OutOfSequence("evaluation is already running: answer its 'observe' with 'act'")
+        checkpoint = message.get("checkpoint", False)
+        if not isinstance(checkpoint, bool):
+            raise InvalidArgument("'checkpoint' must be a boolean")
+        if checkpoint and self.access == "trace":
+            raise InvalidArgument("a checkpoint evaluates episodes; under trace there are none")
+        if checkpoint and len(self._checkpoints) >= self.config.max_checkpoints:
+            raise LimitExceeded(f"at most {self.config.max_checkpoints} checkpoints per session")
         if self.access == "trace":
             if self.used < self._life_length:
                 raise OutOfSequence(f"under trace the score is the whole life's average reward: "
                                     f"{self.used} of {self._life_length} steps taken")
             return self._finish(self._life_score())
-        episodes = [_EvaluationEpisode(self._seeds.generator(i)) for i in range(self.config.evaluation_episodes)]
+        if checkpoint:  # seeds of their own, disjoint from the final evaluation's
+            first = CHECKPOINT_SEED_OFFSET + len(self._checkpoints) * CHECKPOINT_SEED_STRIDE
+            indices = range(first, first + self.config.checkpoint_episodes)
+        else:
+            indices = range(self.config.evaluation_episodes)
+        self._checkpointing = checkpoint
+        episodes = [_EvaluationEpisode(self._seeds.generator(i)) for i in indices]
         for episode in episodes:
             episode.state, episode.observation = self.simulator.start(episode.generator)
         self._episodes = episodes
@@ -446,7 +472,19 @@ class Session:
         if any(not e.done for e in self._episodes):
             return self._observe()
         returns = [e.discounted_return for e in self._episodes]
+        if self._checkpointing:
+            return self._checkpoint(returns)
         return self._finish({"criterion": "discounted_return", "returns": returns})
+
+    def _checkpoint(self, returns: list[float]) -> dict:
+        """A checkpoint's result: scored like the final one, and the session goes on."""
+        score, ci95 = mean_with_ci95(returns)
+        checkpoint = {"status": "checkpoint", "checkpoint": len(self._checkpoints), "samples_used": self.used,
+                      "budget": self.config.budget, "score": score, "ci95": ci95, "returns": returns,
+                      "episodes": len(returns)}
+        self._checkpoints.append(checkpoint)
+        self.phase = "open"
+        return {"type": "result", "record": checkpoint}
 
     def _life_score(self) -> dict:
         length, blocks = self._life_length, len(self._life_blocks)
@@ -473,6 +511,8 @@ class Session:
             "budget": self.config.budget,
             "counts": dict(self.counts),
             "budget_refusals": self.budget_refusals,
+            "checkpoints": [{key: c[key] for key in ("samples_used", "score", "ci95", "episodes")}
+                            for c in self._checkpoints],
             "instances": self.instances,
             "training_seed": self.config.seed,
             "eval_seed_commitment": self._seeds.commitment,

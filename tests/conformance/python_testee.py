@@ -82,6 +82,11 @@ class Testee:
             action = int(words[0])
             record = session.evaluate(lambda observation: action)
             return {"score": record["score"], "episodes": record["episodes"], "samples_used": record["samples_used"]}
+        if command == "checkpoint":
+            action = int(words[0])
+            record = session.evaluate(lambda observation: action, checkpoint=True)
+            return {"checkpoint": record["checkpoint"], "score": record["score"], "episodes": record["episodes"],
+                    "samples_used": record["samples_used"]}
         if command == "close":
             return session.close()
         raise KeyError(command)

@@ -238,16 +238,16 @@ class Session:
 
     # ---- evaluation ---------------------------------------------------------------------
 
-    def evaluate(self, policy: Callable[[Any], Any]) -> dict:
+    def evaluate(self, policy: Callable[[Any], Any], *, checkpoint: bool = False) -> dict:
         """Let the server score `policy(observation) -> action` and return its result record."""
         space = self.observation_space
 
         def batch_policy(observations, episodes, step):
             return self.action_space.stack([policy(space.item(observations, i)) for i in range(len(episodes))])
 
-        return self.evaluate_batch(batch_policy)
+        return self.evaluate_batch(batch_policy, checkpoint=checkpoint)
 
-    def evaluate_batch(self, policy: Callable[[np.ndarray, np.ndarray, int], Any]) -> dict:
+    def evaluate_batch(self, policy: Callable[[np.ndarray, np.ndarray, int], Any], *, checkpoint: bool = False) -> dict:
         """Evaluation with a batch policy `policy(observations, episodes, step) -> actions`.
 
         The server runs its evaluation episodes in lockstep from seeds the agent never sees;
@@ -255,8 +255,14 @@ class Session:
         `step` is the time step within them. The policy may itself call `sample` or `start`
         (a planner), which count against the budget. Under trace there are no episodes: the
         record scores the life already lived, and `policy` is not called.
+
+        With `checkpoint`, the server scores the policy on `welcome["checkpoint_episodes"]`
+        episodes of their own seeds, returns a checkpoint record (`status` "checkpoint"), and
+        the session goes on: a learning curve, at no cost to the budget. The final record lists
+        every checkpoint (a leaderboard plots them). Not under trace.
         """
-        reply = self._call({"type": "evaluate"}, "observe", "result")
+        request = {"type": "evaluate", "checkpoint": True} if checkpoint else {"type": "evaluate"}
+        reply = self._call(request, "observe", "result")
         while reply["type"] == "observe":
             actions = policy(reply["observations"], reply["episodes"], reply["step"])
             reply = self._call({"type": "act", "actions": self.action_space.as_batch(actions)}, "observe", "result")

@@ -11,7 +11,9 @@ pub mod wire;
 pub mod zmq_transport;
 
 pub use error::{Error, ErrorCode, Result, ServerError};
-pub use messages::{Observe, Record, Resets, Starts, Steps, Tables, Transitions, Welcome};
+pub use messages::{
+    CheckpointRecord, Observe, Record, Resets, Starts, Steps, Tables, Transitions, Welcome,
+};
 pub use ndarray::{Array, Dtype, Element, NdArray};
 pub use session::{connect, spawn, Evaluation, Options, Session};
 pub use space::{Batch, Space};

@@ -97,6 +97,9 @@ pub struct Welcome {
     pub evaluation_episodes: u64,
     pub instances: u64,
     pub limits: Limits,
+    /// Episodes of one checkpoint evaluation (absent from older servers' welcomes).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub checkpoint_episodes: Option<u64>,
     /// `"tables"` or `"factored"`, at explicit only.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub explicit_form: Option<String>,
@@ -132,6 +135,9 @@ pub struct Limits {
     pub max_frame: u64,
     pub max_batch: u64,
     pub max_instances: u64,
+    /// Checkpoint evaluations a session may ask for (absent from older servers' welcomes).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_checkpoints: Option<u64>,
 }
 
 /// `tables_reply` (SPEC.md 7.2): coordinate lists; absent entries are 0, duplicates add up.
@@ -258,13 +264,37 @@ pub struct Observe {
     pub observations: Batch,
 }
 
-/// `result` (SPEC.md 7.7).
+/// `evaluate` with `checkpoint` (SPEC.md 7.7).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Outcome {
+pub struct Evaluate {
+    pub r#type: String,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub id: Option<u64>,
+    pub checkpoint: bool,
+}
+
+/// `result` (SPEC.md 7.7): the final record, or a checkpoint's (`Outcome<CheckpointRecord>`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Outcome<R = Record> {
     pub r#type: String,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub id: Option<Value>,
-    pub record: Record,
+    pub record: R,
+}
+
+/// The record of a checkpoint evaluation (SPEC.md 7.7); the session goes on after it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CheckpointRecord {
+    /// `"checkpoint"`.
+    pub status: String,
+    /// 0, 1, ... in the order taken.
+    pub checkpoint: u64,
+    pub samples_used: u64,
+    pub budget: u64,
+    pub score: f64,
+    pub ci95: Option<(f64, f64)>,
+    pub returns: Vec<f64>,
+    pub episodes: u64,
 }
 
 /// The result record (SPEC.md 10); fields this version does not define are ignored.
@@ -291,11 +321,24 @@ pub struct Record {
     /// Calls refused with `budget_exhausted` (absent from older servers' records).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub budget_refusals: Option<u64>,
+    /// The checkpoint evaluations of the session, in order (absent from older servers' records).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub checkpoints: Option<Vec<Checkpoint>>,
     pub instances: u64,
     pub training_seed: Option<u64>,
     pub eval_seed_commitment: String,
     pub session: String,
     pub wall_time_s: f64,
+}
+
+/// One checkpoint evaluation, as the final record lists it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Checkpoint {
+    /// The session's samples used when the checkpoint was taken.
+    pub samples_used: u64,
+    pub score: f64,
+    pub ci95: Option<(f64, f64)>,
+    pub episodes: u64,
 }
 
 /// Samples spent per call.

@@ -10,8 +10,8 @@ use serde::Serialize;
 
 use crate::error::{Error, Result, ServerError};
 use crate::messages::{
-    Ack, Actions, Bare, ErrorReply, Factored, Hello, Observe, Outcome, Record, Reset, Resets,
-    Sample, Start, Starts, Steps, Tables, Transitions, Welcome,
+    Ack, Actions, Bare, CheckpointRecord, ErrorReply, Evaluate, Factored, Hello, Observe, Outcome,
+    Record, Reset, Resets, Sample, Start, Starts, Steps, Tables, Transitions, Welcome,
 };
 use crate::ndarray::Array;
 use crate::space::{Batch, Space};
@@ -676,6 +676,55 @@ impl Session {
                     step = self.act(&actions)?;
                 }
             }
+        }
+    }
+
+    /// Scores `policy` at a checkpoint (SPEC.md 7.7): a learning-curve point on the welcome's
+    /// `checkpoint_episodes` episodes of seeds of their own, at no cost to the budget. The
+    /// session goes on afterwards, and the final record lists every checkpoint.
+    ///
+    /// # Errors
+    ///
+    /// [`Error::LimitExceeded`] past `limits.max_checkpoints`, [`Error::InvalidArgument`] under
+    /// trace, and any error of `act` or of the policy.
+    ///
+    /// # Examples
+    ///
+    /// ```
+    /// use rlbench::{Array, Batch};
+    /// # let python = std::env::var("RLBENCH_PYTHON").unwrap_or("../../.venv/bin/python".into());
+    /// # let server = [python.as_str(), "-m", "rlbench_server", "serve", "kakade-two-state-v1"];
+    /// let mut session = rlbench::spawn(&server, "reset")?;
+    /// let point = session.checkpoint(|_, observe| Ok(Batch::from(Array::vector(vec![0i64; observe.episodes.len()]))))?;
+    /// assert_eq!((point.checkpoint, point.samples_used), (0, 0));
+    /// session.reset(None)?; // the session goes on
+    /// # Ok::<(), rlbench::Error>(())
+    /// ```
+    pub fn checkpoint<F>(&mut self, mut policy: F) -> Result<CheckpointRecord>
+    where
+        F: FnMut(&mut Session, &Observe) -> Result<Batch>,
+    {
+        let request = Evaluate {
+            r#type: "evaluate".into(),
+            id: Some(self.connection.take_id()),
+            checkpoint: true,
+        };
+        let (mut kind, mut body) = self.connection.exchange(&request)?;
+        while kind == "observe" {
+            let observe: Observe = decode(&body)?;
+            let actions = policy(self, &observe)?;
+            let request = Actions {
+                r#type: "act".into(),
+                id: Some(self.connection.take_id()),
+                actions: Cow::Borrowed(&actions),
+            };
+            (kind, body) = self.connection.exchange(&request)?;
+        }
+        match kind.as_str() {
+            "result" => Ok(decode::<Outcome<CheckpointRecord>>(&body)?.record),
+            other => Err(Error::Decode(format!(
+                "expected observe or result in reply, got {other}"
+            ))),
         }
     }
 

@@ -312,6 +312,17 @@ fn run(session: &mut Option<Session>, line: &str) -> Result<Json, Failure> {
                 ("samples_used", Json::Int(record.samples_used.into())),
             ])
         }
+        "checkpoint" => {
+            let action: i64 = number(arguments.first())?;
+            let record = session
+                .checkpoint(|_, observe| Ok(actions(vec![action; observe.episodes.len()])))?;
+            Json::Object(vec![
+                ("checkpoint", Json::Int(record.checkpoint.into())),
+                ("score", Json::Float(record.score)),
+                ("episodes", Json::Int(record.episodes.into())),
+                ("samples_used", Json::Int(record.samples_used.into())),
+            ])
+        }
         "close" => {
             session.close()?;
             Json::Null

@@ -1,0 +1,39 @@
+"""The C agent `agents/reinforce-c` (thesis Algorithm 1) learns, and runs clean under valgrind."""
+
+import shutil
+import sys
+from pathlib import Path
+
+import pytest
+
+from conftest import TEST_SECRET
+from rlbench_server import runner
+
+ROOT = Path(__file__).resolve().parents[1]
+AGENT = str(ROOT / "agents/reinforce-c/build/reinforce")
+RANDOM = [sys.executable, str(ROOT / "agents/random/random_agent.py")]
+
+
+def score(problem: str, agent: list[str], budget: int, seed: int = 1) -> float:
+    outcome = runner.run(problem, "reset", agent, budget=budget, episodes=100, seed=seed, eval_secret=TEST_SECRET,
+                         time_limit=300)
+    assert outcome.agent_exit_code == 0 and outcome.record is not None, outcome
+    return outcome.record["score"]
+
+
+@pytest.mark.parametrize("problem, budget, margin", [
+    ("kakade-two-state-v1", 20_000, 5.0),   # random about 7, optimum 17.9995
+    ("mccallum-maze-v1", 60_000, 20.0),     # random about -79 steps, a good stochastic policy about -12
+])
+def test_reinforce_beats_the_random_agent(problem, budget, margin):
+    assert Path(AGENT).exists(), "`make test` builds agents/reinforce-c first"
+    assert score(problem, [AGENT], budget) > score(problem, RANDOM, budget) + margin
+
+
+def test_a_whole_agent_run_is_clean_under_valgrind():
+    valgrind = shutil.which("valgrind")
+    assert valgrind, "`make test` installs valgrind"
+    command = [valgrind, "--quiet", "--leak-check=full", "--errors-for-leak-kinds=all", "--error-exitcode=99", AGENT]
+    outcome = runner.run("kakade-two-state-v1", "reset", command, budget=2_000, episodes=5, seed=2,
+                         eval_secret=TEST_SECRET, time_limit=300)
+    assert outcome.agent_exit_code == 0 and outcome.record is not None and outcome.record["episodes"] == 5
