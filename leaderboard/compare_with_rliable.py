@@ -1,0 +1,27 @@
+"""Cross-check rlbench's statistics (server/rlbench_server/statistics.py) against rliable.
+
+rliable is not a dependency: `pip install rliable` gives rliable 1.2.0 with arch 7.2.0, and
+with pandas 3 `from rliable import library` fails inside arch (deprecate_kwarg). In a
+separate venv with pandas < 3 it works:
+
+    python3 -m venv /tmp/rlvenv && /tmp/rlvenv/bin/pip install rliable 'pandas<3' scipy
+    /tmp/rlvenv/bin/python leaderboard/compare_with_rliable.py
+"""
+
+import sys
+from pathlib import Path
+
+import numpy as np
+from rliable import library as rly, metrics
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "server"))
+from rlbench_server.statistics import iqm, optimality_gap, probability_of_improvement, stratified_bootstrap_ci  # noqa: E402
+
+rng = np.random.default_rng(0)
+x = rng.normal(0.6, 0.3, size=(7, 3))  # 7 runs x 3 tracks
+y = rng.normal(0.3, 0.3, size=(7, 3))
+print("IQM        rliable %.12f  ours %.12f" % (metrics.aggregate_iqm(x), iqm(x.ravel())))
+print("opt. gap   rliable %.12f  ours %.12f" % (metrics.aggregate_optimality_gap(x), optimality_gap(x.ravel())))
+print("P(X>Y)     rliable %.12f  ours %.12f" % (metrics.probability_of_improvement(x, y), probability_of_improvement(x.T, y.T)))
+_, ci = rly.get_interval_estimates({"x": x}, lambda s: np.array([metrics.aggregate_iqm(s)]), reps=20000)
+print("IQM 95%% CI rliable [%.4f, %.4f]  ours [%.4f, %.4f]" % (*ci["x"][:, 0], *stratified_bootstrap_ci(list(x.T), iqm, repetitions=20000)))
