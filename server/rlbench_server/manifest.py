@@ -98,15 +98,19 @@ def load_agent(manifest: Path) -> Agent:
                  tracks=tuple(table.get("tracks", ["*"])))
 
 
+def _chosen(items: list, names: list[str] | None, kind: str, where: Path) -> list:
+    """The items with those names (all of them for None); ValueError names any that is missing."""
+    if not names:
+        return items
+    missing = set(names) - {item.name for item in items}
+    if missing:
+        raise ValueError(f"no {kind} named {', '.join(sorted(missing))} in {where}")
+    return [item for item in items if item.name in names]
+
+
 def load_agents(folder: Path, names: list[str] | None = None) -> list[Agent]:
     """Every `folder/*/agent.toml`, or only those named."""
-    agents = [load_agent(path) for path in sorted(folder.glob("*/agent.toml"))]
-    if names:
-        missing = set(names) - {agent.name for agent in agents}
-        if missing:
-            raise ValueError(f"no agent named {', '.join(sorted(missing))} in {folder}")
-        agents = [agent for agent in agents if agent.name in names]
-    return agents
+    return _chosen([load_agent(path) for path in sorted(folder.glob("*/agent.toml"))], names, "agent", folder)
 
 
 def load_tracks(path: Path, names: list[str] | None = None) -> list[Track]:
@@ -128,9 +132,4 @@ def load_tracks(path: Path, names: list[str] | None = None) -> list[Track]:
         if track.best_score == track.random_score:
             raise ValueError(f"{where}: best_score equals random_score, so scores cannot be normalised")
         tracks.append(track)
-    if names:
-        missing = set(names) - {track.name for track in tracks}
-        if missing:
-            raise ValueError(f"no track named {', '.join(sorted(missing))} in {path}")
-        tracks = [track for track in tracks if track.name in names]
-    return tracks
+    return _chosen(tracks, names, "track", path)

@@ -99,8 +99,10 @@ pub trait Element: Copy + PartialEq + fmt::Debug + 'static {
     fn to_f64(self) -> f64;
 }
 
-macro_rules! numeric_element {
-    ($type:ty, $dtype:ident) => {
+/// `canonical` maps a value to the one it is written as: itself, except that every float NaN
+/// is written as the one quiet NaN, so encodings stay deterministic.
+macro_rules! element {
+    ($type:ty, $dtype:ident, $canonical:expr) => {
         impl Element for $type {
             const DTYPE: Dtype = Dtype::$dtype;
             fn read_le(bytes: &[u8]) -> Self {
@@ -111,7 +113,8 @@ macro_rules! numeric_element {
                 )
             }
             fn write_le(self, out: &mut Vec<u8>) {
-                out.extend_from_slice(&self.to_le_bytes());
+                let canonical: fn($type) -> $type = $canonical;
+                out.extend_from_slice(&canonical(self).to_le_bytes());
             }
             fn to_f64(self) -> f64 {
                 self as f64
@@ -120,40 +123,16 @@ macro_rules! numeric_element {
     };
 }
 
-numeric_element!(i8, Int8);
-numeric_element!(u8, Uint8);
-numeric_element!(i16, Int16);
-numeric_element!(u16, Uint16);
-numeric_element!(i32, Int32);
-numeric_element!(u32, Uint32);
-numeric_element!(i64, Int64);
-numeric_element!(u64, Uint64);
-
-macro_rules! float_element {
-    ($type:ty, $dtype:ident) => {
-        impl Element for $type {
-            const DTYPE: Dtype = Dtype::$dtype;
-            fn read_le(bytes: &[u8]) -> Self {
-                <$type>::from_le_bytes(
-                    bytes
-                        .try_into()
-                        .expect("element width checked by the caller"),
-                )
-            }
-            /// Every NaN is written as the one quiet NaN, so encodings stay deterministic.
-            fn write_le(self, out: &mut Vec<u8>) {
-                let value = if self.is_nan() { <$type>::NAN } else { self };
-                out.extend_from_slice(&value.to_le_bytes());
-            }
-            fn to_f64(self) -> f64 {
-                self as f64
-            }
-        }
-    };
-}
-
-float_element!(f32, Float32);
-float_element!(f64, Float64);
+element!(i8, Int8, |v| v);
+element!(u8, Uint8, |v| v);
+element!(i16, Int16, |v| v);
+element!(u16, Uint16, |v| v);
+element!(i32, Int32, |v| v);
+element!(u32, Uint32, |v| v);
+element!(i64, Int64, |v| v);
+element!(u64, Uint64, |v| v);
+element!(f32, Float32, |v| if v.is_nan() { f32::NAN } else { v });
+element!(f64, Float64, |v| if v.is_nan() { f64::NAN } else { v });
 
 impl Element for bool {
     const DTYPE: Dtype = Dtype::Bool;

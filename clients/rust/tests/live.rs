@@ -199,15 +199,11 @@ fn ipc_sessions_are_independent() {
     second.ping().unwrap();
 }
 
-#[test]
-fn tcp_with_curve_admits_known_keys_and_refuses_others_at_once() {
-    let folder = scratch("tcp");
-    let (server_public, _) = keygen(&folder.join("server"), "server");
-    let (_, client_secret) = keygen(&folder.join("clients"), "agent");
-    let (_, stranger_secret) = keygen(&folder.join("strangers"), "stranger");
+/// A two-state server on tcp loopback with `folder/server/server.key_secret` and the client
+/// certificates in `authorized`.
+fn curve_listener(folder: &Path, authorized: &Path) -> Listener {
     let curve_secret = folder.join("server/server.key_secret");
-    let authorized = folder.join("clients");
-    let listener = Listener::start(
+    Listener::start(
         "kakade-two-state-v1",
         &[
             "--listen",
@@ -217,7 +213,16 @@ fn tcp_with_curve_admits_known_keys_and_refuses_others_at_once() {
             "--authorized-keys",
             authorized.to_str().unwrap(),
         ],
-    );
+    )
+}
+
+#[test]
+fn tcp_with_curve_admits_known_keys_and_refuses_others_at_once() {
+    let folder = scratch("tcp");
+    let (server_public, _) = keygen(&folder.join("server"), "server");
+    let (_, client_secret) = keygen(&folder.join("clients"), "agent");
+    let (_, stranger_secret) = keygen(&folder.join("strangers"), "stranger");
+    let listener = curve_listener(&folder, &folder.join("clients"));
     let options = || {
         Options::new()
             .address(&listener.address)
@@ -266,19 +271,7 @@ fn tcp_with_curve_admits_known_keys_and_refuses_others_at_once() {
 fn tcp_without_keys_is_unauthorized() {
     let folder = scratch("tcp-nokeys");
     let (_, _) = keygen(&folder.join("server"), "server");
-    let curve_secret = folder.join("server/server.key_secret");
-    let authorized = folder.join("server");
-    let listener = Listener::start(
-        "kakade-two-state-v1",
-        &[
-            "--listen",
-            "tcp://127.0.0.1:*",
-            "--curve-secret",
-            curve_secret.to_str().unwrap(),
-            "--authorized-keys",
-            authorized.to_str().unwrap(),
-        ],
-    );
+    let listener = curve_listener(&folder, &folder.join("server"));
     let options = || {
         Options::new()
             .address(&listener.address)
