@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 import rlbench
+from rlbench_server.zmq_server import create_key_pair
 
 REPEATS = 5
 STEPS = 2000
@@ -59,17 +60,11 @@ def sample_throughput(session: rlbench.Session, batch: int) -> float:
 
 
 def keygen(folder: Path) -> dict[str, str]:
-    """A server key pair and one authorized client, made by `rlbench keygen`."""
-    import zmq.auth
-
-    for sub, name in (("server", "server"), ("clients", "bench")):
-        subprocess.run([sys.executable, "-m", "rlbench_server", "keygen", str(folder / sub), name], check=True,
-                       capture_output=True)
-    server_public, _ = zmq.auth.load_certificate(folder / "server" / "server.key")
-    _, client_secret = zmq.auth.load_certificate(folder / "clients" / "bench.key_secret")
-    return {"server_key": server_public.decode(), "client_key": client_secret.decode(),
-            "options": ["--curve-secret", str(folder / "server" / "server.key_secret"),
-                        "--authorized-keys", str(folder / "clients")]}
+    """A server key pair and one authorized client."""
+    server = create_key_pair(str(folder / "server"), "server")
+    client = create_key_pair(str(folder / "clients"), "bench")
+    return {"server_key": server.public, "client_key": client.secret,
+            "options": ["--curve-secret", server.secret_file, "--authorized-keys", str(folder / "clients")]}
 
 
 @contextmanager

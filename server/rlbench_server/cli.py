@@ -249,15 +249,12 @@ def keygen(folder, name):
     server's --authorized-keys folder. Clients take the keys as environment variables, which
     this command prints.
     """
-    import zmq.auth
+    from rlbench_server.zmq_server import create_key_pair
 
-    os.makedirs(folder, exist_ok=True)
-    public_file, secret_file = zmq.auth.create_certificates(folder, name)
-    os.chmod(secret_file, 0o600)
-    public, secret = zmq.auth.load_certificate(secret_file)
-    click.echo(f"wrote {public_file} (public) and {secret_file} (secret, mode 0600)")
-    click.echo(f"as a server: --curve-secret {secret_file}; its clients set {SERVER_KEY_VARIABLE}='{public.decode()}'")
-    click.echo(f"as a client: {CLIENT_KEY_VARIABLE}='{secret.decode()}', and {public_file} goes into the "
+    pair = create_key_pair(folder, name)
+    click.echo(f"wrote {pair.public_file} (public) and {pair.secret_file} (secret, mode 0600)")
+    click.echo(f"as a server: --curve-secret {pair.secret_file}; its clients set {SERVER_KEY_VARIABLE}='{pair.public}'")
+    click.echo(f"as a client: {CLIENT_KEY_VARIABLE}='{pair.secret}', and {pair.public_file} goes into the "
                f"server's --authorized-keys folder")
 
 

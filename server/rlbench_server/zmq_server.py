@@ -60,6 +60,25 @@ class CurveKeys:
         return public, secret
 
 
+@dataclasses.dataclass(frozen=True)
+class KeyPair:
+    """A CURVE key pair: its certificate files and its keys as Z85 text."""
+
+    public_file: str
+    secret_file: str
+    public: str
+    secret: str
+
+
+def create_key_pair(folder: str, name: str) -> KeyPair:
+    """Write FOLDER/NAME.key (public) and FOLDER/NAME.key_secret (mode 0600), pyzmq's certificates."""
+    os.makedirs(folder, exist_ok=True)
+    public_file, secret_file = zmq.auth.create_certificates(folder, name)
+    os.chmod(secret_file, 0o600)
+    public, secret = zmq.auth.load_certificate(secret_file)
+    return KeyPair(str(public_file), str(secret_file), public.decode(), secret.decode())
+
+
 @dataclasses.dataclass
 class Held:
     """A live session, when it last spoke, and the descriptor of its connection."""

@@ -44,19 +44,15 @@ def server_command(scenario: dict, *extra: str) -> list[str]:
             "--eval-secret", EVAL_SECRET, *scenario["server"], *extra]
 
 
-def keys_for_tcp(folder: Path) -> dict[str, str]:
-    """CURVE keys for the tcp transport (made once per folder): the client's variables and the server's options."""
-    import zmq.auth
+@functools.cache
+def keys_for_tcp(folder: Path) -> tuple[dict[str, str], tuple[str, ...]]:
+    """CURVE keys for the tcp transport, made once per folder: the client's variables and the server's options."""
+    from rlbench_server.zmq_server import create_key_pair
 
-    if not folder.exists():
-        for sub, name in (("server", "server"), ("clients", "testee")):
-            subprocess.run([sys.executable, "-m", "rlbench_server", "keygen", str(folder / sub), name], check=True,
-                           capture_output=True, timeout=60)
-    server_public, _ = zmq.auth.load_certificate(folder / "server" / "server.key")
-    _, client_secret = zmq.auth.load_certificate(folder / "clients" / "testee.key_secret")
-    return {"RLBENCH_SERVER_KEY": server_public.decode(), "RLBENCH_CLIENT_KEY": client_secret.decode(),
-            "options": ["--curve-secret", str(folder / "server" / "server.key_secret"),
-                        "--authorized-keys", str(folder / "clients")]}
+    server = create_key_pair(str(folder / "server"), "server")
+    client = create_key_pair(str(folder / "clients"), "testee")
+    variables = {"RLBENCH_SERVER_KEY": server.public, "RLBENCH_CLIENT_KEY": client.secret}
+    return variables, ("--curve-secret", server.secret_file, "--authorized-keys", str(folder / "clients"))
 
 
 def _answers(output: str, commands: list[str]) -> list[object]:
@@ -90,9 +86,9 @@ def run_testee(testee: list[str], scenario: dict, transport: str, scratch: Path)
     else:
         extra = ["--listen", f"ipc://{scratch}/{scenario['name']}.sock"]
         if transport == "tcp":
-            keys = keys_for_tcp(scratch / "keys")
-            extra = ["--listen", "tcp://127.0.0.1:*", *keys.pop("options")]
-            environment.update(keys)
+            variables, options = keys_for_tcp(scratch / "keys")
+            extra = ["--listen", "tcp://127.0.0.1:*", *options]
+            environment.update(variables)
         server = subprocess.Popen(server_command(scenario, *extra), stdout=subprocess.PIPE, text=True)
         try:
             environment["RLBENCH_ADDRESS"] = server.stdout.readline().strip()

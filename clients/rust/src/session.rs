@@ -635,9 +635,7 @@ impl Session {
             "result" => Ok(Evaluation::Result(Box::new(
                 decode::<Outcome>(&body)?.record,
             ))),
-            other => Err(Error::Decode(format!(
-                "expected observe or result in reply, got {other}"
-            ))),
+            other => Err(not_an_evaluation_reply(other)),
         }
     }
 
@@ -663,20 +661,12 @@ impl Session {
     /// assert_eq!(record.episodes, 3);
     /// # Ok::<(), rlbench::Error>(())
     /// ```
-    pub fn evaluate<F>(&mut self, mut policy: F) -> Result<Record>
+    pub fn evaluate<F>(&mut self, policy: F) -> Result<Record>
     where
         F: FnMut(&mut Session, &Observe) -> Result<Batch>,
     {
-        let mut step = self.begin_evaluation()?;
-        loop {
-            match step {
-                Evaluation::Result(record) => return Ok(*record),
-                Evaluation::Observe(observe) => {
-                    let actions = policy(self, &observe)?;
-                    step = self.act(&actions)?;
-                }
-            }
-        }
+        let request = self.connection.bare("evaluate");
+        self.lockstep(&request, policy)
     }
 
     /// Scores `policy` at a checkpoint (SPEC.md 7.7): a learning-curve point on the welcome's
@@ -700,7 +690,7 @@ impl Session {
     /// session.reset(None)?; // the session goes on
     /// # Ok::<(), rlbench::Error>(())
     /// ```
-    pub fn checkpoint<F>(&mut self, mut policy: F) -> Result<CheckpointRecord>
+    pub fn checkpoint<F>(&mut self, policy: F) -> Result<CheckpointRecord>
     where
         F: FnMut(&mut Session, &Observe) -> Result<Batch>,
     {
@@ -709,22 +699,31 @@ impl Session {
             id: Some(self.connection.take_id()),
             checkpoint: true,
         };
-        let (mut kind, mut body) = self.connection.exchange(&request)?;
+        self.lockstep(&request, policy)
+    }
+
+    /// Sends `request` (an `evaluate`), answers each `observe` with `policy`'s actions, and
+    /// decodes the record of the final `result`: the final record or a checkpoint's.
+    fn lockstep<T, R, F>(&mut self, request: &T, mut policy: F) -> Result<R>
+    where
+        T: Serialize,
+        R: DeserializeOwned,
+        F: FnMut(&mut Session, &Observe) -> Result<Batch>,
+    {
+        let (mut kind, mut body) = self.connection.exchange(request)?;
         while kind == "observe" {
             let observe: Observe = decode(&body)?;
             let actions = policy(self, &observe)?;
-            let request = Actions {
+            let act = Actions {
                 r#type: "act".into(),
                 id: Some(self.connection.take_id()),
                 actions: Cow::Borrowed(&actions),
             };
-            (kind, body) = self.connection.exchange(&request)?;
+            (kind, body) = self.connection.exchange(&act)?;
         }
         match kind.as_str() {
-            "result" => Ok(decode::<Outcome<CheckpointRecord>>(&body)?.record),
-            other => Err(Error::Decode(format!(
-                "expected observe or result in reply, got {other}"
-            ))),
+            "result" => Ok(decode::<Outcome<R>>(&body)?.record),
+            other => Err(not_an_evaluation_reply(other)),
         }
     }
 
@@ -764,4 +763,8 @@ impl Drop for Connection {
     fn drop(&mut self) {
         self.shut(Error::ConnectionClosed("dropped".into()));
     }
+}
+
+fn not_an_evaluation_reply(kind: &str) -> Error {
+    Error::Decode(format!("expected observe or result in reply, got {kind}"))
 }
