@@ -25,7 +25,8 @@ import pytest
 from scipy import stats
 
 from rlbench.spaces import Discrete
-from rlbench_problems.mazes import GridMazeProblem, HallwayMaze, McCallumMaze, SuttonMaze
+from rlbench_problems.mazes import GridMazeProblem, HallwayMaze, McCallumMaze, RandomMaze, SuttonMaze
+from rlbench_server import registry
 from rlbench_server.problem import ExplicitProblem
 from rlbench_server.session import Hosted, Session, SessionConfig
 
@@ -406,3 +407,50 @@ def test_the_shortest_path_policy_scores_minus_the_total_over_the_start_cells(ma
     mean, sigma = -FULLY_OBSERVED_TOTAL[maze] / len(model.starts), start_distances.std()
     assert record["episodes"] == episodes
     assert abs(record["score"] - mean) <= 4 * sigma / math.sqrt(episodes)  # CLT: a 4-sigma band
+
+
+# ---- random-maze-v1 -----------------------------------------------------------------------
+
+
+def random_maze(**kwargs) -> RandomMaze:
+    return registry.make("random-maze-v1", **kwargs)
+
+
+def test_a_random_maze_is_a_pure_function_of_its_keyword_arguments():
+    assert random_maze(seed=3).layout == random_maze(seed=3).layout
+    assert random_maze(seed=3).layout != random_maze(seed=4).layout
+    assert random_maze(rows=5, columns=9).layout != random_maze(rows=5, columns=9, loops=0.5).layout
+
+
+@pytest.mark.parametrize("kwargs", [{}, {"rows": 3, "columns": 11, "seed": 5}, {"loops": 0.0}, {"loops": 1.0}])
+def test_a_random_maze_is_well_formed_and_every_cell_reaches_the_goal(kwargs):
+    problem = random_maze(**kwargs)
+    tables = problem.tables()
+    tables.validate()
+    rows, columns = kwargs.get("rows", 8), kwargs.get("columns", 8)
+    assert len(problem.layout) == 2 * rows - 1 and len(problem.layout[0]) == 2 * columns - 1
+    assert problem.layout[-1][-1] == "G"
+    model = model_of(lambda: problem)
+    distance = fully_observed_distances(model)
+    assert max(distance) < INF, "every cell reaches the goal"
+    assert problem.horizon == 2 * max(distance)
+    assert problem.maze.distance_to_goal().tolist() == distance
+    rooms, open_cells = rows * columns, len(problem.maze.cells)
+    if kwargs.get("loops") == 0.0:
+        assert open_cells == 2 * rooms - 1, "a spanning tree of the rooms: rooms - 1 passages"
+    if kwargs.get("loops") == 1.0:
+        assert open_cells == rooms + rows * (columns - 1) + columns * (rows - 1), "every passage open"
+
+
+def test_the_walls_sensor_aliases_cells_and_the_cell_sensor_does_not():
+    walls, cell = random_maze(rows=10, columns=10), random_maze(rows=10, columns=10, sensor="cell")
+    assert walls.layout == cell.layout and walls.maze.num_states == cell.maze.num_states
+    assert walls.maze.num_observations <= 16 + 1 < walls.maze.num_states
+    assert cell.maze.num_observations == cell.maze.num_states
+
+
+@pytest.mark.parametrize("kwargs", [{"rows": 1}, {"columns": 41}, {"rows": 2.5}, {"loops": -0.1}, {"seed": -1},
+                                    {"sensor": "sonar"}])
+def test_a_random_maze_rejects_bad_keyword_arguments(kwargs):
+    with pytest.raises(ValueError, match="random-maze"):
+        random_maze(**kwargs)

@@ -1,8 +1,10 @@
-"""The maze POMDPs of thesis section 7.7.1: Hallway, McCallum's maze and Sutton's maze.
+"""The maze POMDPs of thesis section 7.7.1 (Hallway, McCallum's maze and Sutton's maze), and
+large random mazes generated on the fly.
 
-All three share one builder, `GridMaze`: a grid of open cells ('.'), walls ('#') and one goal
-('G'); four deterministic moves; a sensor that maps each cell to what the robot sees there.
-Each maze is a `GridMazeProblem` subclass that names its layout and its sensor.
+All share one builder, `GridMaze`: a grid of open cells ('.'), walls ('#') and one goal ('G');
+four deterministic moves; a sensor that maps each cell to what the robot sees there. Each
+fixed maze is a `GridMazeProblem` subclass that names its layout and its sensor; `RandomMaze`
+builds its layout from its keyword arguments.
 """
 
 from __future__ import annotations
@@ -79,6 +81,16 @@ class GridMaze:
     def start_states(self) -> np.ndarray:
         return np.arange(self.goal)
 
+    def distance_to_goal(self) -> np.ndarray:
+        """The fully observed shortest number of moves from each state to the goal."""
+        distance = np.full(self.num_states, -1, dtype=np.int64)
+        distance[self.goal], frontier = 0, [self.goal]
+        while frontier:
+            reached = np.isin(self.next_state, frontier).any(axis=1) & (distance < 0)
+            distance[reached] = distance[frontier[0]] + 1
+            frontier = list(np.flatnonzero(reached))
+        return distance
+
     def is_open(self, row: int, column: int) -> bool:
         """Whether (row, column) is on the grid and not a wall."""
         return 0 <= row < len(self.layout) and 0 <= column < len(self.layout[0]) and self.layout[row][column] != WALL
@@ -152,9 +164,10 @@ class GridMazeProblem(ExplicitProblem):
 
     def __init_subclass__(cls, **kwargs):
         super().__init_subclass__(**kwargs)
-        cls.maze = GridMaze(cls.layout, cls.sensor)
-        cls.state_space = Discrete(cls.maze.num_states)
-        cls.observation_space = Discrete(cls.maze.num_observations)
+        if "layout" in cls.__dict__:  # a fixed maze; RandomMaze builds its own per instance
+            cls.maze = GridMaze(cls.layout, cls.sensor)
+            cls.state_space = Discrete(cls.maze.num_states)
+            cls.observation_space = Discrete(cls.maze.num_observations)
 
     def tables(self) -> Tables:
         return self.maze.tables()
@@ -428,3 +441,107 @@ class HallwayMaze(GridMazeProblem):
     version = 1
     layout = ("...G...",)
     sensor = staticmethod(wall_sides)
+
+
+def generate_layout(rows: int, columns: int, loops: float, rng: np.random.Generator) -> tuple[str, ...]:
+    """A rows x columns room maze: a random spanning tree of the rooms (depth-first, as in a
+    "recursive backtracker"), then a fraction `loops` of the remaining inner walls knocked out.
+
+    Room (i, j) is layout cell (2i, 2j); the cell between two adjacent rooms is open when they
+    are joined. The goal is the bottom-right room.
+    """
+    grid = [[WALL] * (2 * columns - 1) for _ in range(2 * rows - 1)]
+    for i in range(rows):
+        for j in range(columns):
+            grid[2 * i][2 * j] = OPEN
+    visited, stack = {(0, 0)}, [(0, 0)]
+    while stack:
+        i, j = stack[-1]
+        unvisited = [(i + di, j + dj) for di, dj in MOVES
+                     if 0 <= i + di < rows and 0 <= j + dj < columns and (i + di, j + dj) not in visited]
+        if not unvisited:
+            stack.pop()
+            continue
+        ni, nj = unvisited[rng.integers(len(unvisited))]
+        grid[i + ni][j + nj] = OPEN  # the cell between (2i, 2j) and (2ni, 2nj)
+        visited.add((ni, nj))
+        stack.append((ni, nj))
+    inner_walls = [(r, c) for r in range(len(grid)) for c in range(len(grid[0]))
+                   if (r + c) % 2 == 1 and grid[r][c] == WALL]
+    for index in rng.permutation(len(inner_walls))[:round(loops * len(inner_walls))]:
+        r, c = inner_walls[index]
+        grid[r][c] = OPEN
+    grid[-1][-1] = GOAL
+    return tuple("".join(row) for row in grid)
+
+
+def own_cell(maze: GridMaze, cell: Cell) -> Cell:
+    """A perfect sensor: the cell itself (the maze is then fully observed)."""
+    return cell
+
+
+RANDOM_MAZE_SENSORS: dict[str, Sensor] = {"walls": wall_sides, "cell": own_cell}
+
+
+class RandomMaze(GridMazeProblem):
+    """A large random maze, generated on the fly from its keyword arguments.
+
+    ## Description
+    A `rows` x `columns` grid of rooms joined by one-cell passages: a random spanning tree of
+    the rooms (depth-first), with a fraction `loops` of the other inner walls removed so that
+    there are several ways round. The robot must reach the goal G in the bottom-right room.
+    With `sensor="walls"` it senses only which sides of its cell are walls, as in McCallum's
+    maze, so many cells look alike (at most 16 readings for any size); with `sensor="cell"` it
+    sees its cell and the maze is a fully observed MDP. The maze is a pure function of the
+    keyword arguments: the same `seed` gives the same layout on every machine.
+
+    ## Keyword arguments
+    | name    | default | meaning                                                  |
+    |---------|---------|----------------------------------------------------------|
+    | rows    | 8       | rooms from top to bottom, 2 to 40                        |
+    | columns | 8       | rooms from left to right, 2 to 40                        |
+    | loops   | 0.25    | fraction of the spanning tree's remaining walls removed  |
+    | seed    | 0       | the layout's random seed (public; not an evaluation seed) |
+    | sensor  | "walls" | "walls" (a POMDP) or "cell" (fully observed)             |
+
+    ## Spaces
+    | space       | type        | meaning                                                |
+    |-------------|-------------|--------------------------------------------------------|
+    | state       | Discrete(S) | an open cell, row-major over the non-goal cells; the goal is S-1 |
+    | observation | Discrete(O) | the sensor reading, numbered by first appearance; the goal is O-1 |
+    | action      | Discrete(4) | 0 = N, 1 = S, 2 = E, 3 = W                              |
+
+    The defaults give S = 139 cells (a layout of 15 x 15 characters) and O = 12.
+
+    ## Dynamics, reward, start, termination
+    As the other mazes here: deterministic moves, a move into a wall stays put; -1 per move
+    until the goal is entered; the start is uniform over the non-goal cells; entering the goal
+    terminates. Discount 1. Episodes are truncated after `horizon` steps: twice the longest
+    shortest path to the goal, so that every start can reach it with time to spare.
+
+    ## Source
+    Our own problem, a scaled-up version of thesis section 7.7.1's mazes for PSDP on the
+    generative model (issue 8: "a large maze generated on the fly").
+
+    ## Version history
+    - v1: first version.
+    """
+
+    id = "random-maze"
+    version = 1
+
+    def __init__(self, rows: int = 8, columns: int = 8, loops: float = 0.25, seed: int = 0, sensor: str = "walls"):
+        for name, value in (("rows", rows), ("columns", columns)):
+            if type(value) is not int or not 2 <= value <= 40:
+                raise ValueError(f"random-maze: {name} must be an integer from 2 to 40")
+        if not isinstance(loops, (int, float)) or not 0 <= loops <= 1:
+            raise ValueError("random-maze: loops must be a fraction from 0 to 1")
+        if type(seed) is not int or seed < 0:
+            raise ValueError("random-maze: seed must be a non-negative integer")
+        if sensor not in RANDOM_MAZE_SENSORS:
+            raise ValueError(f"random-maze: sensor must be one of {sorted(RANDOM_MAZE_SENSORS)}")
+        self.layout = generate_layout(rows, columns, float(loops), np.random.default_rng(seed))
+        self.maze = GridMaze(self.layout, RANDOM_MAZE_SENSORS[sensor])
+        self.state_space = Discrete(self.maze.num_states)
+        self.observation_space = Discrete(self.maze.num_observations)
+        self.horizon = 2 * int(self.maze.distance_to_goal().max())
