@@ -75,3 +75,68 @@ def test_the_server_scores_the_planned_policy():
                             capture_output=True, text=True, timeout=120, check=True)
     record = json.loads(result.stdout)
     assert record["ci95"][0] < -3.5 < record["ci95"][1] and abs(record["score"] + 3.5) < 0.2
+
+
+# ---- random small POMDPs: exact PSDP against exhaustive search over its policy classes ------
+
+HORIZON, DISCOUNT = 4, 0.95
+
+
+def random_pomdp(seed: int, states: int = 4, actions: int = 2, observations: int = 2) -> Model:
+    rng = np.random.default_rng(seed)
+    return Model(transition=rng.dirichlet(np.full(states, 0.5), size=(states, actions)),
+                 observation=rng.dirichlet(np.full(observations, 0.5), size=states),
+                 reward=rng.normal(size=(states, actions)), start=rng.dirichlet(np.ones(states)),
+                 continues=np.ones(states))
+
+
+def start_value(model: Model, policy: np.ndarray) -> float:
+    return float(model.start @ policy_values(model, policy, DISCOUNT))
+
+
+def all_policies(model: Model, stationary: bool):
+    """Every deterministic memoryless policy pi[t, o], stationary or not."""
+    actions, observations = model.reward.shape[1], model.observation.shape[1]
+    for choice in np.ndindex(*[actions] * (observations if stationary else observations * HORIZON)):
+        table = np.array(choice).reshape(-1, observations)
+        yield np.repeat(table, HORIZON, axis=0) if stationary else table
+
+
+SEEDS = range(25)
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_with_the_best_stationary_policys_own_mu_psdp_is_never_worse_than_it(seed):
+    """Theorem 7.3.1 with eps = 0 and the reference's own mu: exact PSDP cannot lose to the best
+    stationary deterministic memoryless policy (found by exhaustive search)."""
+    model = random_pomdp(seed)
+    best = max(all_policies(model, stationary=True), key=lambda p: start_value(model, p))
+    policy, value = psdp(model, induced_distribution(model, best), DISCOUNT)
+    assert model.start @ value >= start_value(model, best) - 1e-12
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_with_the_optimal_policys_mu_psdp_attains_the_optimum_of_its_class(seed):
+    """Theorem 7.3.1: given the state distributions of the best non-stationary memoryless policy
+    (exhaustive search over all 2^8 of them), PSDP's policy is exactly as good."""
+    model = random_pomdp(seed)
+    values = [(start_value(model, p), p) for p in all_policies(model, stationary=False)]
+    optimum, optimal_policy = max(values, key=lambda pair: pair[0])
+    _, value = psdp(model, induced_distribution(model, optimal_policy), DISCOUNT)
+    assert model.start @ value == pytest.approx(optimum, abs=1e-12)
+
+
+def test_iterated_psdp_from_uniform_against_the_best_stationary_policy():
+    """From a uniform mu there is no guarantee against the stationary optimum (mu is not the
+    reference's), so count over 200 random POMDPs. Measured: Iterated PSDP is strictly better
+    on 100, worse on 7 (seeds 27, 71, 80, 132, 179, 181, 192); one uniform pass is worse on 47."""
+    iterated_worse = iterated_better = uniform_worse = 0
+    for seed in range(200):
+        model = random_pomdp(seed)
+        best = max(start_value(model, p) for p in all_policies(model, stationary=True))
+        _, iterated, _ = iterated_psdp(model, DISCOUNT, HORIZON, 100)
+        _, uniform = psdp(model, uniform_baseline(model, HORIZON), DISCOUNT)
+        iterated_worse += iterated < best - 1e-9
+        iterated_better += iterated > best + 1e-9
+        uniform_worse += model.start @ uniform < best - 1e-9
+    assert iterated_worse <= 10 and iterated_better >= 80 and uniform_worse > 4 * iterated_worse
