@@ -4,7 +4,7 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
-PACKAGES := clients/python server[dask] problems[gym] agents/random agents/value-iteration agents/psdp
+PACKAGES := clients/python server[dask] problems[gym] agents/random agents/value-iteration agents/psdp agents/psdp-generative
 RUN := $(BIN)/rlbench run
 # The C and Rust clients link Debian's msgpack-c and libzmq; valgrind checks the C one;
 # headless Chromium checks the leaderboard page.
@@ -12,7 +12,7 @@ NATIVE_PACKAGES := libmsgpack-dev libzmq3-dev pkg-config valgrind chromium
 CARGO := cargo --quiet
 RUST_PACKAGES := clients/rust agents/sparse-sampling-rust
 
-.PHONY: install native c c-agents rust demo test bench leaderboard leaderboard-ci clean
+.PHONY: install native c c-agents rust demo test bench leaderboard leaderboard-ci reproduce-psdp clean
 
 install: $(STAMP)
 
@@ -74,6 +74,11 @@ leaderboard: $(STAMP) native
 leaderboard-ci: $(STAMP) native
 	$(BIN)/rlbench leaderboard --tracks-file leaderboard/tracks-ci.toml --seeds 2 --out results/leaderboard-ci
 	$(BIN)/python leaderboard/check_page.py results/leaderboard-ci/index.html
+
+# Thesis section 7.7.1's maze table, then PSDP on the generative model (score against samples).
+reproduce-psdp: $(STAMP)
+	$(BIN)/python agents/psdp/maze_table.py
+	$(BIN)/python agents/psdp-generative/score_vs_samples.py
 
 bench: $(STAMP) c rust
 	$(BIN)/python benchmarks/round_trips.py

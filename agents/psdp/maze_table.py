@@ -1,12 +1,12 @@
 """Thesis section 7.7.1, the maze table: total steps to the goal summed over the start cells,
-for PSDP with a uniform baseline mu and for Iterated PSDP.
+for PSDP with a uniform baseline mu and for Iterated PSDP, next to the thesis's figures.
 
-The totals are exact: the tables come from a problem server over the protocol, and the
-policy's value is computed from them for every start cell. Next to them, the server's own
-score of the same policy over 1,000 evaluation episodes (minus the mean steps to the goal,
-times the number of start cells) checks them independently.
+The measured figures are the server's: it scores the policy the agent returns over 10,000
+evaluation episodes from uniformly random start cells, and the total is minus the mean return
+times the number of start cells (with its 95% interval). Next to them, the exact total computed
+from the tables checks them.
 
-    python agents/psdp/maze_table.py        (with the repository's venv active)
+    make reproduce-psdp
     python agents/psdp/maze_table.py --sweep mccallum-maze-v1
 
 `--sweep` shows how a maze's totals depend on what the thesis leaves open: the horizon T and
@@ -28,7 +28,7 @@ from psdp import Model, iterated_psdp, psdp, uniform_baseline
 HERE = Path(__file__).resolve().parent
 MAZES = {"hallway-maze-v1": (21, 21), "mccallum-maze-v1": (55, 48), "sutton-maze-v1": (412, 412)}
 SERVER = [sys.executable, "-m", "rlbench_server", "serve"]
-EPISODES = 1000
+EPISODES = 10000
 
 
 def policy_values(model: Model, policy: np.ndarray, discount: float) -> np.ndarray:
@@ -40,12 +40,13 @@ def policy_values(model: Model, policy: np.ndarray, discount: float) -> np.ndarr
     return value
 
 
-def server_total(maze: str, baseline: str, start_cells: int) -> float:
+def server_total(maze: str, baseline: str, start_cells: int) -> tuple[float, float]:
+    """The server's total over the start cells for psdp.py's policy, and the half-width of its 95% interval."""
     command = [sys.executable, "-m", "rlbench_server", "run", "--problem", maze, "--access", "explicit",
-               "--episodes", str(EPISODES), "--seed", "0", "--eval-secret", "ab" * 32, "--json", "--",
+               "--episodes", str(EPISODES), "--seed", "0", "--json", "--",
                sys.executable, str(HERE / "psdp.py"), "--baseline", baseline]
     record = json.loads(subprocess.run(command, capture_output=True, text=True, check=True).stdout)
-    return -record["score"] * start_cells
+    return -record["score"] * start_cells, (record["ci95"][1] - record["ci95"][0]) / 2 * start_cells
 
 
 SWEEP_HORIZONS = (8, 10, 12, 15, 20, 30, 50, 100, 200)
@@ -68,18 +69,21 @@ def sweep(maze: str) -> None:
 
 
 def main() -> None:
-    print(f"{'maze':<18} {'start cells':>11} {'mu uniform':>11} {'mu iterated':>12} {'thesis':>9} "
-          f"{'server, uniform':>16} {'server, iterated':>17}")
+    print("| maze | start cells | thesis, mu uniform | thesis, mu iterated | server, mu uniform | server, mu iterated "
+          "| exact from the tables |")
+    print("|---|---|---|---|---|---|---|")
     for maze, thesis in MAZES.items():
         with rlbench.spawn([*SERVER, maze], access="explicit") as session:
             model, discount, horizon = Model.from_tables(session.tables()), session.discount, session.horizon
         cells = np.flatnonzero(model.start)
         uniform, _ = psdp(model, uniform_baseline(model, horizon), discount)
         iterated, _, _ = iterated_psdp(model, discount, horizon, 100)
-        totals = [-policy_values(model, policy, discount)[cells].sum() for policy in (uniform, iterated)]
-        checks = [server_total(maze, baseline, len(cells)) for baseline in ("uniform", "iterated")]
-        print(f"{maze:<18} {len(cells):>11} {totals[0]:>11.0f} {totals[1]:>12.0f} {f'{thesis[0]}/{thesis[1]}':>9} "
-              f"{checks[0]:>16.1f} {checks[1]:>17.1f}")
+        exact = [-policy_values(model, policy, discount)[cells].sum() for policy in (uniform, iterated)]
+        measured = [f"{total:.1f} ± {half:.1f}" for total, half in
+                    (server_total(maze, baseline, len(cells)) for baseline in ("uniform", "iterated"))]
+        print(f"| {maze} | {len(cells)} | {thesis[0]} | {thesis[1]} | {measured[0]} | {measured[1]} "
+              f"| {exact[0]:.0f} / {exact[1]:.0f} |")
+    print(f"\nServer figures: {EPISODES} evaluation episodes each, fresh secret seeds, ± the 95% interval.")
 
 
 if __name__ == "__main__":
