@@ -140,3 +140,16 @@ def test_iterated_psdp_from_uniform_against_the_best_stationary_policy():
         iterated_better += iterated > best + 1e-9
         uniform_worse += model.start @ uniform < best - 1e-9
     assert iterated_worse <= 10 and iterated_better >= 80 and uniform_worse > 4 * iterated_worse
+
+
+def test_with_random_ties_the_thesis_figures_are_the_best_outcomes():
+    """The thesis does not say how PSDP breaks ties; over 200 runs that break them at random,
+    McCallum's totals span 51-76 (uniform mu) and 48-76 (iterated): the thesis's 48 is the best
+    Iterated PSDP reaches and its 55 is among the uniform outcomes. Hallway gives 21 or 23."""
+    from maze_table import random_tie_totals
+    model, discount, horizon = maze("mccallum-maze-v1")
+    uniform, iterated = random_tie_totals(model, discount, horizon)
+    assert min(iterated) == 48 and min(uniform) == 51 and 55 in uniform
+    model, discount, horizon = maze("hallway-maze-v1")
+    uniform, iterated = random_tie_totals(model, discount, horizon)
+    assert set(uniform) == set(iterated) == {21, 23}

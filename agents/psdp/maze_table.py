@@ -10,7 +10,7 @@ from the tables checks them.
     python agents/psdp/maze_table.py --sweep mccallum-maze-v1
 
 `--sweep` shows how a maze's totals depend on what the thesis leaves open: the horizon T and
-which action wins a tie.
+which action wins a tie. `--ties` counts the totals over 200 runs that break ties at random.
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -68,6 +69,26 @@ def sweep(maze: str) -> None:
         print(f"{horizon:>4} {row[0]:>14} {row[1]:>14}")
 
 
+def random_tie_totals(model: Model, discount: float, horizon: int, runs: int = 200) -> tuple[Counter, Counter]:
+    """How often each total comes up, for PSDP (uniform mu) and Iterated PSDP, over `runs` tie-breaking seeds."""
+    cells = np.flatnonzero(model.start)
+    uniform, iterated = Counter(), Counter()
+    for seed in range(runs):
+        policy, _ = psdp(model, uniform_baseline(model, horizon), discount, np.random.default_rng(seed))
+        uniform[round(-policy_values(model, policy, discount)[cells].sum())] += 1
+        policy, _, _ = iterated_psdp(model, discount, horizon, 100, np.random.default_rng(seed))
+        iterated[round(-policy_values(model, policy, discount)[cells].sum())] += 1
+    return uniform, iterated
+
+
+def ties(maze: str) -> None:
+    with rlbench.spawn([*SERVER, maze], access="explicit") as session:
+        model, discount, horizon = Model.from_tables(session.tables()), session.discount, session.horizon
+    for name, counts in zip(("mu uniform", "mu iterated"), random_tie_totals(model, discount, horizon)):
+        print(f"{maze}, {name}, T = {horizon}, random ties, total: runs  "
+              + "  ".join(f"{total}: {runs}" for total, runs in sorted(counts.items())))
+
+
 def main() -> None:
     print("| maze | start cells | thesis, mu uniform | thesis, mu iterated | server, mu uniform | server, mu iterated "
           "| exact from the tables |")
@@ -89,5 +110,7 @@ def main() -> None:
 if __name__ == "__main__":
     if len(sys.argv) == 3 and sys.argv[1] == "--sweep":
         sweep(sys.argv[2])
+    elif len(sys.argv) == 3 and sys.argv[1] == "--ties":
+        ties(sys.argv[2])
     else:
         main()

@@ -60,10 +60,14 @@ class Model:
                    (~np.asarray(tables.terminal)).astype(np.float64))
 
 
-def psdp(model: Model, mu: np.ndarray, discount: float, ties: str = "lowest") -> tuple[np.ndarray, np.ndarray]:
+Ties = "str | np.random.Generator"
+
+
+def psdp(model: Model, mu: np.ndarray, discount: float, ties: Ties = "lowest") -> tuple[np.ndarray, np.ndarray]:
     """Update 7.9 backwards over t for baselines mu[t, s]: the policy pi[t, o] and V_0(s).
 
-    `ties`: which of the actions of equal weighted value wins, the "lowest" or "highest" index.
+    `ties`: which of the actions of equal weighted value wins: the "lowest" or "highest" index,
+    or, given a numpy Generator, one drawn uniformly (values within 1e-9 count as equal).
     """
     horizon = len(mu)
     policy = np.zeros((horizon, model.observation.shape[1]), dtype=np.int64)
@@ -71,7 +75,10 @@ def psdp(model: Model, mu: np.ndarray, discount: float, ties: str = "lowest") ->
     for t in reversed(range(horizon)):
         q = model.reward + discount * model.transition @ (model.continues * value)  # Q_t[s, a]
         weighted = np.einsum("s,so,sa->oa", mu[t], model.observation, q)
-        if ties == "lowest":
+        if isinstance(ties, np.random.Generator):
+            tied = weighted >= weighted.max(axis=1, keepdims=True) - 1e-9
+            policy[t] = np.where(tied, ties.random(tied.shape), -1.0).argmax(axis=1)
+        elif ties == "lowest":
             policy[t] = weighted.argmax(axis=1)
         else:
             policy[t] = weighted.shape[1] - 1 - weighted[:, ::-1].argmax(axis=1)
@@ -97,7 +104,7 @@ def uniform_baseline(model: Model, horizon: int) -> np.ndarray:
 
 
 def iterated_psdp(model: Model, discount: float, horizon: int, max_iterations: int,
-                  ties: str = "lowest") -> tuple[np.ndarray, float, int]:
+                  ties: Ties = "lowest") -> tuple[np.ndarray, float, int]:
     """Algorithm 12 from a uniform mu: the best policy, its start value, and the PSDP passes made."""
     mu, best_policy, best_value = uniform_baseline(model, horizon), None, -np.inf
     for iteration in range(1, max_iterations + 1):
