@@ -28,6 +28,8 @@ CASES = [
      [300_000, 1_000_000, 3_000_000]),
     ("mountain-car-v1", "{}", "generative", ["--learner", "logistic", "--baseline", "uniform",
                                              "--centres-per-dimension", "0"], [1_000_000]),
+    ("mountain-car-v1", "{}", "generative", ["--learner", "regression", "--baseline", "uniform",
+                                             "--centres-per-dimension", "9", "--states-per-step", "200"], [8_000_000]),
 ]
 
 
