@@ -31,7 +31,7 @@ def test_a_tiny_budget_run_returns_the_servers_record():
     """Mountain car: 32 episodes cost at most 6,432 samples, so 20,000 run out within the fourth iteration."""
     record = run("mountain-car-v1", 20000, "--iterations", "10", episodes=10)
     assert record["status"] == "complete" and record["problem"] == "mountain-car-v1" and record["instances"] == 32
-    assert record["samples_used"] <= 20000 and record["budget_refusals"] == 1
+    assert record["samples_used"] <= 20000 and record["budget_refusals"] == 0, "it stops before the server refuses"
     assert len(record["returns"]) == 10 and -200 <= record["score"] < 0
 
 
