@@ -1,6 +1,5 @@
 """Gymnasium environments served at the reset and trace models (`gym:ENV_ID`)."""
 
-import copy
 
 import gymnasium
 import numpy as np
@@ -8,6 +7,7 @@ import pytest
 from gymnasium import spaces as gym_spaces
 
 import rlbench
+from gym_test_envs import DictTupleEnv
 from rlbench.wire import decode, encode
 from rlbench_problems.gym_env import GymProblem, space_from_gymnasium
 from rlbench_server import registry
@@ -15,33 +15,6 @@ from rlbench_server.check import run_checks
 from rlbench_server.session import Hosted, Session, SessionConfig
 
 
-class DictTupleEnv(gymnasium.Env):
-    """Observations and actions of every composite kind; the reward echoes the action."""
-
-    observation_space = gym_spaces.Dict({
-        "position": gym_spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32),
-        "mode": gym_spaces.Discrete(3, start=-1),
-        "flags": gym_spaces.MultiBinary(4),
-        "pair": gym_spaces.Tuple((gym_spaces.Discrete(2), gym_spaces.MultiDiscrete([3, 5]))),
-    })
-    action_space = gym_spaces.Tuple((gym_spaces.Discrete(4), gym_spaces.Box(0.0, 1.0, shape=(1,), dtype=np.float64)))
-
-    def __init__(self):
-        self.observation_space = copy.deepcopy(type(self).observation_space)  # its own generator
-
-    def reset(self, *, seed=None, options=None):
-        super().reset(seed=seed)
-        self.observation_space.seed(int(self.np_random.integers(2**31)))  # all randomness from the seed
-        self.t = 0
-        return self.observation_space.sample(), {}
-
-    def step(self, action):
-        self.t += 1
-        choice, amount = action
-        return self.observation_space.sample(), float(choice + amount[0]), self.t >= 3, False, {}
-
-
-gymnasium.register("rlbench-test/DictTuple-v1", entry_point=DictTupleEnv, max_episode_steps=10)
 
 
 def opened(problem, access="reset", **config) -> Session:

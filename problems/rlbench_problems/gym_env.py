@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import importlib
 import math
 import re
 
@@ -159,12 +160,20 @@ class GymClassicControl(GenerativeProblem):
 
 
 def make_gym(env_id: str, **kwargs) -> GymProblem | GymClassicControl:
-    """The `gym` problem source: `gym:CartPole-v1`; classic control gets the seeded generative model."""
+    """The `gym` problem source: `gym:CartPole-v1`; classic control gets the seeded generative model.
+
+    `gym:MODULE:ENV_ID` imports MODULE first, as `gymnasium.make` does, so that environments
+    a package registers on import can be served without changing the server.
+    """
     try:
         import gymnasium
     except ImportError:
         raise ValueError("gym: problems need Gymnasium: pip install 'rlbench-problems[gym]'") from None
     try:
+        module, _, registered_id = env_id.rpartition(":")
+        if module:
+            importlib.import_module(module)
+            env_id = registered_id
         name = gymnasium.spec(env_id).name
         if name in CLASSIC_STATE_BOUNDS:
             return GymClassicControl(env_id, **kwargs)
