@@ -4,7 +4,7 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
-PACKAGES := clients/python server[dask] problems[gym] agents/random agents/value-iteration agents/psdp agents/psdp-generative agents/approximate-policy-iteration
+PACKAGES := clients/python server[dask] problems[gym] agents/random agents/value-iteration agents/psdp agents/psdp-generative agents/approximate-policy-iteration agents/robust-value-iteration
 RUN := $(BIN)/rlbench run
 # The C and Rust clients link Debian's msgpack-c and libzmq; valgrind checks the C one;
 # headless Chromium checks the leaderboard page.
@@ -12,7 +12,7 @@ NATIVE_PACKAGES := libmsgpack-dev libzmq3-dev pkg-config valgrind chromium
 CARGO := cargo --quiet
 RUST_PACKAGES := clients/rust agents/sparse-sampling-rust
 
-.PHONY: install native c c-agents rust demo test bench leaderboard leaderboard-ci reproduce-psdp clean
+.PHONY: install native c c-agents rust demo test bench leaderboard leaderboard-ci reproduce-psdp reproduce-robust clean
 
 install: $(STAMP)
 
@@ -79,6 +79,11 @@ leaderboard-ci: $(STAMP) native
 reproduce-psdp: $(STAMP)
 	$(BIN)/python agents/psdp/maze_table.py
 	$(BIN)/python agents/psdp-generative/score_vs_samples.py
+
+# Thesis 9.5.1 (robust path planning) and the cost of robustness against value iteration.
+reproduce-robust: $(STAMP)
+	$(BIN)/python agents/robust-value-iteration/path_planning.py
+	$(BIN)/python agents/robust-value-iteration/cost_of_robustness.py
 
 bench: $(STAMP) c rust
 	$(BIN)/python benchmarks/round_trips.py

@@ -1,0 +1,229 @@
+"""Thesis section 9.5.1, robust path planning: the nominal and the robust planner on robust-path-planning-v1.
+
+Plans three policies on the problem's tables (value iteration on the nominal lazy walk, robust
+value iteration on the interval set P(stay) >= 0.25, and minimax over every obstacle move), and
+prints what each is worth: its worst case over the set, its exact value under the lazy walk and
+under the pursuer (the problem's two nominal models), and the server's scores of the agent run
+with `--plan nominal|robust` (and `--minimax`). Then draws
+
+- results/fig9_2_paths.png: pi_0 as arrows over the grid and the path it takes while the obstacle
+  stays still (what the thesis's figures depict), nominal against robust, for two obstacle cells;
+- results/fig9_3_values.png: the nominal and the robust value V_0 of every robot cell, the
+  obstacle at its start (lighter = costlier, as in the thesis).
+
+    python agents/robust-value-iteration/path_planning.py [--no-server]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import matplotlib
+import numpy as np
+
+matplotlib.use("Agg")  # files only, no display
+import matplotlib.pyplot as plt  # noqa: E402
+from matplotlib.patches import Circle, Rectangle  # noqa: E402
+
+import rlbench  # noqa: E402
+from rlbench_problems.robust_path import LAYOUT, MOVES  # noqa: E402
+from robust_value_iteration import Model, Settings, backward_induction, nominal_set, uncertainty_set  # noqa: E402
+
+HERE = Path(__file__).resolve().parent
+PROBLEM = "robust-path-planning-v1"
+PURSUER = '{"obstacle": "pursuer"}'
+EPISODES = 2000
+SECRET = "00" * 32
+SHOWN_OBSTACLES = ((3, 1), (1, 3))
+"""Obstacle cells of the two rows of fig9_2: its start, next to the robot, and on the upper way round."""
+
+
+def load(kwargs: str | None = None) -> tuple[rlbench.Tables, Model, float, int]:
+    options = ["--kwargs", kwargs] if kwargs else []
+    with rlbench.spawn([sys.executable, "-m", "rlbench_server", "serve", PROBLEM, *options], access="explicit") as s:
+        tables = s.tables()
+        return tables, Model.from_tables(tables), s.discount, s.horizon
+
+
+class Grid:
+    """The layout's open cells; state = robot cell * C + obstacle cell (see `rlbench info robust-path-planning-v1`)."""
+
+    def __init__(self):
+        self.cells = [(r, c) for r, row in enumerate(LAYOUT) for c, mark in enumerate(row) if mark != "#"]
+        self.index = {cell: k for k, cell in enumerate(self.cells)}
+        self.count = len(self.cells)
+
+    def find(self, mark: str) -> tuple[int, int]:
+        return next((r, c) for r, row in enumerate(LAYOUT) for c, m in enumerate(row) if m == mark)
+
+    def state(self, robot: tuple[int, int], obstacle: tuple[int, int]) -> int:
+        return self.index[robot] * self.count + self.index[obstacle]
+
+
+def still_path(model: Model, grid: Grid, policy: np.ndarray, robot, obstacle) -> list[tuple[int, int]]:
+    """The robot's cells under pi_t while the obstacle never moves, until the goal, a collision or H."""
+    A = model.reward.shape[1]
+    path, state = [robot], grid.state(robot, obstacle)
+    for t in range(len(policy)):
+        if not model.continues[state] or path[-1] == obstacle:
+            break
+        robot = grid.cells[model.next_state[state * A + policy[t, state], 0] // grid.count]  # one robot cell per row
+        path.append(robot)
+        state = grid.state(robot, obstacle)
+    return path
+
+
+def walks_into_obstacle(model: Model, grid: Grid, policy: np.ndarray) -> tuple[int, int]:
+    """Of the states with the robot next to the obstacle (neither at the goal), how many where pi_0 moves
+    onto the obstacle's cell: a certain collision whenever it stays, which the set allows."""
+    A, goal, count, total = model.reward.shape[1], grid.index[grid.find("G")], 0, 0
+    for robot, (r, c) in enumerate(grid.cells):
+        for obstacle, (orow, ocol) in enumerate(grid.cells):
+            state = robot * grid.count + obstacle
+            if robot == obstacle or robot == goal or max(abs(r - orow), abs(c - ocol)) != 1:
+                continue
+            total += 1
+            count += model.next_state[state * A + policy[0, state], 0] // grid.count == obstacle
+    return count, total
+
+
+def berth(model: Model, grid: Grid, policies: dict) -> str:
+    """With the obstacle standing still on each free cell in turn: how close each plan's path from R comes to it."""
+    robot, goal = grid.find("R"), grid.find("G")
+    gaps = {name: [] for name in policies}
+    for obstacle in grid.cells:
+        if obstacle in (robot, goal):
+            continue
+        for name, policy in policies.items():
+            cells = still_path(model, grid, policy, robot, obstacle)
+            gaps[name].append(min(max(abs(r - obstacle[0]), abs(c - obstacle[1])) for r, c in cells[1:]))
+    nominal, robust = np.array(gaps["nominal"]), np.array(gaps["robust"])
+    return (f"over the {len(nominal)} cells an obstacle may stand still on, the closest approach (Chebyshev cells) "
+            f"averages {nominal.mean():.2f} for the nominal path and {robust.mean():.2f} for the robust one; "
+            f"the robust path keeps farther on {(robust > nominal).sum()}, closer on {(robust < nominal).sum()}, "
+            f"equal on {(robust == nominal).sum()}")
+
+
+def server_score(*agent_options: str, kwargs: str | None = None) -> tuple[float, float]:
+    """The server's score of the agent run with these options, and the half-width of its 95% interval."""
+    command = [sys.executable, "-m", "rlbench_server", "run", "--problem", PROBLEM, "--access", "explicit",
+               "--episodes", str(EPISODES), "--seed", "0", "--eval-secret", SECRET, "--json",
+               *(["--kwargs", kwargs] if kwargs else []), "--",
+               sys.executable, str(HERE / "robust_value_iteration.py"), *agent_options]
+    record = json.loads(subprocess.run(command, capture_output=True, text=True, check=True).stdout)
+    return record["score"], (record["ci95"][1] - record["ci95"][0]) / 2
+
+
+def draw_paths(model, grid, policies, path: Path) -> None:
+    robot_start = grid.find("R")
+    figure, axes = plt.subplots(len(SHOWN_OBSTACLES), 2, figsize=(11, 3.4 * len(SHOWN_OBSTACLES)))
+    for row, obstacle in enumerate(SHOWN_OBSTACLES):
+        for column, name in enumerate(("nominal", "robust")):
+            axis, policy = axes[row, column], policies[name]
+            _draw_layout(axis, grid)
+            for cell in grid.cells:
+                if cell in (obstacle, grid.find("G")):
+                    continue
+                dr, dc = MOVES[policy[0, grid.state(cell, obstacle)]]
+                axis.arrow(cell[1] - 0.25 * dc, cell[0] - 0.25 * dr, 0.5 * dc, 0.5 * dr, width=0.02,
+                           head_width=0.15, length_includes_head=True, color="0.55")
+            cells = still_path(model, grid, policy, robot_start, obstacle)
+            axis.plot([c for _, c in cells], [r for r, _ in cells], "-o", color="tab:blue", lw=2.5, ms=4)
+            axis.add_patch(Circle(obstacle[::-1], 0.35, color="tab:red", alpha=0.8))
+            axis.add_patch(Circle(robot_start[::-1], 0.3, color="black"))
+            axis.add_patch(Circle(grid.find("G")[::-1], 0.3, color="tab:green"))
+            axis.set_title(f"{name} plan, obstacle at {obstacle}: {len(cells) - 1} steps")
+    figure.suptitle("pi_0 (arrows) and the path while the obstacle stays still (blue); robot black, obstacle red, "
+                    "goal green")
+    figure.tight_layout()
+    figure.savefig(path, dpi=120)
+    plt.close(figure)
+
+
+def draw_values(grid, values, path: Path) -> None:
+    obstacle = grid.find("O")
+    figure, axes = plt.subplots(1, 2, figsize=(11, 3.6))
+    for axis, name in zip(axes, ("nominal", "robust")):
+        cost = np.full((len(LAYOUT), len(LAYOUT[0])), np.nan)
+        for cell in grid.cells:
+            cost[cell] = -values[name][grid.state(cell, obstacle)]
+        image = axis.imshow(cost, cmap="gray", interpolation="nearest")
+        figure.colorbar(image, ax=axis, fraction=0.035, label="cost to go, -V_0")
+        for (r, c), mark in np.ndenumerate(np.array([list(row) for row in LAYOUT])):
+            if mark == "#":
+                axis.add_patch(Rectangle((c - 0.5, r - 0.5), 1, 1, color="tab:brown"))
+        axis.add_patch(Circle(obstacle[::-1], 0.3, color="tab:red"))
+        axis.set_title(f"{name} value, obstacle at {obstacle}")
+        axis.set_xticks([]), axis.set_yticks([])
+    figure.tight_layout()
+    figure.savefig(path, dpi=120)
+    plt.close(figure)
+
+
+def _draw_layout(axis, grid) -> None:
+    for r, row in enumerate(LAYOUT):
+        for c, mark in enumerate(row):
+            axis.add_patch(Rectangle((c - 0.5, r - 0.5), 1, 1, fc="tab:brown" if mark == "#" else "white", ec="0.85"))
+    axis.set_xlim(-0.5, len(LAYOUT[0]) - 0.5), axis.set_ylim(len(LAYOUT) - 0.5, -0.5)
+    axis.set_aspect("equal"), axis.set_xticks([]), axis.set_yticks([])
+
+
+def main(with_server: bool) -> None:
+    tables, model, discount, horizon = load()
+    _, pursuer, _, _ = load(PURSUER)
+    grid = Grid()
+    worst = uncertainty_set(model, tables, Settings())
+    sets = {"nominal": nominal_set(model), "robust": worst,
+            "minimax": uncertainty_set(model, tables, Settings(minimax=True))}
+    policies, planned = {}, {}
+    for name, chosen in sets.items():
+        policies[name], planned[name] = backward_induction(model, chosen, discount, horizon)
+
+    def value(policy, on_model, chosen):
+        return float(model.start @ backward_induction(on_model, chosen, discount, horizon, policy=policy)[1])
+
+    print(f"{PROBLEM}: H = {horizon}, gamma = {discount}; values of the start state "
+          f"(server: {EPISODES} episodes, seed 0, fixed secret, ± the 95% interval)\n")
+    print("| plan | planned value | worst case over the set | exact, lazy walk | exact, pursuer "
+          "| server, lazy walk | server, pursuer | walks into the obstacle |")
+    print("|---|---|---|---|---|---|---|---|")
+    options = {"nominal": ["--plan", "nominal"], "robust": ["--plan", "robust"],
+               "minimax": ["--plan", "robust", "--minimax"]}
+    for name, policy in policies.items():
+        scores = ["–", "–"]
+        if with_server:
+            lazy = server_score(*options[name])
+            scores[0] = f"{lazy[0]:.2f} ± {lazy[1]:.2f}"
+            if name != "nominal":  # plans against the set ignore the nominal model: score them on the pursuer too
+                chased = server_score(*options[name], kwargs=PURSUER)
+                scores[1] = f"{chased[0]:.2f} ± {chased[1]:.2f}"
+        print(f"| {name} | {model.start @ planned[name]:.3f} | {value(policy, model, worst):.3f} "
+              f"| {value(policy, model, sets['nominal']):.3f} | {value(policy, pursuer, nominal_set(pursuer)):.3f} "
+              f"| {scores[0]} | {scores[1]} | {'{} of {}'.format(*walks_into_obstacle(model, grid, policy))} |")
+    clairvoyant, clairvoyant_value = backward_induction(pursuer, nominal_set(pursuer), discount, horizon)
+    score = server_score("--plan", "nominal", kwargs=PURSUER) if with_server else None
+    print(f"| nominal, planned on the pursuer | {pursuer.start @ clairvoyant_value:.3f} "
+          f"| {value(clairvoyant, model, worst):.3f} | {value(clairvoyant, model, sets['nominal']):.3f} "
+          f"| {pursuer.start @ clairvoyant_value:.3f} | – | "
+          f"{'–' if score is None else f'{score[0]:.2f} ± {score[1]:.2f}'} "
+          f"| {'{} of {}'.format(*walks_into_obstacle(model, grid, clairvoyant))} |")
+    print(f"\n{berth(model, grid, {'nominal': policies['nominal'], 'robust': policies['robust']})}")
+    for obstacle in SHOWN_OBSTACLES:
+        for name in ("nominal", "robust"):
+            cells = still_path(model, grid, policies[name], grid.find("R"), obstacle)
+            print(f"\nobstacle still at {obstacle}, {name} path: {cells}")
+    (HERE / "results").mkdir(exist_ok=True)
+    draw_paths(model, grid, policies, HERE / "results/fig9_2_paths.png")
+    draw_values(grid, planned, HERE / "results/fig9_3_values.png")
+    print("\nwrote results/fig9_2_paths.png and results/fig9_3_values.png")
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--no-server", action="store_true",
+                        help="skip the server's scores (seconds instead of minutes)")
+    main(not parser.parse_args().no_server)
