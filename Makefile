@@ -4,7 +4,7 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
-PACKAGES := clients/python server[dask] problems[gym] agents/random agents/value-iteration agents/psdp agents/psdp-generative agents/approximate-policy-iteration agents/robust-value-iteration
+PACKAGES := clients/python server[dask] problems[gym] agents/random agents/value-iteration agents/psdp agents/psdp-generative agents/approximate-policy-iteration agents/monte-carlo-search agents/robust-value-iteration
 RUN := $(BIN)/rlbench run
 # The C and Rust clients link Debian's msgpack-c and libzmq; valgrind checks the C one;
 # headless Chromium checks the leaderboard page.
