@@ -45,6 +45,7 @@ EXPLAINED_WARNINGS = {
     "portfolio-v1": ["maximum value is infinity"],  # the price and the wealth have no upper bound
     "tetris-features-v1": ["maximum and minimum values are equal"] * 2,  # feature 21 is the constant 1
     "gym:CartPole-v1": ["minimum value is -infinity", "maximum value is infinity"],  # Gymnasium's own bounds
+    "cart-pole-v1": ["minimum value is -infinity", "maximum value is infinity"],  # the same bounds as Gymnasium's
 }
 
 
