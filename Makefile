@@ -4,7 +4,7 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
-PACKAGES := clients/python server[dask] problems[gym] agents/random agents/value-iteration agents/psdp agents/psdp-generative agents/approximate-policy-iteration agents/monte-carlo-search agents/robust-value-iteration
+PACKAGES := clients/python server[dask] problems[gym] agents/random agents/value-iteration agents/psdp agents/psdp-generative agents/approximate-policy-iteration agents/monte-carlo-search agents/robust-value-iteration agents/reinforce agents/natural-policy-gradient[plots]
 RUN := $(BIN)/rlbench run
 # The C and Rust clients link Debian's msgpack-c and libzmq; valgrind checks the C one;
 # headless Chromium checks the leaderboard page.
@@ -12,7 +12,7 @@ NATIVE_PACKAGES := libmsgpack-dev libzmq3-dev pkg-config valgrind chromium
 CARGO := cargo --quiet
 RUST_PACKAGES := clients/rust agents/sparse-sampling-rust
 
-.PHONY: install native c c-agents rust demo test bench leaderboard leaderboard-ci reproduce-psdp reproduce-robust clean
+.PHONY: install native c c-agents rust demo test bench leaderboard leaderboard-ci reproduce-psdp reproduce-robust reproduce-npg reproduce-reinforce clean
 
 install: $(STAMP)
 
@@ -79,6 +79,14 @@ leaderboard-ci: $(STAMP) native
 reproduce-psdp: $(STAMP)
 	$(BIN)/python agents/psdp/maze_table.py
 	$(BIN)/python agents/psdp-generative/score_vs_samples.py
+
+# Thesis 5.6 (Figs. 5.2, 5.5 and 5.6 on the two-state MDP), then the server's scores of both gradient agents.
+reproduce-npg: $(STAMP)
+	$(BIN)/python agents/natural-policy-gradient/reproduce_two_state.py --plateau 200000
+	$(BIN)/python agents/natural-policy-gradient/npg_scores.py
+
+reproduce-reinforce: $(STAMP) c-agents
+	$(BIN)/python agents/reinforce/reinforce_scores.py
 
 # Thesis 9.5.1 (robust path planning) and the cost of robustness against value iteration.
 reproduce-robust: $(STAMP)
