@@ -23,8 +23,13 @@ TEST_SECRET = "00" * 32
 
 
 def serve_command(problem: str, *options: str) -> list[str]:
-    """The command line of a problem server speaking on stdin/stdout."""
-    return [sys.executable, "-m", "rlbench_server", "serve", problem, *options]
+    """The command line of a problem server speaking on stdin/stdout.
+
+    The secret is pinned because it also seeds the server's sampling stream: a test whose numbers
+    depend on samples would otherwise draw a fresh stream on every run. A later `--eval-secret`
+    in `options` overrides it.
+    """
+    return [sys.executable, "-m", "rlbench_server", "serve", problem, "--eval-secret", TEST_SECRET, *options]
 
 
 @pytest.fixture
@@ -33,7 +38,7 @@ def spawn():
     sessions = []
 
     def _spawn(problem: str, access: str, *options: str, **session_options) -> rlbench.Session:
-        session = rlbench.spawn(serve_command(problem, "--eval-secret", TEST_SECRET, *options),
+        session = rlbench.spawn(serve_command(problem, *options),
                                 access=access, **session_options)
         sessions.append(session)
         return session

@@ -27,7 +27,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from conftest import TEST_SECRET, serve_command
+from conftest import serve_command
 from rlbench import wire
 from rlbench.access import ACCESS_MODELS
 from rlbench.errors import FATAL_CODES, ErrorCode, MalformedMessage
@@ -72,7 +72,7 @@ class RawServer:
 
     def __init__(self, problem: str, *options: str):
         self.problem = problem
-        self.command = serve_command(problem, "--eval-secret", TEST_SECRET, *options)
+        self.command = serve_command(problem, *options)
         self._stderr = tempfile.TemporaryFile()
         self.proc = subprocess.Popen(self.command, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                      stderr=self._stderr, bufsize=0)
@@ -979,7 +979,7 @@ def test_client_killed_mid_frame(tmp_path):
     stdout_read, stdout_write = os.pipe()
     stderr_path = tmp_path / "server.stderr"
     with open(stderr_path, "wb") as stderr:
-        server = subprocess.Popen(serve_command(TWO_STATE, "--eval-secret", TEST_SECRET),
+        server = subprocess.Popen(serve_command(TWO_STATE),
                                   stdin=stdin_read, stdout=stdout_write, stderr=stderr)
     client = subprocess.Popen([sys.executable, "-c", _CLIENT, str(stdin_write), str(stdout_read)],
                               pass_fds=(stdin_write, stdout_read), stdin=subprocess.PIPE,

@@ -92,10 +92,11 @@ def test_classification_psdp_approaches_exact_psdp_as_the_samples_grow(problem, 
     gaps = [exact - sampled_psdp(problem, kwargs, n, model, horizon, discount) for n in (3, states_per_step)]
     assert gaps[0] > 1.0, "with 3 states per step most cells go unseen"
     # Fully observed, the argmax per cell is exact once each cell is seen. Through a wall sensor
-    # the weighted sums are estimated, and so is mu (400 roll-forwards): over seeds 0-5 the gap
-    # at n = 120 on the small maze ran from -0.31 to +1.34 (up to 12% worse). On McCallum's
-    # maze the sampled policy was 0.3-1.1 steps *better* than exact PSDP for every seed: exact
-    # ties go to the lowest action, sampled ones to whichever the noise favours. Hence one-sided.
+    # the weighted sums are estimated, and so is mu (400 roll-forwards). The server's sampling
+    # stream follows its secret, so the test fixes it: over secrets 00..07 the gap at n = 120 on
+    # the small maze ran from -0.94 to +1.34 (up to 12% worse), and on McCallum's maze from -1.9
+    # to -0.2 (one unpinned CI run drew +0.6): the sampled policy mostly beats exact PSDP, whose
+    # ties go to the lowest action while sampled ones go to whichever the noise favours.
     assert gaps[1] <= tolerance * abs(exact), f"exact PSDP: {exact}, gaps {gaps}"
 
 
