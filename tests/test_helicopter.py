@@ -151,7 +151,7 @@ def test_evaluation_models_come_from_the_secret_and_are_new_every_episode():
         session = Session(Hosted(HelicopterHover()), SessionConfig(eval_secret=secret, evaluation_episodes=4))
         session.handle({"type": "hello", "protocol": [1], "access": "seeded-generative"})
         session.handle({"type": "evaluate"})
-        return [tuple(e.state[heli.MODEL]) for e in session._episodes]
+        return [tuple(state[heli.MODEL]) for state in session._evaluation.states]
 
     first = evaluation_models(bytes(32))
     assert first == evaluation_models(bytes(32)) and len(set(first)) == 4

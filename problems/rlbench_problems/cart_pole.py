@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from rlbench.spaces import Box, Discrete
-from rlbench_server.problem import GenerativeProblem, Transition
+from rlbench_server.problem import GenerativeProblem, Transition, TransitionBatch, uniforms
 
 GRAVITY = 9.8
 CART_MASS, POLE_MASS = 1.0, 0.1
@@ -16,6 +16,7 @@ FORCE = 10.0
 TAU = 0.02
 X_THRESHOLD = 2.4
 THETA_THRESHOLD = 12 * 2 * np.pi / 360
+START_LOW, START_HIGH = -0.05, 0.05
 BOUNDS = np.array([2 * X_THRESHOLD, np.inf, 2 * THETA_THRESHOLD, np.inf])
 
 
@@ -28,8 +29,9 @@ def step(states: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarra
     temp = (force + POLE_MASS_LENGTH * theta_dot ** 2 * sin) / TOTAL_MASS
     theta_acc = (GRAVITY * sin - cos * temp) / (HALF_LENGTH * (4.0 / 3.0 - POLE_MASS * cos ** 2 / TOTAL_MASS))
     x_acc = temp - POLE_MASS_LENGTH * theta_acc * cos / TOTAL_MASS
-    next_states = np.stack([x + TAU * x_dot, x_dot + TAU * x_acc, theta + TAU * theta_dot,
-                            theta_dot + TAU * theta_acc], axis=1)
+    next_states = np.empty((len(states), 4))  # filled in place: np.stack costs more on small batches
+    next_states[:, 0], next_states[:, 1] = x + TAU * x_dot, x_dot + TAU * x_acc
+    next_states[:, 2], next_states[:, 3] = theta + TAU * theta_dot, theta_dot + TAU * theta_acc
     terminated = (np.abs(next_states[:, 0]) > X_THRESHOLD) | (np.abs(next_states[:, 2]) > THETA_THRESHOLD)
     return next_states, terminated
 
@@ -80,9 +82,17 @@ class CartPole(GenerativeProblem):
     reward_range = (1.0, 1.0)
 
     def start(self, rng):
-        state = rng.uniform(-0.05, 0.05, size=4)
+        state = rng.uniform(START_LOW, START_HIGH, size=4)
         return state, state.astype(np.float32)
 
     def sample(self, state, action, rng):
         next_states, terminated = step(np.asarray(state, dtype=np.float64)[None], np.array([action]))
         return Transition(next_states[0], next_states[0].astype(np.float32), 1.0, bool(terminated[0]))
+
+    def start_batch(self, generators):
+        states = START_LOW + (START_HIGH - START_LOW) * uniforms(generators, 4)  # as rng.uniform draws
+        return states, states.astype(np.float32)
+
+    def sample_batch(self, states, actions, generators):
+        next_states, terminated = step(states, actions)
+        return TransitionBatch(next_states, next_states.astype(np.float32), np.ones(len(next_states)), terminated)

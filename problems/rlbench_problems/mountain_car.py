@@ -2,27 +2,40 @@
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from rlbench.spaces import Box, Discrete
-from rlbench_server.problem import GenerativeProblem, Transition
+from rlbench_server.problem import GenerativeProblem, Transition, TransitionBatch, uniforms
 
 MIN_POSITION, MAX_POSITION = -1.2, 0.5
 MAX_SPEED = 0.07
 GOAL_POSITION = 0.5
 FORCE = 0.001
 GRAVITY = 0.0025
+START_LOW, START_HIGH = -0.6, -0.4
 
 
-def step(position: float, velocity: float, action: int) -> tuple[float, float]:
-    """One step of the standard dynamics: (x, v) and an action in {0, 1, 2} give (x', v')."""
-    velocity = min(max(velocity + FORCE * (action - 1) - GRAVITY * math.cos(3 * position), -MAX_SPEED), MAX_SPEED)
-    position = min(max(position + velocity, MIN_POSITION), MAX_POSITION)
-    if position == MIN_POSITION:
-        velocity = 0.0
-    return position, velocity
+def step(position, velocity, action):
+    """One step of the standard dynamics: (x, v) and an action in {0, 1, 2} give (x', v').
+
+    Elementwise, so it serves one state (floats) and a batch (arrays) with the same arithmetic.
+    """
+    velocity = np.minimum(np.maximum(velocity + FORCE * (action - 1) - GRAVITY * np.cos(3 * position), -MAX_SPEED),
+                          MAX_SPEED)  # np.clip would do, at twice the cost on the small batches of single steps
+    position = np.minimum(np.maximum(position + velocity, MIN_POSITION), MAX_POSITION)
+    return position, np.where(position == MIN_POSITION, 0.0, velocity)
+
+
+def pairs(positions: np.ndarray, velocities) -> np.ndarray:
+    """A batch of states [x, v], shape (N, 2) (filled in place: np.stack costs more on small batches)."""
+    states = np.empty((len(positions), 2))
+    states[:, 0], states[:, 1] = positions, velocities
+    return states
+
+
+def start_positions(generators) -> np.ndarray:
+    """x0 ~ Uniform[-0.6, -0.4] for each instance, exactly as `rng.uniform(-0.6, -0.4)` draws it."""
+    return START_LOW + (START_HIGH - START_LOW) * uniforms(generators, 1)[:, 0]
 
 
 class MountainCar(GenerativeProblem):
@@ -68,10 +81,20 @@ class MountainCar(GenerativeProblem):
     reward_range = (-1.0, -1.0)
 
     def start(self, rng):
-        state = np.array([rng.uniform(-0.6, -0.4), 0.0])
+        state = np.array([rng.uniform(START_LOW, START_HIGH), 0.0])
         return state, state.copy()
 
     def sample(self, state, action, rng):
         position, velocity = step(float(state[0]), float(state[1]), action)
         next_state = np.array([position, velocity])
-        return Transition(next_state, next_state.copy(), -1.0, position >= GOAL_POSITION)
+        return Transition(next_state, next_state.copy(), -1.0, bool(position >= GOAL_POSITION))
+
+    def start_batch(self, generators):
+        states = pairs(start_positions(generators), 0.0)
+        return states, states.copy()
+
+    def sample_batch(self, states, actions, generators):
+        position, velocity = step(states[:, 0], states[:, 1], actions)
+        next_states = pairs(position, velocity)
+        return TransitionBatch(next_states, next_states.copy(), np.full(len(next_states), -1.0),
+                               position >= GOAL_POSITION)

@@ -14,9 +14,10 @@ from rlbench_problems.mountain_car import (
     MAX_SPEED,
     MIN_POSITION,
     MountainCar,
+    pairs,
     step,
 )
-from rlbench_server.problem import GenerativeProblem, Transition
+from rlbench_server.problem import GenerativeProblem, Transition, TransitionBatch
 
 SENSOR_BINS = 20
 """Cells per axis of the sensor grid (thesis 9.5.2)."""
@@ -37,6 +38,13 @@ def sensor(position: float, velocity: float) -> int:
     i = bisect.bisect_right(_POSITION_INNER, position)
     j = bisect.bisect_right(_VELOCITY_INNER, velocity)
     return SENSOR_BINS * i + j
+
+
+def sensors(positions: np.ndarray, velocities: np.ndarray) -> np.ndarray:
+    """`sensor` for a batch (searchsorted "right" is bisect_right)."""
+    i = np.searchsorted(_POSITION_INNER, positions, side="right")
+    j = np.searchsorted(_VELOCITY_INNER, velocities, side="right")
+    return (SENSOR_BINS * i + j).astype(np.int64)
 
 
 class MountainCarThesis(GenerativeProblem):
@@ -107,6 +115,16 @@ class MountainCarThesis(GenerativeProblem):
             reward, terminal = 0.0, False
         return Transition(next_state, next_state.copy(), reward, terminal)
 
+    def start_batch(self, generators):
+        return _STANDARD.start_batch(generators)
+
+    def sample_batch(self, states, actions, generators):
+        position, velocity = step(states[:, 0], states[:, 1], actions)
+        next_states = pairs(position, velocity)
+        at_wall, at_goal = position == MIN_POSITION, position >= GOAL_POSITION
+        return TransitionBatch(next_states, next_states.copy(), np.where(at_wall, -1.0, np.where(at_goal, 1.0, 0.0)),
+                               at_wall | at_goal)
+
 
 class MountainCarPomdp(GenerativeProblem):
     """Mountain car seen through a 20 x 20 grid of discrete sensor readings.
@@ -170,7 +188,16 @@ class MountainCarPomdp(GenerativeProblem):
     def sample(self, state, action, rng):
         position, velocity = step(float(state[0]), float(state[1]), action)
         return Transition(np.array([position, velocity]), sensor(position, velocity), -1.0,
-                          position >= GOAL_POSITION)
+                          bool(position >= GOAL_POSITION))
+
+    def start_batch(self, generators):
+        states, _ = _STANDARD.start_batch(generators)
+        return states, sensors(states[:, 0], states[:, 1])
+
+    def sample_batch(self, states, actions, generators):
+        position, velocity = step(states[:, 0], states[:, 1], actions)
+        return TransitionBatch(pairs(position, velocity), sensors(position, velocity),
+                               np.full(len(position), -1.0), position >= GOAL_POSITION)
 
 
 class MountainCarPomdpExtended(GenerativeProblem):
@@ -239,3 +266,18 @@ class MountainCarPomdpExtended(GenerativeProblem):
                 terminal = True
                 break
         return Transition(np.array([position, velocity]), sensor(position, velocity), -float(steps), terminal)
+
+    def start_batch(self, generators):
+        return MountainCarPomdp.start_batch(self, generators)
+
+    def sample_batch(self, states, actions, generators):
+        repeats, controls = np.array(REPEATS)[actions // 3], actions % 3
+        position, velocity = states[:, 0].copy(), states[:, 1].copy()
+        steps, terminal = np.zeros(len(actions), dtype=np.int64), np.zeros(len(actions), dtype=bool)
+        for repeat in range(max(REPEATS)):
+            moving = np.flatnonzero((repeat < repeats) & ~terminal)
+            position[moving], velocity[moving] = step(position[moving], velocity[moving], controls[moving])
+            steps[moving] += 1
+            terminal[moving] = position[moving] >= GOAL_POSITION
+        return TransitionBatch(pairs(position, velocity), sensors(position, velocity),
+                               -steps.astype(np.float64), terminal)

@@ -18,12 +18,15 @@ from dataclasses import dataclass
 from rlbench_server.problem import (
     EnvironmentProblem,
     ExplicitProblem,
+    Factor,
     FactoredProblem,
     FactoredTables,
     GenerativeProblem,
     Problem,
     Tables,
     Transition,
+    TransitionBatch,
+    uniforms,
 )
 
 
@@ -48,6 +51,15 @@ class _CategoricalRows:
         target = base + uniform * (self._cumulative[hi - 1] - base)
         index = lo + int(np.searchsorted(self._cumulative[lo:hi], target, side="right"))
         return int(self._values[min(index, hi - 1)])
+
+    def draw_batch(self, rows: np.ndarray, uniforms: np.ndarray) -> np.ndarray:
+        """`draw` for many rows at once. The cumulative sums increase across rows, so one
+        search over all of them lands where the per-row search does, offset by the row's start."""
+        lo, hi = self._offsets[rows], self._offsets[rows + 1]
+        base = np.where(lo > 0, self._cumulative[np.maximum(lo - 1, 0)], 0.0)
+        target = base + uniforms * (self._cumulative[hi - 1] - base)
+        index = np.searchsorted(self._cumulative, target, side="right")
+        return self._values[np.minimum(index, hi - 1)].astype(np.int64)
 
 
 class TabularSimulator(GenerativeProblem):
@@ -82,6 +94,18 @@ class TabularSimulator(GenerativeProblem):
             terminal=bool(self.tables.terminal[next_state]),
         )
 
+    def start_batch(self, generators):
+        draws = uniforms(generators, 2)
+        states = self._start.draw_batch(np.zeros(len(draws), dtype=np.int64), draws[:, 0])
+        return states, self._observation.draw_batch(states, draws[:, 1])
+
+    def sample_batch(self, states, actions, generators):
+        draws = uniforms(generators, 2)
+        next_states = self._next_state.draw_batch(states * self._num_actions + actions, draws[:, 0])
+        return TransitionBatch(next_states, self._observation.draw_batch(next_states, draws[:, 1]),
+                               self.tables.reward[states, actions].astype(np.float64),
+                               self.tables.terminal[next_states].astype(bool))
+
 
 class FactoredSimulator(GenerativeProblem):
     """The seeded generative model of a factored problem.
@@ -110,6 +134,34 @@ class FactoredSimulator(GenerativeProblem):
         reward = float(sum(factor.table[factor.index(state, action)] for factor in self.factored.reward))
         return Transition(next_state, next_state.copy(), reward, False)
 
+    def start_batch(self, generators):
+        draws = uniforms(generators, len(self._start_cdfs))
+        states = np.stack([_inverse_cdf_batch(np.broadcast_to(cdf, (len(draws), len(cdf))), draws[:, k])
+                           for k, cdf in enumerate(self._start_cdfs)], axis=1)
+        return states, states.copy()
+
+    def sample_batch(self, states, actions, generators):
+        draws = uniforms(generators, len(self.factored.transition))
+        rows = [np.broadcast_to(factor.table[_parent_values(factor, states, actions)],
+                                (len(draws), factor.table.shape[-1])) for factor in self.factored.transition]
+        next_states = np.stack([_inverse_cdf_batch(np.cumsum(row, axis=1), draws[:, k])
+                                for k, row in enumerate(rows)], axis=1)
+        rewards = np.zeros(len(draws))
+        for factor in self.factored.reward:  # summed in factor order, as `sample` does
+            rewards = rewards + factor.table[_parent_values(factor, states, actions)]
+        return TransitionBatch(next_states, next_states.copy(), rewards, np.zeros(len(draws), dtype=bool))
+
+
+def _parent_values(factor: Factor, states: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, ...]:
+    """`Factor.index` for a batch: one index array per parent."""
+    return tuple(states[:, i] for i in factor.state_parents) + tuple(actions[:, j] for j in factor.action_parents)
+
+
+def _inverse_cdf_batch(cumulative: np.ndarray, uniforms: np.ndarray) -> np.ndarray:
+    """`_inverse_cdf` row by row: the count of entries at or below u * total, capped at the last."""
+    counts = (cumulative <= (uniforms * cumulative[:, -1])[:, None]).sum(axis=1)
+    return np.minimum(counts, cumulative.shape[1] - 1).astype(np.int64)
+
 
 def _inverse_cdf(cumulative: np.ndarray, uniform: float) -> int:
     return min(int(np.searchsorted(cumulative, uniform * cumulative[-1], side="right")), len(cumulative) - 1)
@@ -134,6 +186,19 @@ class EnvironmentDynamics(GenerativeProblem):
     def sample(self, environment, action, rng):
         observation, reward, terminal = environment.step(action)
         return Transition(environment, observation, float(reward), bool(terminal))
+
+    def start_batch(self, generators):
+        starts = [self.start(generator) for generator in generators]
+        environments = np.empty(len(starts), dtype=object)  # a batch of live objects, indexable like any
+        environments[:] = [environment for environment, _ in starts]
+        return environments, self.observation_space.stack([observation for _, observation in starts])
+
+    def sample_batch(self, environments, actions, generators):
+        transitions = [self.sample(environment, action, None)
+                       for environment, action in zip(environments, self.action_space.items(actions))]
+        return TransitionBatch(environments, self.observation_space.stack([t.observation for t in transitions]),
+                               np.array([t.reward for t in transitions], dtype=np.float64),
+                               np.array([t.terminal for t in transitions], dtype=bool))
 
 
 @dataclass

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import abc
 from dataclasses import dataclass
-from typing import Any, ClassVar, NamedTuple
+from typing import Any, ClassVar, NamedTuple, Sequence
 
 import numpy as np
 
@@ -35,6 +35,27 @@ class Transition(NamedTuple):
     observation: Any
     reward: float
     terminal: bool
+
+
+class TransitionBatch(NamedTuple):
+    """N transitions: each field a batch, stacked by its space (rewards float64, terminal bool)."""
+
+    states: Any
+    observations: Any
+    rewards: np.ndarray
+    terminal: np.ndarray
+
+
+def uniforms(generators: Sequence[np.random.Generator], size: int) -> np.ndarray:
+    """Shape (N, size): row i is `generators[i].random(size)`, drawn in instance order.
+
+    When every instance shares one generator (the session's own stream) this is one call,
+    `random((N, size))`, which numpy fills with exactly the doubles N calls would give.
+    """
+    first = generators[0] if len(generators) else None
+    if all(generator is first for generator in generators):
+        return first.random((len(generators), size)) if first is not None else np.zeros((0, size))
+    return np.stack([generator.random(size) for generator in generators])
 
 
 class Problem(abc.ABC):
@@ -89,6 +110,29 @@ class GenerativeProblem(Problem):
         `state` is a valid member of state_space and `action` of action_space: the server
         has checked both.
         """
+
+    def start_batch(self, generators: Sequence[np.random.Generator]) -> tuple[Any, Any]:
+        """N starts, instance i drawing from `generators[i]`: (states, observations), each a batch.
+
+        One generator may appear several times (the session's own stream); instances then
+        draw in order. The default calls `start` per instance. An override vectorises, and
+        must return exactly what the default returns, bit for bit (tests/test_batched.py).
+        """
+        starts = [self.start(generator) for generator in generators]
+        return (self.state_space.stack([state for state, _ in starts]),
+                self.observation_space.stack([observation for _, observation in starts]))
+
+    def sample_batch(self, states, actions, generators: Sequence[np.random.Generator]) -> TransitionBatch:
+        """N transitions from validated batches of states and actions, as `start_batch` draws.
+
+        The default calls `sample` per instance; an override must match it exactly.
+        """
+        transitions = [self.sample(state, action, generator) for state, action, generator in
+                       zip(self.state_space.items(states), self.action_space.items(actions), generators)]
+        return TransitionBatch(self.state_space.stack([t.state for t in transitions]),
+                               self.observation_space.stack([t.observation for t in transitions]),
+                               np.array([t.reward for t in transitions], dtype=np.float64),
+                               np.array([t.terminal for t in transitions], dtype=bool))
 
 
 class Tables(rlbench.Tables):

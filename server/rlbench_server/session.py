@@ -85,16 +85,30 @@ class Hosted:
         self.models = derivable_from(problem.richest_access)
 
 
-@dataclass
-class _EvaluationEpisode:
-    generator: np.random.Generator
-    state: Any = None
-    observation: Any = None
-    steps: int = 0
-    weight: float = 1.0
-    """gamma ** steps, the discount of the next reward."""
-    discounted_return: float = 0.0
-    done: bool = False
+class _Objects:
+    """The batch operations of a space, for the live environments an EnvironmentProblem's
+    sessions hold as states: an object ndarray."""
+
+    @staticmethod
+    def take(batch: np.ndarray, index) -> np.ndarray:
+        return batch[index]
+
+    @staticmethod
+    def put(batch: np.ndarray, index, values: np.ndarray) -> None:
+        batch[index] = values
+
+
+class _Evaluation:
+    """The episodes of one evaluation, side by side: episode i draws from generators[i]."""
+
+    def __init__(self, generators: list[np.random.Generator], states, observations):
+        self.generators, self.states, self.observations = generators, states, observations
+        count = len(generators)
+        self.steps = np.zeros(count, dtype=np.int64)
+        self.weight = np.ones(count)
+        """gamma ** steps, the discount of each episode's next reward."""
+        self.returns = np.zeros(count)
+        self.done = np.zeros(count, dtype=bool)
 
 
 class Session:
@@ -204,7 +218,7 @@ class Session:
         self.protocol = max(common)
         self.access = access
         self.instances = instances
-        self._states: list[Any] = [None] * instances
+        self._states: Any = None  # the instances' hidden states, one batch; set by the first start
         self._episode_steps = np.zeros(instances, dtype=np.int64)
         self._running = np.zeros(instances, dtype=bool)
         self._started = time.monotonic()
@@ -240,8 +254,7 @@ class Session:
             welcome["explicit_form"] = "factored" if self.hosted.factored is not None else "tables"
         if self.access == "trace":
             self._life_blocks = np.zeros(min(self.config.evaluation_episodes, self._life_length))
-            welcome["observations"] = self.problem.observation_space.stack(
-                self._begin_episodes(list(range(self.instances))))
+            welcome["observations"] = self._begin_episodes(np.arange(self.instances))
         return welcome
 
     def _ping(self, message: dict) -> dict:
@@ -266,6 +279,11 @@ class Session:
             raise InvalidArgument("this problem has no factored description: use 'tables'")
         return {"type": "factored_reply", **self.hosted.factored.to_wire()}
 
+    @property
+    def _state_batches(self):
+        """take/put on a batch of hidden states (live environments have no state space)."""
+        return self.problem.state_space if self.hosted.stateless else _Objects
+
     def _start(self, message: dict) -> dict:
         seeds, count = message.get("seeds"), message.get("count")
         if seeds is None:
@@ -281,13 +299,9 @@ class Session:
         else:
             generators = self._seeded_generators(seeds, None)
         self._charge("start", len(generators))
-        starts = [self.simulator.start(generator) for generator in generators]
-        self._spend("start", len(starts))
-        return {
-            "type": "start_reply",
-            "states": self.problem.state_space.stack([s for s, _ in starts]),
-            "observations": self.problem.observation_space.stack([o for _, o in starts]),
-        }
+        states, observations = self.simulator.start_batch(generators)
+        self._spend("start", len(generators))
+        return {"type": "start_reply", "states": states, "observations": observations}
 
     def _sample(self, message: dict) -> dict:
         seeds = message.get("seeds")
@@ -301,19 +315,10 @@ class Session:
         else:
             generators = self._seeded_generators(seeds, count)
         self._charge("sample", count)
-        transitions = [
-            self.simulator.sample(state, action, generator)
-            for state, action, generator in zip(self.problem.state_space.items(states),
-                                                self.problem.action_space.items(actions), generators)
-        ]
+        batch = self.simulator.sample_batch(states, actions, generators)
         self._spend("sample", count)
-        return {
-            "type": "sample_reply",
-            "states": self.problem.state_space.stack([t.state for t in transitions]),
-            "observations": self.problem.observation_space.stack([t.observation for t in transitions]),
-            "rewards": np.array([t.reward for t in transitions], dtype=np.float64),
-            "terminal": np.array([t.terminal for t in transitions], dtype=bool),
-        }
+        return {"type": "sample_reply", "states": batch.states, "observations": batch.observations,
+                "rewards": batch.rewards, "terminal": batch.terminal}
 
     def _check_batch(self, count: int) -> int:
         if count > self.config.max_batch:
@@ -339,17 +344,19 @@ class Session:
 
     # ---- reset and trace -------------------------------------------------------------
 
-    def _begin_episodes(self, instances: list[int]) -> list:
-        """Start new episodes on `instances`; returns their first observations.
+    def _begin_episodes(self, instances: np.ndarray):
+        """Start new episodes on `instances`; returns their first observations, a batch.
 
         All starts are drawn before any is committed, so a failing problem changes nothing.
         """
-        starts = [self.simulator.start(self.generator) for _ in instances]
-        for instance, (state, _) in zip(instances, starts):
-            self._states[instance] = state
-            self._episode_steps[instance] = 0
-            self._running[instance] = True
-        return [observation for _, observation in starts]
+        states, observations = self.simulator.start_batch([self.generator] * len(instances))
+        if len(instances):
+            if self._states is None:  # idle instances hold copies of a started state
+                self._states = self._state_batches.take(states, np.zeros(self.instances, dtype=np.int64))
+            self._state_batches.put(self._states, instances, states)
+        self._episode_steps[instances] = 0
+        self._running[instances] = True
+        return observations
 
     def _reset(self, message: dict) -> dict:
         self._require("reset", "reset")
@@ -361,54 +368,47 @@ class Session:
             if len(np.unique(instances)) != len(instances):
                 raise InvalidArgument("reset.instances must not repeat an instance")
         self._charge("reset", len(instances))
-        observations = self._begin_episodes(instances.tolist())
+        observations = self._begin_episodes(instances)
         self._spend("reset", len(instances))
-        return {"type": "reset_reply", "instances": instances.astype(np.int64),
-                "observations": self.problem.observation_space.stack(observations)}
+        return {"type": "reset_reply", "instances": instances.astype(np.int64), "observations": observations}
 
     def _step(self, message: dict) -> dict:
         self._require("step", "trace")
         actions = self.problem.action_space.validate_batch(_required(message, "actions"), "actions", self.instances)
-        idle = np.flatnonzero(~self._running)
-        if idle.size:
-            raise OutOfSequence(f"instance {int(idle[0])} has no running episode: call reset first")
+        if not self._running.all():
+            idle = int((~self._running).nonzero()[0][0])
+            raise OutOfSequence(f"instance {idle} has no running episode: call reset first")
         self._charge("step", self.instances)
         try:
-            transitions = [
-                self.simulator.sample(state, action, self.generator)
-                for state, action in zip(self._states, self.problem.action_space.items(actions))
-            ]
+            batch = self.simulator.sample_batch(self._states, actions, [self.generator] * self.instances)
         except Exception:
             if not self.hosted.stateless:  # live environments may have moved: their episodes are over
                 if self.access == "trace":
-                    self._begin_episodes(list(range(self.instances)))  # the world goes on
+                    self._begin_episodes(np.arange(self.instances))  # the world goes on
                 else:
                     self._running[:] = False
             raise
-        terminated = np.array([t.terminal for t in transitions], dtype=bool)
-        truncated = ~terminated & (self._episode_steps + 1 >= self.problem.horizon)
-        rewards = np.array([t.reward for t in transitions], dtype=np.float64)
+        terminated, observations = batch.terminal, batch.observations
+        truncated = ~terminated & (self._episode_steps >= self.problem.horizon - 1)
+        ended = terminated | truncated
         # Under trace the world goes on: ended episodes restart at once (drawn before committing).
-        ended = np.flatnonzero(terminated | truncated).tolist() if self.access == "trace" else []
-        restarts = [self.simulator.start(self.generator) for _ in ended]
-        observations = [t.observation for t in transitions]
-        self._states = [t.state for t in transitions]
+        restarted = ended.nonzero()[0] if self.access == "trace" else ()
+        if len(restarted):
+            states, first_observations = self.simulator.start_batch([self.generator] * len(restarted))
+            observations = self.problem.observation_space.take(observations, np.arange(self.instances))  # a copy
+            self.problem.observation_space.put(observations, restarted, first_observations)
+        self._states = batch.states
         self._episode_steps += 1
-        self._running = ~(terminated | truncated)
-        for instance, (state, observation) in zip(ended, restarts):
-            self._states[instance], observations[instance] = state, observation
-            self._episode_steps[instance] = 0
-            self._running[instance] = True
+        self._running = ~ended
+        if len(restarted):
+            self._state_batches.put(self._states, restarted, states)
+            self._episode_steps[restarted] = 0
+            self._running[restarted] = True
         if self.access == "trace":
-            self._record_life(rewards)
+            self._record_life(batch.rewards)
         self._spend("step", self.instances)
-        return {
-            "type": "step_reply",
-            "observations": self.problem.observation_space.stack(observations),
-            "rewards": rewards,
-            "terminated": terminated,
-            "truncated": truncated,
-        }
+        return {"type": "step_reply", "observations": observations, "rewards": batch.rewards,
+                "terminated": terminated, "truncated": truncated}
 
     def _record_life(self, rewards: np.ndarray) -> None:
         blocks = len(self._life_blocks)
@@ -438,40 +438,38 @@ class Session:
         else:
             indices = range(self.config.evaluation_episodes)
         self._checkpointing = checkpoint
-        episodes = [_EvaluationEpisode(self._seeds.generator(i)) for i in indices]
-        for episode in episodes:
-            episode.state, episode.observation = self.simulator.start(episode.generator)
-        self._episodes = episodes
+        generators = [self._seeds.generator(i) for i in indices]
+        self._evaluation = _Evaluation(generators, *self.simulator.start_batch(generators))
         self.phase = "evaluating"
         return self._observe()
 
     def _observe(self) -> dict:
-        running = [(i, e) for i, e in enumerate(self._episodes) if not e.done]
+        evaluation = self._evaluation
+        running = np.flatnonzero(~evaluation.done)
         return {
             "type": "observe",
-            "episodes": np.array([i for i, _ in running], dtype=np.int64),
-            "step": running[0][1].steps,
-            "observations": self.problem.observation_space.stack([e.observation for _, e in running]),
+            "episodes": running,
+            "step": int(evaluation.steps[running[0]]),
+            "observations": self.problem.observation_space.take(evaluation.observations, running),
         }
 
     def _act(self, message: dict) -> dict:
         if self.phase != "evaluating":
             raise OutOfSequence("'act' answers an 'observe' and is only valid during evaluation")
-        running = [e for e in self._episodes if not e.done]
+        evaluation = self._evaluation
+        running = np.flatnonzero(~evaluation.done)
         actions = self.problem.action_space.validate_batch(_required(message, "actions"), "actions", len(running))
-        transitions = [
-            self.simulator.sample(e.state, action, e.generator)
-            for e, action in zip(running, self.problem.action_space.items(actions))
-        ]
-        for episode, transition in zip(running, transitions):
-            episode.discounted_return += episode.weight * transition.reward
-            episode.weight *= self.problem.discount
-            episode.steps += 1
-            episode.state, episode.observation = transition.state, transition.observation
-            episode.done = transition.terminal or episode.steps >= self.problem.horizon
-        if any(not e.done for e in self._episodes):
+        batch = self.simulator.sample_batch(self._state_batches.take(evaluation.states, running), actions,
+                                            [evaluation.generators[i] for i in running])
+        evaluation.returns[running] += evaluation.weight[running] * batch.rewards
+        evaluation.weight[running] *= self.problem.discount
+        evaluation.steps[running] += 1
+        self._state_batches.put(evaluation.states, running, batch.states)
+        self.problem.observation_space.put(evaluation.observations, running, batch.observations)
+        evaluation.done[running] = batch.terminal | (evaluation.steps[running] >= self.problem.horizon)
+        if not evaluation.done.all():
             return self._observe()
-        returns = [e.discounted_return for e in self._episodes]
+        returns = evaluation.returns.tolist()
         if self._checkpointing:
             return self._checkpoint(returns)
         return self._finish({"criterion": "discounted_return", "returns": returns})

@@ -40,6 +40,14 @@ class _ArraySpace:
     def item(self, batch: np.ndarray, index: int):
         return batch[index]
 
+    def take(self, batch: np.ndarray, index) -> np.ndarray:
+        """The sub-batch at `index` (an integer array or a boolean mask)."""
+        return batch[index]
+
+    def put(self, batch: np.ndarray, index, values: np.ndarray) -> None:
+        """Overwrite the items of `batch` at `index` with the batch `values`, in place."""
+        batch[index] = values
+
     def items(self, batch: np.ndarray) -> list:
         """Per-item values the caller may change: writable copies of the rows."""
         return list(np.array(batch))
@@ -233,6 +241,13 @@ class Dict:
     def item(self, batch: dict, index: int) -> dict:
         return {key: space.item(batch[key], index) for key, space in self.spaces.items()}
 
+    def take(self, batch: dict, index) -> dict:
+        return {key: space.take(batch[key], index) for key, space in self.spaces.items()}
+
+    def put(self, batch: dict, index, values: dict) -> None:
+        for key, space in self.spaces.items():
+            space.put(batch[key], index, values[key])
+
     def items(self, batch: dict) -> list[dict]:
         columns = {key: space.items(batch[key]) for key, space in self.spaces.items()}
         return [dict(zip(columns, row)) for row in zip(*columns.values())]
@@ -266,6 +281,13 @@ class Tuple:
 
     def item(self, batch: list, index: int) -> tuple:
         return tuple(space.item(column, index) for space, column in zip(self.spaces, batch))
+
+    def take(self, batch: list, index) -> list:
+        return [space.take(column, index) for space, column in zip(self.spaces, batch)]
+
+    def put(self, batch: list, index, values: list) -> None:
+        for space, column, new in zip(self.spaces, batch, values):
+            space.put(column, index, new)
 
     def items(self, batch: list) -> list[tuple]:
         return list(zip(*(space.items(column) for space, column in zip(self.spaces, batch))))

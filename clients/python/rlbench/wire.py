@@ -17,6 +17,7 @@ Decoded arrays are read-only numpy views of the received bytes: no per-element w
 from __future__ import annotations
 
 import io
+import math
 import os
 import struct
 from dataclasses import dataclass
@@ -63,6 +64,9 @@ def _padded(length: int) -> int:
 _HEADERS = [struct.Struct(f"<BBxx{ndim}I{_padded(4 + 4 * ndim) - 4 - 4 * ndim}x") for ndim in range(MAX_NDIM + 1)]
 
 
+_SHAPES = [struct.Struct(f"<{ndim}I") for ndim in range(MAX_NDIM + 1)]
+
+
 def ndarray_to_ext(array: np.ndarray) -> msgpack.ExtType:
     """Encode a numpy array as the v1 ndarray extension."""
     code = _CODE_BY_DTYPE.get(array.dtype)
@@ -91,9 +95,9 @@ def ndarray_from_ext(payload: bytes) -> np.ndarray:
         raise ValueError("ndarray extension shorter than its shape")
     if any(payload[4 + 4 * ndim:data_offset]):
         raise ValueError("ndarray header padding is not zero")
-    shape = struct.unpack_from(f"<{ndim}I", payload, 4)
+    shape = _SHAPES[ndim].unpack_from(payload, 4)
     dtype = _DTYPE_BY_CODE[code]
-    count = int(np.prod(shape, dtype=np.uint64))
+    count = math.prod(shape)  # exact: Python integers do not overflow
     if len(payload) - data_offset != count * dtype.itemsize:
         raise ValueError(f"ndarray of shape {shape} and dtype {dtype.name} has the wrong data length")
     array = np.frombuffer(payload, dtype=dtype, count=count, offset=data_offset)

@@ -1,0 +1,109 @@
+"""Batched calls into a problem (`start_batch`, `sample_batch`) against the per-instance default.
+
+A problem may vectorise its batch methods; GenerativeProblem's contract is that the result is
+bit for bit what calling `start`/`sample` per instance gives, whether the instances share one
+generator (the session's own stream) or each has its own (seeded calls, evaluation episodes).
+"""
+
+import numpy as np
+import pytest
+
+import rlbench
+from conftest import serve_command
+from rlbench_server import registry
+from rlbench_server.problem import GenerativeProblem
+from rlbench_server.session import Hosted
+
+SIZES = [0, 1, 7, 300]
+PROBLEMS = sorted(registry.problem_classes())
+
+
+def assert_identical(a, b, where="batch"):
+    """Equal values, dtypes and shapes, recursively through Dict (dict) and Tuple (list) batches."""
+    assert type(a) is type(b), where
+    if isinstance(a, dict):
+        assert list(a) == list(b), where
+        for key in a:
+            assert_identical(a[key], b[key], f"{where}.{key}")
+    elif isinstance(a, (list, tuple)):
+        assert len(a) == len(b), where
+        for k, (x, y) in enumerate(zip(a, b)):
+            assert_identical(x, y, f"{where}[{k}]")
+    else:
+        assert a.dtype == b.dtype and a.shape == b.shape, f"{where}: {a.dtype}{a.shape} vs {b.dtype}{b.shape}"
+        assert a.tobytes() == b.tobytes(), where
+
+
+def generators(shared: bool, count: int, seed: int) -> list[np.random.Generator]:
+    if shared:
+        return [np.random.default_rng(seed)] * count
+    return [np.random.default_rng([seed, k]) for k in range(count)]
+
+
+def simulator_of(name: str):
+    hosted = Hosted(registry.make(name))
+    if not hosted.stateless:
+        pytest.skip(f"{name} serves live environments, which cannot be replayed")
+    return hosted.simulator
+
+
+@pytest.mark.parametrize("shared", [True, False], ids=["one-stream", "seeded"])
+@pytest.mark.parametrize("count", SIZES)
+@pytest.mark.parametrize("name", PROBLEMS)
+def test_batched_calls_equal_the_per_instance_default(name, count, shared):
+    simulator = simulator_of(name)
+    batched = simulator.start_batch(generators(shared, count, 1))
+    assert_identical(batched, GenerativeProblem.start_batch(simulator, generators(shared, count, 1)), "start")
+    states = batched[0]
+    rng = np.random.default_rng(2)
+    for step in range(3):  # a few steps in, so the states are not only starts
+        actions = simulator.action_space.sample(rng, count)
+        fast = simulator.sample_batch(states, actions, generators(shared, count, 3 + step))
+        slow = GenerativeProblem.sample_batch(simulator, states, actions, generators(shared, count, 3 + step))
+        for field, x, y in zip(fast._fields, fast, slow):
+            assert_identical(x, y, f"step {step} {field}")
+        states = fast.states
+
+
+@pytest.mark.parametrize("name", ["mountain-car-v1", "cart-pole-v1", "sysadmin-ring-v1", "mccallum-maze-v1"])
+def test_a_seeded_batch_over_the_wire_equals_the_same_calls_one_by_one(name, spawn):
+    session = spawn(name, "seeded-generative")
+    seeds = np.arange(50, 114, dtype=np.uint64)
+    states, _ = session.start_batch(seeds=seeds)
+    rng = np.random.default_rng(0)
+    actions = session.action_space.sample(rng, len(seeds))
+    batch = session.sample_batch(states, actions, seeds=seeds)
+    for k, seed in enumerate(seeds.tolist()):
+        one = session.sample_batch(session.state_space.take(states, [k]), session.action_space.take(actions, [k]),
+                                   seeds=[seed])
+        for field in ("states", "observations", "rewards", "terminal"):
+            whole, single = getattr(batch, field), getattr(one, field)
+            assert np.asarray(whole)[k].tobytes() == np.asarray(single)[0].tobytes(), (field, k)
+
+
+def first_episodes(session, instances: int) -> list[list[bytes]]:
+    """Each instance's first episode under a fixed policy (push towards the lean): its
+    observations and rewards. Instances that finish early are reset to keep the batch stepping."""
+    _, observations = session.reset_batch()
+    paths = [[observations[k].tobytes()] for k in range(instances)]
+    first = np.ones(instances, dtype=bool)
+    while first.any():
+        step = session.step_batch((observations[:, 2] > 0).astype(np.int64))
+        for k in np.flatnonzero(first):
+            paths[k] += [step.observations[k].tobytes(), step.rewards[k].tobytes()]
+        ended = step.terminated | step.truncated
+        first &= ~ended
+        observations = step.observations.copy()
+        if ended.any() and first.any():
+            _, observations[ended] = session.reset_batch(np.flatnonzero(ended))
+    return paths
+
+
+def test_many_instances_step_exactly_as_one_instance_run_episode_after_episode(spawn):
+    """Instances draw their starts from the session's stream in instance order, and cart-pole's
+    dynamics draw nothing: 64 instances side by side follow the trajectories that one instance
+    gives over 64 episodes in a row, byte for byte."""
+    batched = first_episodes(spawn("cart-pole-v1", "reset", "--seed", "3", instances=64), 64)
+    single = spawn("cart-pole-v1", "reset", "--seed", "3")
+    one_by_one = [first_episodes(single, 1)[0] for _ in range(64)]
+    assert batched == one_by_one
