@@ -4,7 +4,7 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
-PACKAGES := clients/python server[dask] problems[gym] agents/random agents/value-iteration agents/psdp agents/psdp-generative agents/approximate-policy-iteration agents/monte-carlo-search agents/robust-value-iteration agents/reinforce agents/natural-policy-gradient[plots]
+PACKAGES := clients/python server[dask] problems[gym] agents/random agents/value-iteration agents/psdp agents/psdp-generative agents/approximate-policy-iteration agents/monte-carlo-search agents/robust-value-iteration agents/reinforce agents/natural-policy-gradient[plots] agents/kernel-reinforce[plots]
 RUN := $(BIN)/rlbench run
 # The C and Rust clients link Debian's msgpack-c and libzmq; valgrind checks the C one;
 # headless Chromium checks the leaderboard page.
@@ -12,7 +12,7 @@ NATIVE_PACKAGES := libmsgpack-dev libzmq3-dev pkg-config valgrind chromium
 CARGO := cargo --quiet
 RUST_PACKAGES := clients/rust agents/sparse-sampling-rust
 
-.PHONY: install native c c-agents rust demo test bench leaderboard leaderboard-ci reproduce-psdp reproduce-robust reproduce-npg reproduce-reinforce clean
+.PHONY: install native c c-agents rust demo test bench leaderboard leaderboard-ci reproduce-psdp reproduce-robust reproduce-npg reproduce-reinforce reproduce-kernel clean
 
 install: $(STAMP)
 
@@ -88,14 +88,20 @@ reproduce-npg: $(STAMP)
 reproduce-reinforce: $(STAMP) c-agents
 	$(BIN)/python agents/reinforce/reinforce_scores.py
 
+# Thesis 4.5.1: kernel REINFORCE against the naive variant on mountain car, and the Fig. 4.3 policy.
+reproduce-kernel: $(STAMP)
+	$(BIN)/python agents/kernel-reinforce/reproduce_mountain_car.py
+
 # Thesis 9.5.1 (robust path planning) and the cost of robustness against value iteration.
 reproduce-robust: $(STAMP)
 	$(BIN)/python agents/robust-value-iteration/path_planning.py
 	$(BIN)/python agents/robust-value-iteration/cost_of_robustness.py
 
+# EnvPool is a baseline of the bench only, so it is installed here rather than with the packages.
 bench: $(STAMP) c rust
+	$(BIN)/python -m pip install -q envpool
+	$(BIN)/python benchmarks/bench.py
 	$(BIN)/python benchmarks/round_trips.py
-	$(BIN)/python benchmarks/native_clients.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache .hypothesis

@@ -130,7 +130,7 @@ def main() -> None:
     print(f"{'measure (' + str(REPEATS) + ' runs; ipc for the concurrent clients)':<48} value")
     for name, value in results.items():
         print(f"{name:<48} {value:,.1f}")
-    out = Path(__file__).with_name("results.json")
+    out = Path(__file__).with_name("round_trips.json")
     out.write_text(json.dumps({"results": results, "throughput_runs": throughputs, "cpus": os.cpu_count()},
                               indent=2) + "\n")
     print(f"written to {out}")

@@ -169,6 +169,8 @@ def check(problem, kwargs, as_json):
 @click.option("--access", type=ACCESS_CHOICE, default=None,
               help="Offer this model and the ones below it only (default: every derivable model).")
 @_session_options
+@click.option("--max-instances", type=click.IntRange(min=1), default=SessionConfig.max_instances, show_default=True,
+              help="Most parallel instances a session may ask for at hello.")
 @click.option("--result", "result_path", type=click.Path(writable=True), default=None,
               help="Write the result record (JSON) to this file; with --listen, one file per session in this folder.")
 @click.option("--listen", default=None, metavar="ADDR",
@@ -183,14 +185,15 @@ def check(problem, kwargs, as_json):
                    "Required on tcp.")
 @click.option("--authorized-keys", type=click.Path(exists=True, file_okay=False), default=None,
               help="With --listen: the folder of client certificates (NAME.key) allowed in. Required on tcp.")
-def serve(problem, access, kwargs, budget, episodes, seed, eval_secret, max_frame, max_batch, result_path, listen,
-          allow_remote, idle_timeout, max_sessions, curve_secret, authorized_keys):
+def serve(problem, access, kwargs, budget, episodes, seed, eval_secret, max_frame, max_batch, max_instances, result_path,
+          listen, allow_remote, idle_timeout, max_sessions, curve_secret, authorized_keys):
     """Serve PROBLEM to one client on stdin/stdout, or to many with --listen."""
     logging.basicConfig(level=logging.WARNING, format="rlbench serve: %(message)s")
     instance = _make(problem, kwargs)
     _require_access(instance, access)
     config = SessionConfig(budget=budget, evaluation_episodes=episodes, seed=seed, max_frame=max_frame,
-                           max_batch=max_batch, access=None if access is None else derivable_from(access))
+                           max_batch=max_batch, max_instances=max_instances,
+                           access=None if access is None else derivable_from(access))
     if eval_secret is not None:
         config.eval_secret = _secret(eval_secret)
     try:
