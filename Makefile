@@ -4,7 +4,7 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
-PACKAGES := clients/python server[dask] problems[gym] agents/random agents/value-iteration agents/psdp agents/psdp-generative agents/approximate-policy-iteration agents/monte-carlo-search agents/robust-value-iteration agents/reinforce agents/natural-policy-gradient[plots] agents/kernel-reinforce[plots]
+PACKAGES := clients/python server[dask] problems[gym] agents/random agents/value-iteration agents/psdp agents/psdp-generative agents/approximate-policy-iteration agents/monte-carlo-search agents/robust-value-iteration agents/reinforce agents/natural-policy-gradient[plots] agents/kernel-reinforce[plots] agents/derivative-propagation[plots]
 RUN := $(BIN)/rlbench run
 # The C and Rust clients link Debian's msgpack-c and libzmq; valgrind checks the C one;
 # headless Chromium checks the leaderboard page.
@@ -12,7 +12,7 @@ NATIVE_PACKAGES := libmsgpack-dev libzmq3-dev pkg-config valgrind chromium
 CARGO := cargo --quiet
 RUST_PACKAGES := clients/rust agents/sparse-sampling-rust
 
-.PHONY: install native c c-agents rust demo test bench leaderboard leaderboard-ci reproduce-psdp reproduce-robust reproduce-npg reproduce-reinforce reproduce-kernel clean
+.PHONY: install native c c-agents rust demo test bench leaderboard leaderboard-ci reproduce-psdp reproduce-robust reproduce-npg reproduce-reinforce reproduce-kernel reproduce-dp clean
 
 install: $(STAMP)
 
@@ -91,6 +91,12 @@ reproduce-reinforce: $(STAMP) c-agents
 # Thesis 4.5.1: kernel REINFORCE against the naive variant on mountain car, and the Fig. 4.3 policy.
 reproduce-kernel: $(STAMP)
 	$(BIN)/python agents/kernel-reinforce/reproduce_mountain_car.py
+
+# Thesis 6.4: Derivative Propagation on the SysAdmin ring (Figs. 6.3, 6.4 left and right).
+reproduce-dp: $(STAMP)
+	$(BIN)/python agents/derivative-propagation/reproduce_learning.py
+	$(BIN)/python agents/derivative-propagation/reproduce_scaling.py
+	$(BIN)/python agents/derivative-propagation/reproduce_accuracy.py
 
 # Thesis 9.5.1 (robust path planning) and the cost of robustness against value iteration.
 reproduce-robust: $(STAMP)

@@ -1,0 +1,111 @@
+"""Thesis Fig. 6.3 on sysadmin-ring-v1 (n = 20): the DP-approximated value against the server's sampled value.
+
+For each policy class ("local", "neighbour") one explicit session runs derivative_propagation.learn
+(plain gradient ascent, as in the figure, and L-BFGS), recording V_LBP, the LBP value the
+ascent climbs, at every iteration. Every EVERY-th iterate is then scored by the server: a fresh
+session with the same evaluation secret runs 100 evaluation episodes of the stochastic policy,
+so every point is scored on the same start seeds; the last iterate again on 1000 episodes. The thesis's value is an average reward over
+a roll-out of about 20 steps; here V is the server's own criterion, the discounted return over
+100 steps with gamma = 0.95 (the agent's default), so the two curves are in the same units.
+
+    python agents/derivative-propagation/reproduce_learning.py        (about 5 minutes on one core)
+
+writes results/learning.json and results/fig6_3_learning.png, and prints the README's table.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+import rlbench
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+from derivative_propagation import Settings, act, learn  # noqa: E402
+
+N = 20
+SECRET = "ab" * 32
+EPISODES = 100
+FINAL_EPISODES = 1000
+"""The last iterate of each run is scored once more on this many episodes, to resolve the gap near the optimum."""
+EVERY = 5
+RUNS = {
+    "local, ascent": Settings(policy="local", step_size=4.0, iterations=40),
+    "neighbour, ascent": Settings(policy="neighbour", step_size=4.0, iterations=40),
+    "local, L-BFGS": Settings(policy="local", optimiser="lbfgs", iterations=40),
+    "neighbour, L-BFGS": Settings(policy="neighbour", optimiser="lbfgs", iterations=40),
+}
+
+
+def serve(episodes: int = EPISODES) -> list[str]:
+    return [sys.executable, "-m", "rlbench_server", "serve", "sysadmin-ring-v1", "--kwargs", json.dumps({"n": N}),
+            "--budget", "0", "--episodes", str(episodes), "--eval-secret", SECRET]
+
+
+def server_score(model, theta: np.ndarray, seed: int, episodes: int = EPISODES) -> dict:
+    rng = np.random.default_rng(seed)
+    with rlbench.spawn(serve(episodes), access="explicit") as session:
+        record = session.evaluate_batch(lambda observations, episodes, step: act(model, theta, observations, rng))
+    return {"score": record["score"], "ci95": record["ci95"]}
+
+
+def main() -> None:
+    results = {}
+    for name, settings in RUNS.items():
+        with rlbench.spawn(serve(), access="explicit") as session:
+            model, _, history = learn(session, settings, np.random.default_rng(0))
+        scored = sorted({*range(0, len(history), EVERY), len(history) - 1})
+        for i in scored:
+            history[i]["server"] = server_score(model, np.array(history[i]["theta"]), seed=i)
+        final = server_score(model, np.array(history[-1]["theta"]), seed=len(history), episodes=FINAL_EPISODES)
+        results[name] = {"settings": settings.__dict__, "history": history, "final_server": final}
+        print(f"\n{name}")
+        print("| iteration | seconds | V_LBP | server score (95% CI) | V_LBP - server |")
+        print("|---|---|---|---|---|")
+        for i in scored:
+            row, server = history[i], history[i]["server"]
+            print(f"| {i} | {row['seconds']:.1f} | {row['approximate_value']:.2f} | {server['score']:.2f} "
+                  f"({server['ci95'][0]:.2f}, {server['ci95'][1]:.2f}) | {row['approximate_value'] - server['score']:+.2f} |")
+        print(f"last iterate on {FINAL_EPISODES} episodes: server score {final['score']:.2f} "
+              f"({final['ci95'][0]:.2f}, {final['ci95'][1]:.2f}), V_LBP - server "
+              f"{history[-1]['approximate_value'] - final['score']:+.2f}; theta {np.round(history[-1]['theta'], 2).tolist()}")
+    (HERE / "results").mkdir(exist_ok=True)
+    (HERE / "results" / "learning.json").write_text(json.dumps(results, indent=1))
+    plot(results)
+
+
+def plot(results: dict) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    # Top: the whole run; bottom: the same curves near the optimum, where the gap between them shows.
+    figure, axes = plt.subplots(2, 2, figsize=(11, 7.5), sharey="row")
+    for column, optimiser in enumerate(("ascent", "L-BFGS")):
+        for axis in axes[:, column]:
+            for (name, run), colour in zip([(k, v) for k, v in results.items() if optimiser in k], ("C0", "C3")):
+                history = run["history"]
+                axis.plot([r["iteration"] for r in history], [r["approximate_value"] for r in history], ":", color=colour,
+                          label=f"{name.split(',')[0]}: DP (LBP) value")
+                scored = [r for r in history if "server" in r]
+                score = np.array([r["server"]["score"] for r in scored])
+                axis.errorbar([r["iteration"] for r in scored], score,
+                              yerr=np.abs(np.array([r["server"]["ci95"] for r in scored]).T - score),
+                              fmt="--o", ms=3, color=colour, capsize=2, label=f"{name.split(',')[0]}: server score")
+            axis.set_xlabel("iteration")
+            axis.grid(alpha=0.3)
+        axes[0, column].set_title(f"SysAdmin ring of {N}, {optimiser}")
+        axes[1, column].set_ylim(358, 370)
+        axes[0, column].legend(fontsize=8)
+    for axis in axes[:, 0]:
+        axis.set_ylabel("discounted return (gamma 0.95, 100 steps)")
+    figure.tight_layout()
+    figure.savefig(HERE / "results" / "fig6_3_learning.png", dpi=120)
+
+
+if __name__ == "__main__":
+    main()
