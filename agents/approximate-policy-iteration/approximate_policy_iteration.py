@@ -27,14 +27,14 @@ every step after tau as a Q sample as well (from tau on, the episode follows pi_
 
 from __future__ import annotations
 
-import argparse
 import os
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, replace
 from typing import Callable
 
 import numpy as np
 
 import rlbench
+from rlbench.settings import parse_settings
 
 Policy = Callable[[np.ndarray], np.ndarray]  # a batch of observations -> a batch of action indices
 
@@ -232,8 +232,4 @@ def main(settings: Settings) -> None:
 
 
 if __name__ == "__main__":
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    for field in fields(Settings):
-        kind = {"action": argparse.BooleanOptionalAction} if field.type == "bool" else {"type": type(field.default)}
-        parser.add_argument("--" + field.name.replace("_", "-"), default=field.default, **kind)
-    main(Settings(**vars(parser.parse_args())))
+    main(parse_settings(Settings, description=__doc__.splitlines()[0]))

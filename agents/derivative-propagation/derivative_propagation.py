@@ -56,17 +56,17 @@ Departures from the thesis, and why:
 
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 import time
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.optimize
 import scipy.sparse.linalg
 
 import rlbench
+from rlbench.settings import parse_settings
 
 
 @dataclass
@@ -404,13 +404,5 @@ def main(settings: Settings) -> None:
           f"after {len(history) - 1} iterations; server score {record['score']:.4f} on {record['problem']}")
 
 
-def parse_settings(argv=None) -> Settings:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    for field in fields(Settings):
-        kind = {"action": argparse.BooleanOptionalAction} if field.type == "bool" else {"type": type(field.default)}
-        parser.add_argument("--" + field.name.replace("_", "-"), default=field.default, **kind)
-    return Settings(**vars(parser.parse_args(argv)))
-
-
 if __name__ == "__main__":
-    main(parse_settings())
+    main(parse_settings(Settings, description=__doc__.splitlines()[0]))

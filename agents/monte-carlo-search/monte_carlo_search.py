@@ -28,15 +28,15 @@ V(pi) = E[sum_t gamma^t r_t] from rollouts, which reduces policy search to an n-
 
 from __future__ import annotations
 
-import argparse
 import itertools
 import math
 import os
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import numpy as np
 
 import rlbench
+from rlbench.settings import parse_settings
 from rlbench.spaces import Discrete
 
 
@@ -233,7 +233,4 @@ def main(settings: Settings) -> None:
 
 
 if __name__ == "__main__":
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    for field in fields(Settings):
-        parser.add_argument("--" + field.name.replace("_", "-"), type=type(field.default), default=field.default)
-    main(Settings(**vars(parser.parse_args())))
+    main(parse_settings(Settings, description=__doc__.splitlines()[0]))

@@ -32,8 +32,6 @@ numbers), so Q_t(s_i, a) - Q_t(s_i, b) carries no noise from the simulator's own
 
 from __future__ import annotations
 
-import argparse
-import dataclasses
 import os
 from dataclasses import dataclass
 
@@ -41,6 +39,7 @@ import numpy as np
 from scipy.optimize import minimize
 
 import rlbench
+from rlbench.settings import parse_settings
 from rlbench.spaces import Box, Discrete
 
 
@@ -269,12 +268,5 @@ def main(settings: Settings) -> None:
           f"server score {record['score']:.4f} on {record['problem']}")
 
 
-def parse_settings() -> Settings:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    for field in dataclasses.fields(Settings):
-        parser.add_argument(f"--{field.name.replace('_', '-')}", type=type(field.default), default=field.default)
-    return Settings(**vars(parser.parse_args()))
-
-
 if __name__ == "__main__":
-    main(parse_settings())
+    main(parse_settings(Settings, description=__doc__.splitlines()[0]))
