@@ -12,7 +12,7 @@ NATIVE_PACKAGES := libmsgpack-dev libzmq3-dev pkg-config valgrind chromium
 CARGO := cargo --quiet
 RUST_PACKAGES := clients/rust agents/sparse-sampling-rust
 
-.PHONY: install native c c-agents rust demo test bench leaderboard leaderboard-ci reproduce-psdp reproduce-robust reproduce-npg reproduce-reinforce reproduce-kernel reproduce-dp clean
+.PHONY: install native c c-agents rust demo test bench leaderboard leaderboard-ci reproduce-psdp reproduce-robust reproduce-npg reproduce-reinforce reproduce-kernel reproduce-dp reproduce-tetris clean
 
 install: $(STAMP)
 
@@ -84,6 +84,11 @@ reproduce-psdp: $(STAMP)
 reproduce-npg: $(STAMP)
 	$(BIN)/python agents/natural-policy-gradient/reproduce_two_state.py --plateau 200000
 	$(BIN)/python agents/natural-policy-gradient/npg_scores.py
+
+# Kakade's Tetris: the natural against the standard gradient, with a metric and a Euclidean step.
+reproduce-tetris: $(STAMP)
+	$(BIN)/python agents/natural-policy-gradient/reproduce_tetris.py
+	$(BIN)/python agents/natural-policy-gradient/reproduce_tetris.py --step euclidean --name tetris-euclidean
 
 reproduce-reinforce: $(STAMP) c-agents
 	$(BIN)/python agents/reinforce/reinforce_scores.py

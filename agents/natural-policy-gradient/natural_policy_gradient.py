@@ -32,14 +32,14 @@ case study of 5.6 on Kakade's two-state MDP.
 
 from __future__ import annotations
 
-import argparse
 import os
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
 
 import rlbench
+from rlbench.settings import parse_settings
 from rlbench.spaces import Discrete
 
 try:
@@ -364,13 +364,5 @@ def main(settings: Settings) -> None:
     print(f"{summary}: server score {record['score']:.4f} on {record['problem']}")
 
 
-def parse_settings(argv=None) -> Settings:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    for field in fields(Settings):
-        kind = {"action": argparse.BooleanOptionalAction} if field.type == "bool" else {"type": type(field.default)}
-        parser.add_argument("--" + field.name.replace("_", "-"), default=field.default, **kind)
-    return Settings(**vars(parser.parse_args(argv)))
-
-
 if __name__ == "__main__":
-    main(parse_settings())
+    main(parse_settings(Settings, description=__doc__.splitlines()[0]))

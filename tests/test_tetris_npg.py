@@ -1,0 +1,163 @@
+"""agents/natural-policy-gradient/tetris_gradient.py: its afterstates against the server's tetris, the
+Gibbs policy's score and Fisher metric, the natural and standard steps, and live runs."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import TEST_SECRET
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "agents/reinforce"))
+sys.path.insert(0, str(ROOT / "agents/natural-policy-gradient"))
+from tetris_gradient import (ACTIONS, FEATURES, Game, Settings, check, features, gibbs, learn, placements,  # noqa: E402
+                    policy_step, scores, state_fisher)
+
+AGENT = ROOT / "agents/natural-policy-gradient/tetris_gradient.py"
+HOLES = 20
+
+
+def walk(session, rng, starts: int = 32, depth: int = 80) -> np.ndarray:
+    """Reachable states, every 5th step of games played by the server's `sample`: half with random
+    placements (tall boards, placements that do not fit), half with a Gibbs policy that avoids
+    holes, height and bumps (full rows cleared)."""
+    careful = np.zeros(FEATURES)
+    careful[:10], careful[10:19], careful[HOLES] = -0.5, -0.5, -3.0
+    states, _ = session.start_batch(count=starts)
+    thetas = np.where(np.arange(starts)[:, None] < starts // 2, 0.0, careful)
+    pool = []
+    for t in range(depth):
+        phi, fits = placements(states)
+        pi = gibbs(phi, fits, thetas)
+        actions = np.array([rng.choice(ACTIONS, p=p) for p in pi])
+        batch = session.sample_batch(states, actions)
+        alive = ~np.asarray(batch.terminal)
+        states, thetas = np.asarray(batch.states)[alive], thetas[alive]
+        if t % 5 == 4:
+            pool.append(states)
+    return np.concatenate(pool)
+
+
+def test_afterstates_and_features_agree_exactly_with_the_server_on_reachable_states(spawn):
+    # tetris-features-v1 has tetris-v1's states and dynamics and observes the 22 features (then the piece)
+    session = spawn("tetris-features-v1", "generative", "--budget", "1000000")
+    states = walk(session, np.random.default_rng(0))
+    phi, fits = placements(states)
+    batch = session.sample_batch(np.repeat(states, ACTIONS, axis=0), np.tile(np.arange(ACTIONS), len(states)))
+    boards = np.asarray(batch.states)[:, :200].reshape(len(states), ACTIONS, 20, 10).astype(bool)
+    rewards = np.asarray(batch.rewards).reshape(len(states), ACTIONS)
+    terminal = np.asarray(batch.terminal).reshape(len(states), ACTIONS)
+    observed = np.asarray(batch.observations)[:, :FEATURES].reshape(len(states), ACTIONS, FEATURES)
+    np.testing.assert_array_equal(terminal, ~fits)
+    np.testing.assert_array_equal(phi, observed)
+    np.testing.assert_array_equal(features(boards), phi)
+    # the walk reached the cases that matter: rows cleared (some 2 at once) and placements that do not fit
+    assert len(states) > 300 and (rewards >= 1).sum() > 100 and (rewards >= 2).any() and (~fits).sum() > 100
+
+
+def test_the_state_fisher_is_the_covariance_of_the_features_under_the_policy():
+    phi = np.array([[[0.0, 0.0], [1.0, 0.0], [0.0, 2.0]]])   # three placements, two features
+    pi = np.full((1, 3), 1 / 3)
+    np.testing.assert_allclose(state_fisher(phi, pi)[0], [[2 / 9, -2 / 9], [-2 / 9, 8 / 9]], rtol=0, atol=1e-15)
+
+
+def real_placements(seed: int = 3):
+    """phi and fits of a few boards with some rows filled (random cells, no full row)."""
+    rng = np.random.default_rng(seed)
+    boards = (rng.random((4, 20, 10)) < 0.5) & (np.arange(20) >= 12)[:, None]
+    boards[:, :, 0] = False
+    observations = np.hstack([boards.reshape(4, -1), rng.integers(7, size=(4, 1))]).astype(np.uint8)
+    return placements(observations)
+
+
+def test_psi_is_the_gradient_of_log_pi_and_its_second_moment_the_state_fisher():
+    phi, fits = real_placements()
+    theta = np.random.default_rng(4).normal(scale=0.2, size=FEATURES)
+    pi = gibbs(phi, fits, theta)
+    every = np.arange(ACTIONS)
+    psi = np.stack([scores(phi, pi, np.full(len(phi), a)) for a in every], axis=1)         # [N, 40, 22]
+    eps = 1e-6
+    for k in range(FEATURES):
+        shift = np.eye(FEATURES)[k] * eps
+        with np.errstate(divide="ignore"):
+            numeric = (np.log(gibbs(phi, fits, theta + shift)) - np.log(gibbs(phi, fits, theta - shift))) / (2 * eps)
+        np.testing.assert_allclose(psi[..., k][fits], numeric[fits], atol=1e-6)
+    np.testing.assert_allclose(np.einsum("na,naf->nf", pi, psi), 0, atol=1e-9)
+    np.testing.assert_allclose(np.einsum("na,naf,nag->nfg", pi, psi, psi), state_fisher(phi, pi), atol=1e-9)
+
+
+def test_placements_that_do_not_fit_get_no_probability_and_no_score_when_nothing_fits():
+    open_well = np.zeros((20, 10), dtype=np.uint8)
+    open_well[2:, 1:] = 1                           # two empty rows on top, and column 0 empty: a vertical I
+    topped = np.zeros((20, 10), dtype=np.uint8)     # fits in column 0 only, a horizontal one anywhere
+    topped[0, :9] = topped[1, 9] = 1                # every column at or near the top, no full row
+    observations = np.vstack([np.r_[open_well.ravel(), 0], np.r_[topped.ravel(), 0]]).astype(np.uint8)
+    phi, fits = placements(observations)
+    pi = gibbs(phi, fits, np.zeros(FEATURES))
+    assert 0 < fits[0].sum() < ACTIONS and (pi[0][~fits[0]] == 0).all()
+    assert not fits[1].any()                        # a full-height board: every action ends the game
+    np.testing.assert_allclose(pi[1], 1 / ACTIONS)
+    np.testing.assert_allclose(scores(phi, pi, np.arange(2))[1], 0, atol=1e-12)
+
+
+def one_game() -> Game:
+    """psi_0 = e_0, psi_1 = e_1, rewards 1 then 2 (returns to go 3 and 2), sum of G_s = 2 diag(1, 2, 1, ...)."""
+    fisher = 2 * np.eye(FEATURES)
+    fisher[1, 1] = 4
+    return Game(np.eye(FEATURES)[:2], np.array([1.0, 2.0]), fisher)
+
+
+@pytest.mark.parametrize("gradient, rule, expected", [
+    ("standard", "fixed", [3.0, 2.0]),                           # grad J = 3 e_0 + 2 e_1
+    ("natural", "fixed", [3.0, 1.0]),                            # G = diag(1, 2, 1, ...): G^-1 grad J
+    ("natural", "metric", 0.5 / np.sqrt(11) * np.array([3.0, 1.0])),    # d^T G d = 9 + 2
+    ("standard", "metric", 0.5 / np.sqrt(17) * np.array([3.0, 2.0])),   # g^T G g = 9 + 8
+])
+def test_the_natural_and_standard_steps_on_one_hand_made_game(gradient, rule, expected):
+    settings = Settings(gradient=gradient, step=rule, learning_rate=1.0 if rule == "fixed" else 0.5, ridge=0.0)
+    theta = policy_step([one_game()], None, np.zeros(FEATURES), settings)
+    np.testing.assert_allclose(theta, np.r_[expected, np.zeros(FEATURES - 2)], rtol=1e-14, atol=1e-15)
+
+
+def test_the_baseline_is_subtracted_from_the_returns_to_go():
+    settings = Settings(gradient="standard", step="fixed", learning_rate=1.0, ridge=0.0)
+    theta = policy_step([one_game(), one_game()], np.array([1.0, 1.5]), np.zeros(FEATURES), settings)
+    np.testing.assert_allclose(theta[:3], [2.0, 0.5, 0.0], rtol=1e-14)
+
+
+def test_the_natural_gradient_learns_to_clear_lines_in_fifteen_iterations(spawn):
+    session = spawn("tetris-v1", "reset", "--budget", "1000000", "--seed", "0", instances=16)
+    _, checkpoints = learn(session, Settings(iterations=15, checkpoint_every=5, seed=0), np.random.default_rng(0))
+    assert [c["iteration"] for c in checkpoints] == [0, 5, 10, 15]
+    assert checkpoints[0]["score"] < 1 and checkpoints[-1]["score"] > 3   # random placements: about 0.1
+
+
+def run(*options: str, budget: int = 3000) -> dict:
+    command = [sys.executable, "-m", "rlbench_server", "run", "--problem", "tetris-v1", "--access", "reset",
+               "--budget", str(budget), "--episodes", "3", "--seed", "1", "--eval-secret", TEST_SECRET, "--json",
+               "--", sys.executable, str(AGENT), *options]
+    return json.loads(subprocess.run(command, capture_output=True, text=True, timeout=120, check=True).stdout)
+
+
+@pytest.mark.parametrize("gradient", ["natural", "standard"])
+def test_smoke_a_tiny_budget_run_is_scored_with_its_checkpoints(gradient):
+    record = run("--gradient", gradient, "--iterations", "2", "--checkpoint-every", "1",
+                 "--episodes-per-update", "4", "--instances", "4")
+    assert record["status"] == "complete" and record["samples_used"] <= 3000
+    assert len(record["checkpoints"]) == 3 and record["score"] >= 0
+
+
+def test_a_run_stops_when_the_budget_runs_out():
+    record = run("--episodes-per-update", "4", "--instances", "4", budget=400)
+    assert record["status"] == "complete" and record["samples_used"] <= 400
+
+
+@pytest.mark.parametrize("bad", [dict(gradient="conjugate"), dict(step="newton"), dict(learning_rate=0.0),
+                                 dict(instances=0), dict(checkpoint_every=-1)])
+def test_bad_settings_are_refused(bad):
+    with pytest.raises(SystemExit):
+        check(Settings(**bad))
