@@ -7,7 +7,7 @@ import math
 import numpy as np
 
 from rlbench.spaces import Box
-from rlbench_server.problem import GenerativeProblem, Transition
+from rlbench_server.problem import GenerativeProblem, Transition, TransitionBatch, standard_normals
 
 # ---- the public near-hover model of the XCell Tempest (Abbeel, Ganapathi & Ng 2006) -------
 SIM_DT = 0.01
@@ -54,6 +54,9 @@ def _draw_normals(rng: np.random.Generator) -> np.ndarray:
     return rng.standard_normal(MODEL_SIZE)
 
 
+SMALL_BATCH = 32
+"""Below this many instances `sample_batch` steps them one by one (measured: the loop is faster there)."""
+
 # ---- state layout ---------------------------------------------------------------------------
 POSITION = slice(0, 3)
 VELOCITY = slice(3, 6)
@@ -90,6 +93,23 @@ def _failed(position_body, velocity_body, rate, qw) -> bool:
             or any(abs(c) > MAX_VELOCITY for c in velocity_body)
             or any(abs(c) > MAX_RATE for c in rate)
             or abs(qw) < MIN_QW)
+
+
+def _normalized_batch(w, x, y, z):
+    """`_normalized` for arrays of quaternion components."""
+    norm = np.sqrt(w * w + x * x + y * y + z * z)
+    zero = norm < 1e-12
+    norm = np.where(zero, 1.0, np.where(w < 0.0, -norm, norm))
+    return np.where(zero, 1.0, w / norm), np.where(zero, 0.0, x / norm), np.where(zero, 0.0, y / norm), \
+        np.where(zero, 0.0, z / norm)
+
+
+def _failed_batch(position_body, velocity_body, rate, qw) -> np.ndarray:
+    """`_failed` for arrays."""
+    return ((np.abs(np.stack(position_body)) > MAX_POSITION).any(axis=0)
+            | (np.abs(np.stack(velocity_body)) > MAX_VELOCITY).any(axis=0)
+            | (np.abs(np.stack(rate)) > MAX_RATE).any(axis=0)
+            | (np.abs(qw) < MIN_QW))
 
 
 class HelicopterHover(GenerativeProblem):
@@ -291,3 +311,61 @@ class HelicopterHover(GenerativeProblem):
             reward = -(px * px + py * py + pz * pz + sum(c * c for c in velocity_body)
                        + p * p + q * q + r * r + qx * qx + qy * qy + qz * qz)
         return Transition(next_state, self.observe(next_state), float(reward), failed)
+
+    # ---- many instances at once: the same arithmetic on arrays, bit for bit (tests/test_batched.py) ----
+
+    def observations(self, states: np.ndarray) -> np.ndarray:
+        """`observe` for a batch of states."""
+        w, x, y, z = _normalized_batch(*states[:, QUATERNION].T)
+        position_body = _rotate(w, -x, -y, -z, *states[:, POSITION].T)
+        observations = np.column_stack([states[:, VELOCITY], *position_body, states[:, RATE], x, y, z])
+        return np.clip(observations, self.observation_space.low, self.observation_space.high)
+
+    def start_batch(self, generators):
+        states = np.zeros((len(generators), STATE_SIZE))
+        states[:, QUATERNION.start] = 1.0
+        states[:, MODEL] = self.model_from_normals(standard_normals(generators, MODEL_SIZE))
+        return states, self.observations(states)
+
+    def sample_batch(self, states, actions, generators):
+        if len(states) < SMALL_BATCH:  # numpy's per-call overhead outweighs the loop's
+            return super().sample_batch(states, actions, generators)
+        a0, a1, a2, a3 = np.minimum(np.maximum(np.asarray(actions, dtype=np.float64), -MAX_ACTION), MAX_ACTION).T
+        gust = GUST_MEMORY * states[:, GUST] + (1.0 - GUST_MEMORY) * self.noise_level * GUST_STD * standard_normals(
+            generators, 6)
+        dvx, dvy, dvz, dwp, dwq, dwr, k0, k1, k2, k3, tail = states[:, MODEL].T
+        g0, g1, g2, g3, g4, g5 = gust.T
+        px, py, pz = states[:, POSITION].T
+        p, q, r = states[:, RATE].T
+        qw, qx, qy, qz = _normalized_batch(*states[:, QUATERNION].T)
+        vx, vy, vz = _rotate(qw, qx, qy, qz, *states[:, VELOCITY].T)  # world frame
+        h = SIM_DT
+        for _ in range(SUBSTEPS):
+            px, py, pz = px + h * vx, py + h * vy, pz + h * vz
+            u, v, w = _rotate(qw, -qx, -qy, -qz, vx, vy, vz)
+            ax, ay, az = _rotate(qw, qx, qy, qz, -dvx * u + g0, -dvy * v + tail + g1, -dvz * w + k3 * a3 + g2)
+            vx, vy, vz = vx + h * ax, vy + h * ay, vz + h * (az + GRAVITY)
+            speed = np.sqrt(p * p + q * q + r * r)
+            turning = speed > 0.0
+            half = 0.5 * h * speed
+            sine = np.sin(half) / np.where(turning, speed, 1.0)
+            dw, dx, dy, dz = np.cos(half), sine * p, sine * q, sine * r
+            qw, qx, qy, qz = (np.where(turning, qw * dw - qx * dx - qy * dy - qz * dz, qw),
+                              np.where(turning, qw * dx + qx * dw + qy * dz - qz * dy, qx),
+                              np.where(turning, qw * dy - qx * dz + qy * dw + qz * dx, qy),
+                              np.where(turning, qw * dz + qx * dy - qy * dx + qz * dw, qz))
+            p, q, r = (p + h * (-dwp * p + k0 * a0 + g3),
+                       q + h * (-dwq * q + k1 * a1 + g4),
+                       r + h * (-dwr * r + k2 * a2 + g5))
+        qw, qx, qy, qz = _normalized_batch(qw, qx, qy, qz)
+        velocity_body = _rotate(qw, -qx, -qy, -qz, vx, vy, vz)
+        position_body = _rotate(qw, -qx, -qy, -qz, px, py, pz)
+        steps = np.minimum(np.trunc(states[:, STEP]), HORIZON)
+        next_states = np.column_stack([px, py, pz, *velocity_body, p, q, r, qw, qx, qy, qz, gust,
+                                       np.minimum(steps + 1, HORIZON), states[:, MODEL]])
+        failed = _failed_batch(position_body, velocity_body, (p, q, r), qw)
+        u, v, w = velocity_body
+        cost = (px * px + py * py + pz * pz + (u * u + v * v + w * w)
+                + p * p + q * q + r * r + qx * qx + qy * qy + qz * qz)
+        rewards = np.where(failed, -MAX_STEP_COST * np.maximum(HORIZON - steps, 1), -cost)
+        return TransitionBatch(next_states, self.observations(next_states), rewards, failed)

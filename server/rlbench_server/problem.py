@@ -52,10 +52,21 @@ def uniforms(generators: Sequence[np.random.Generator], size: int) -> np.ndarray
     When every instance shares one generator (the session's own stream) this is one call,
     `random((N, size))`, which numpy fills with exactly the doubles N calls would give.
     """
+    return _rows(generators, size, "random")
+
+
+def standard_normals(generators: Sequence[np.random.Generator], size: int) -> np.ndarray:
+    """Shape (N, size): row i is `generators[i].standard_normal(size)`, as `uniforms` draws."""
+    return _rows(generators, size, "standard_normal")
+
+
+def _rows(generators: Sequence[np.random.Generator], size: int, method: str) -> np.ndarray:
     first = generators[0] if len(generators) else None
+    if first is None:
+        return np.zeros((0, size))
     if all(generator is first for generator in generators):
-        return first.random((len(generators), size)) if first is not None else np.zeros((0, size))
-    return np.stack([generator.random(size) for generator in generators])
+        return getattr(first, method)((len(generators), size))
+    return np.stack([getattr(generator, method)(size) for generator in generators])
 
 
 class Problem(abc.ABC):
