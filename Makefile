@@ -4,7 +4,7 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
-PACKAGES := clients/python server[dask] problems[gym] agents/random agents/value-iteration agents/psdp agents/psdp-generative agents/approximate-policy-iteration agents/monte-carlo-search agents/robust-value-iteration agents/reinforce agents/natural-policy-gradient[plots] agents/kernel-reinforce[plots] agents/derivative-propagation[plots]
+PACKAGES := clients/python server[dask] problems[gym] agents/random agents/value-iteration agents/psdp agents/psdp-generative agents/approximate-policy-iteration agents/monte-carlo-search agents/robust-value-iteration agents/reinforce agents/natural-policy-gradient[plots] agents/kernel-reinforce[plots] agents/derivative-propagation[plots] agents/covariant-kernel-policy-search[plots]
 RUN := $(BIN)/rlbench run
 # The C and Rust clients link Debian's msgpack-c and libzmq; valgrind checks the C one;
 # headless Chromium checks the leaderboard page.
@@ -12,7 +12,7 @@ NATIVE_PACKAGES := libmsgpack-dev libzmq3-dev pkg-config valgrind chromium
 CARGO := cargo --quiet
 RUST_PACKAGES := clients/rust agents/sparse-sampling-rust
 
-.PHONY: install native c c-agents rust demo test bench leaderboard leaderboard-ci reproduce-psdp reproduce-robust reproduce-npg reproduce-reinforce reproduce-kernel reproduce-dp reproduce-tetris clean
+.PHONY: install native c c-agents rust demo test bench leaderboard leaderboard-ci reproduce-psdp reproduce-robust reproduce-npg reproduce-reinforce reproduce-kernel reproduce-dp reproduce-tetris reproduce-portfolio clean
 
 install: $(STAMP)
 
@@ -84,6 +84,11 @@ reproduce-psdp: $(STAMP)
 reproduce-npg: $(STAMP)
 	$(BIN)/python agents/natural-policy-gradient/reproduce_two_state.py --plateau 200000
 	$(BIN)/python agents/natural-policy-gradient/npg_scores.py
+
+# Thesis 4.5.2 (portfolio, modified Sharpe ratio) and Algorithm 4 on the two-state MDP.
+reproduce-portfolio: $(STAMP)
+	$(BIN)/python agents/covariant-kernel-policy-search/reproduce_portfolio.py
+	$(BIN)/python agents/covariant-kernel-policy-search/reproduce_two_state.py
 
 # Kakade's Tetris: the natural against the standard gradient, with a metric and a Euclidean step.
 reproduce-tetris: $(STAMP)

@@ -33,6 +33,8 @@ HORIZON = 42
 LEVELS = 10
 """The position A takes the values 0, 1/LEVELS, ..., 1 (thesis: {0.0, 0.1, ..., 1.0})."""
 SELL, HOLD, BUY = 0, 1, 2
+REWARDS = ("log-wealth", "sharpe")
+"""The `reward` keyword: daily log returns (v1's default) or the window's modified Sharpe ratio at its end."""
 START_PRICE = 1.0
 START_POSITION = 1.0
 
@@ -130,15 +132,29 @@ class Portfolio(GenerativeProblem):
     computed as log1p(A' expm1(log(S'/S))). The sum over an episode is log(W_T / W_0), the
     log-utility of final wealth. r is unbounded below as A' -> 1 (reward_range (-inf, inf)).
 
+    Keyword `reward` (default "log-wealth", the reward above). With `reward="sharpe"` the
+    reward is the thesis's path-dependent criterion instead (Fig. 4.6): every step pays 0
+    except the one that completes the 42-day window, which pays
+    `modified_sharpe_ratio(r_1..r_42)` of the window's daily log returns r_t (defined as
+    above), and that step is terminal. To make this Markov the state carries the path:
+        state = [S, v, A, t, r_1, ..., r_42]  (t = days done, r_k = 0 for k > t)
+    with state_space Box(low=[0, 0, 0, 0, -inf x 42], high=[inf, inf, 1, 42, inf x 42]);
+    the observation is still [S, v, A] (the same observation space, so a policy of the
+    default problem runs unchanged; the agent no longer sees the whole state). A state
+    with t = 42, reachable only through the generative models, is terminal: it pays 0 and
+    stays put. The default is exactly the reward and state of v1.
+
     ## Start, termination, truncation
     S0 = 1; v0 is drawn from the stationary inverse gamma law (v0 = beta / G, G ~ Gamma(alpha)),
     so an episode is a random two-month window of the market; A0 = 1, fully invested, so the
-    thesis's baseline "buy and hold" is the policy "always hold". No state is terminal;
-    episodes are truncated after `horizon` = 42 trading days (two months). Discount gamma = 1:
+    thesis's baseline "buy and hold" is the policy "always hold". No state is terminal (with
+    reward="sharpe", the step that completes the window is); episodes are truncated after
+    `horizon` = 42 trading days (two months). Discount gamma = 1:
     the score is the expected log wealth ratio over the window.
 
     ## Randomness
-    `start` draws one gamma variate; `sample` draws a (10, 2) array of standard normals.
+    `start` draws one gamma variate; `sample` draws a (10, 2) array of standard normals
+    (with either `reward`, so both see the same market from the same generator).
 
     ## Baseline and metric
     `buy_and_hold_returns` runs the policy that keeps A fixed; `modified_sharpe_ratio` is the
@@ -152,7 +168,8 @@ class Portfolio(GenerativeProblem):
     decision, the start (stationary v0, A0 = 1) and the Sharpe ratio's exact formula.
 
     ## Version history
-    - v1: first version.
+    - v1: first version. The `reward` keyword was added later without a version bump: its
+      default leaves v1 unchanged, and keyword arguments are part of a problem's identity.
     """
 
     id = "portfolio"
@@ -164,19 +181,39 @@ class Portfolio(GenerativeProblem):
     horizon = HORIZON
     reward_range = (-math.inf, math.inf)
 
+    def __init__(self, reward: str = "log-wealth"):
+        if reward not in REWARDS:
+            raise ValueError(f"reward must be one of {REWARDS}, not {reward!r}")
+        self.reward = reward
+        if reward == "sharpe":  # the state carries the day count and the window's returns
+            self.state_space = Box(np.concatenate([np.zeros(4), np.full(HORIZON, -np.inf)]),
+                                   np.concatenate([[np.inf, np.inf, 1.0, HORIZON], np.full(HORIZON, np.inf)]))
+
     def start(self, rng):
         variance = STATIONARY_SCALE / rng.gamma(STATIONARY_SHAPE)
-        state = np.array([START_PRICE, variance, START_POSITION])
-        return state, state.copy()
+        observation = np.array([START_PRICE, variance, START_POSITION])
+        if self.reward == "sharpe":
+            return np.concatenate([observation, np.zeros(1 + HORIZON)]), observation
+        return observation, observation.copy()
 
     def sample(self, state, action, rng):
-        price, variance, position = (float(x) for x in state)
+        price, variance, position = (float(x) for x in state[:3])
+        if self.reward == "sharpe" and round(float(state[3])) >= HORIZON:
+            return Transition(np.array(state, dtype=float), np.array(state[:3], dtype=float), 0.0, True)
         level = min(max(round(position * LEVELS) + int(action) - 1, 0), LEVELS)
         position = level / LEVELS
         log_return, variance = advance_market(variance, rng.standard_normal((SUBSTEPS, 2)))
         reward = math.log1p(position * math.expm1(log_return))
-        next_state = np.array([price * math.exp(log_return), variance, position])
-        return Transition(next_state, next_state.copy(), reward, False)
+        observation = np.array([price * math.exp(log_return), variance, position])
+        if self.reward == "log-wealth":
+            return Transition(observation, observation.copy(), reward, False)
+        day = round(float(state[3])) + 1
+        returns = np.array(state[4:], dtype=float)
+        returns[day - 1] = reward
+        next_state = np.concatenate([observation, [day], returns])
+        if day < HORIZON:
+            return Transition(next_state, observation, 0.0, False)
+        return Transition(next_state, observation, float(modified_sharpe_ratio(returns)), True)
 
 
 def buy_and_hold_returns(rng: np.random.Generator, fraction: float = 1.0, steps: int = HORIZON,

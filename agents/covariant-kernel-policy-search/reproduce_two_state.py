@@ -1,0 +1,46 @@
+"""The two-state-reset track (kakade-two-state-v1, reset access, 20,000 samples): covariant kernel
+policy search against kernel REINFORCE, both with their default settings, scored by the server.
+
+Each run is `rlbench run ... --checkpoint-every 1` with a fixed evaluation secret, so both agents
+meet the same evaluation episodes; the table gives the final score and the checkpoint scores
+(10 episodes each) of the first iterations.
+
+    python agents/covariant-kernel-policy-search/reproduce_two_state.py      (about a minute)
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+AGENTS = {
+    "covariant kernel policy search": HERE / "covariant_kernel_policy_search.py",
+    "kernel REINFORCE": HERE.parent / "kernel-reinforce" / "kernel_reinforce.py",
+}
+SECRET = "ab" * 32
+SEEDS = (0, 1, 2, 3, 4)
+OPTIMUM = 17.999468772022247
+
+
+def run(agent: Path, seed: int) -> dict:
+    command = [sys.executable, "-m", "rlbench_server", "run", "--problem", "kakade-two-state-v1", "--access",
+               "reset", "--budget", "20000", "--seed", str(seed), "--eval-secret", SECRET, "--json", "--",
+               sys.executable, str(agent), "--checkpoint-every", "1"]
+    return json.loads(subprocess.run(command, capture_output=True, text=True, check=True).stdout)
+
+
+def main() -> None:
+    print(f"| agent | seed | final score (100 episodes; optimum {OPTIMUM:.3f}) | checkpoints 0-5 |")
+    print("|---|---|---|---|")
+    for name, agent in AGENTS.items():
+        for seed in SEEDS:
+            record = run(agent, seed)
+            curve = ", ".join(f"{c['score']:.2f}" for c in record["checkpoints"][:6])
+            print(f"| {name} | {seed} | {record['score']:.3f} | {curve} |")
+
+
+if __name__ == "__main__":
+    main()
