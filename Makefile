@@ -108,10 +108,11 @@ reproduce-dp: $(STAMP)
 	$(BIN)/python agents/derivative-propagation/reproduce_scaling.py
 	$(BIN)/python agents/derivative-propagation/reproduce_accuracy.py
 
-# Thesis 9.5.1 (robust path planning) and the cost of robustness against value iteration.
+# Thesis 9.5.1 (robust path planning), the cost of robustness against value iteration, 9.5.2 (mountain-car POMDP).
 reproduce-robust: $(STAMP)
 	$(BIN)/python agents/robust-value-iteration/path_planning.py
 	$(BIN)/python agents/robust-value-iteration/cost_of_robustness.py
+	$(BIN)/python agents/robust-value-iteration/mountain_car_pomdp.py
 
 # EnvPool is a baseline of the bench only, so it is installed here rather than with the packages.
 bench: $(STAMP) c rust
