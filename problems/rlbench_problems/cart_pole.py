@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from rlbench.spaces import Box, Discrete
@@ -17,21 +19,27 @@ TAU = 0.02
 X_THRESHOLD = 2.4
 THETA_THRESHOLD = 12 * 2 * np.pi / 360
 START_LOW, START_HIGH = -0.05, 0.05
+SMALL_BATCH = 2
+"""Below this many instances `sample_batch` steps them one by one (measured: the loop is faster there)."""
 BOUNDS = np.array([2 * X_THRESHOLD, np.inf, 2 * THETA_THRESHOLD, np.inf])
+
+
+def dynamics(x, x_dot, theta, theta_dot, force, cos, sin):
+    """One Euler step of the equations of the spec sheet, elementwise: on floats with math's
+    cos and sin (one instance), or on a batch's arrays with numpy's, by the same arithmetic."""
+    c, s = cos(theta), sin(theta)
+    temp = (force + POLE_MASS_LENGTH * (theta_dot * theta_dot) * s) / TOTAL_MASS
+    theta_acc = (GRAVITY * s - c * temp) / (HALF_LENGTH * (4.0 / 3.0 - POLE_MASS * (c * c) / TOTAL_MASS))
+    x_acc = temp - POLE_MASS_LENGTH * theta_acc * c / TOTAL_MASS
+    return x + TAU * x_dot, x_dot + TAU * x_acc, theta + TAU * theta_dot, theta_dot + TAU * theta_acc
 
 
 def step(states: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """One Euler step for a batch: states (N, 4) = [x, x_dot, theta, theta_dot] and actions (N,)
     in {0, 1} give the next states and whether each episode terminated."""
-    x, x_dot, theta, theta_dot = states.T
-    force = np.where(actions == 1, FORCE, -FORCE)
-    cos, sin = np.cos(theta), np.sin(theta)
-    temp = (force + POLE_MASS_LENGTH * theta_dot ** 2 * sin) / TOTAL_MASS
-    theta_acc = (GRAVITY * sin - cos * temp) / (HALF_LENGTH * (4.0 / 3.0 - POLE_MASS * cos ** 2 / TOTAL_MASS))
-    x_acc = temp - POLE_MASS_LENGTH * theta_acc * cos / TOTAL_MASS
     next_states = np.empty((len(states), 4))  # filled in place: np.stack costs more on small batches
-    next_states[:, 0], next_states[:, 1] = x + TAU * x_dot, x_dot + TAU * x_acc
-    next_states[:, 2], next_states[:, 3] = theta + TAU * theta_dot, theta_dot + TAU * theta_acc
+    next_states[:, 0], next_states[:, 1], next_states[:, 2], next_states[:, 3] = dynamics(
+        *states.T, FORCE * (2.0 * actions - 1.0), np.cos, np.sin)
     terminated = (np.abs(next_states[:, 0]) > X_THRESHOLD) | (np.abs(next_states[:, 2]) > THETA_THRESHOLD)
     return next_states, terminated
 
@@ -86,13 +94,18 @@ class CartPole(GenerativeProblem):
         return state, state.astype(np.float32)
 
     def sample(self, state, action, rng):
-        next_states, terminated = step(np.asarray(state, dtype=np.float64)[None], np.array([action]))
-        return Transition(next_states[0], next_states[0].astype(np.float32), 1.0, bool(terminated[0]))
+        x, x_dot, theta, theta_dot = dynamics(*(float(v) for v in state), FORCE if action == 1 else -FORCE,
+                                              math.cos, math.sin)
+        next_state = np.array([x, x_dot, theta, theta_dot])
+        return Transition(next_state, next_state.astype(np.float32), 1.0,
+                          abs(x) > X_THRESHOLD or abs(theta) > THETA_THRESHOLD)
 
     def start_batch(self, generators):
         states = START_LOW + (START_HIGH - START_LOW) * uniforms(generators, 4)  # as rng.uniform draws
         return states, states.astype(np.float32)
 
     def sample_batch(self, states, actions, generators):
+        if len(states) < SMALL_BATCH:  # numpy's per-call overhead outweighs a loop of float arithmetic
+            return super().sample_batch(states, actions, generators)
         next_states, terminated = step(states, actions)
         return TransitionBatch(next_states, next_states.astype(np.float32), np.ones(len(next_states)), terminated)
