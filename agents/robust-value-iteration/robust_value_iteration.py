@@ -145,7 +145,7 @@ def kl_worst_case(values: np.ndarray, nominal: np.ndarray, radius: np.ndarray, d
         safe_u = np.where(support, u, 1.0)  # > 0 on the support of the rows `off`
         limit = np.full(len(u), np.inf)
         limit[off] = (nominal[off] * np.log(safe_u[off])).sum(axis=1) + np.log((nominal[off] / safe_u[off]).sum(axis=1))
-        boundary = limit <= radius  # the divergence as x -> infinity still fits in the ball
+        boundary = off & (limit <= radius)  # the divergence as x -> infinity still fits in the ball
         rows = np.flatnonzero(boundary)
         scale = np.exp((nominal[rows] * np.log(safe_u[rows])).sum(axis=1) - radius[rows])
         inside = np.where(support[rows], scale[:, None] * nominal[rows] / safe_u[rows], 0.0)

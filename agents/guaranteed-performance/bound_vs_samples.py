@@ -1,0 +1,84 @@
+"""The guaranteed lower bound against the samples per (s, a), and MBIE's score against its budget.
+
+Each row is one `rlbench run` of an agent in this folder, scored by the server on 1000 episodes
+from a fixed evaluation secret. The first table runs guaranteed_performance.py under the
+generative model with n samples of every pair (budget n (|S||A| + 1)); the lower bound is the
+one the agent prints (delta = 0.05). The second runs mbie.py under the reset model, with the
+optimistic policy and the robust policy of the same counts scored, next to the random agent.
+The optimum is backward induction on each problem's tables.
+
+    python agents/guaranteed-performance/bound_vs_samples.py        (about 4 minutes on a busy 2-core machine)
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import rlbench
+from robust_value_iteration import Model, backward_induction, nominal_set
+
+HERE = Path(__file__).resolve().parent
+SECRET = "ab" * 32
+CHAIN = (f"file:{HERE / 'slippery-chain.pomdp'}", '{"horizon": 20}')
+MAZE = ("random-maze-v1", '{"rows": 3, "columns": 3, "sensor": "cell"}')
+SAMPLES_PER_PAIR = [10, 100, 1_000, 10_000, 100_000]
+BUDGETS = [500, 2_000, 5_000, 20_000]
+
+
+def run(problem: tuple[str, str], access: str, budget: int, agent: list[str]) -> tuple[dict, str]:
+    """The result record and the agent's own output of one `rlbench run`."""
+    command = [sys.executable, "-m", "rlbench_server", "run", "--problem", problem[0], "--kwargs", problem[1],
+               "--access", access, "--budget", str(budget), "--episodes", "1000", "--seed", "0",
+               "--eval-secret", SECRET, "--json", "--", sys.executable, *agent]
+    result = subprocess.run(command, capture_output=True, text=True, check=True)
+    return json.loads(result.stdout), result.stderr
+
+
+def optimum(problem: tuple[str, str]) -> tuple[float, int]:
+    """The optimal expected return over the horizon, and |S||A|, from the problem's tables."""
+    command = [sys.executable, "-m", "rlbench_server", "serve", problem[0], "--kwargs", problem[1]]
+    with rlbench.spawn(command, access="explicit") as session:
+        model = Model.from_tables(session.tables())
+        _, value = backward_induction(model, nominal_set(model), session.discount, session.horizon)
+    return float(model.start @ value), model.reward.size
+
+
+def score(record: dict) -> str:
+    return f"{record['score']:.3f} ± {(record['ci95'][1] - record['ci95'][0]) / 2:.3f}"
+
+
+def main() -> None:
+    problems = (("slippery chain (horizon 20)", CHAIN), ("3x3 random maze, cell sensor", MAZE))
+    for name, problem in problems:
+        best, pairs = optimum(problem)
+        print(f"\nGuaranteed performance on the {name}, delta = 0.05:\n")
+        print("| samples per (s, a) | budget | guaranteed lower bound | server score of the robust policy | optimum |")
+        print("|---|---|---|---|---|")
+        for n in SAMPLES_PER_PAIR:
+            record, output = run(problem, "generative", n * (pairs + 1),
+                                 [str(HERE / "guaranteed_performance.py"), "--samples-per-pair", str(n)])
+            bound = float(re.search(r"expected return is >= (\S+)", output).group(1))
+            print(f"| {n:,} | {record['samples_used']:,} | {bound:.4f} | {score(record)} | {best:.4f} |", flush=True)
+    for name, problem in problems:
+        best, _ = optimum(problem)
+        print(f"\nMBIE on the {name} (reset), delta = 0.05:\n")
+        print("| budget | episodes | optimistic value | score, optimistic policy | score, robust policy "
+              "| score, random agent | optimum |")
+        print("|---|---|---|---|---|---|---|")
+        for budget in BUDGETS:
+            cells = []
+            for final in ("optimistic", "robust"):
+                record, output = run(problem, "reset", budget, [str(HERE / "mbie.py"), "--final", final])
+                cells.append(score(record))
+            episodes, value = re.search(r"mbie: (\d+) episodes.*optimistic value (\S+)", output).groups()
+            random, _ = run(problem, "reset", budget, [str(HERE.parent / "random" / "random_agent.py")])
+            print(f"| {budget:,} | {episodes} | {float(value):.4f} | {cells[0]} | {cells[1]} | {score(random)} "
+                  f"| {best:.4f} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
