@@ -82,28 +82,31 @@ def ndarray_to_ext(array: np.ndarray) -> msgpack.ExtType:
 
 
 def ndarray_from_ext(payload: bytes) -> np.ndarray:
-    """Decode the v1 ndarray extension; raises ValueError on any inconsistency."""
+    """Decode the v1 ndarray extension; raises ValueError on any inconsistency.
+
+    The result is a read-only view of `payload` (no copy): this runs for every array of every
+    message, so each check is a bytes operation rather than a numpy call where it can be.
+    """
     if len(payload) < 4:
         raise ValueError("ndarray extension shorter than its 4-byte header")
-    code, ndim, reserved = payload[0], payload[1], payload[2:4]
-    if code not in _DTYPE_BY_CODE:
+    code, ndim = payload[0], payload[1]
+    dtype = _DTYPE_BY_CODE.get(code)
+    if dtype is None:
         raise ValueError(f"unknown ndarray dtype code {code}")
-    if ndim > MAX_NDIM or reserved != b"\0\0":
+    if ndim > MAX_NDIM or payload[2] or payload[3]:
         raise ValueError("ndarray header has ndim > 32 or non-zero reserved bytes")
     data_offset = _padded(4 + 4 * ndim)
     if len(payload) < data_offset:
         raise ValueError("ndarray extension shorter than its shape")
-    if any(payload[4 + 4 * ndim:data_offset]):
+    if payload[4 + 4 * ndim:data_offset].strip(b"\0"):
         raise ValueError("ndarray header padding is not zero")
     shape = _SHAPES[ndim].unpack_from(payload, 4)
-    dtype = _DTYPE_BY_CODE[code]
     count = math.prod(shape)  # exact: Python integers do not overflow
     if len(payload) - data_offset != count * dtype.itemsize:
         raise ValueError(f"ndarray of shape {shape} and dtype {dtype.name} has the wrong data length")
-    array = np.frombuffer(payload, dtype=dtype, count=count, offset=data_offset)
-    if dtype.kind == "b" and count and array.view(np.uint8).max() > 1:
+    if dtype.kind == "b" and payload[data_offset:].translate(None, b"\0\1"):
         raise ValueError("bool ndarray elements must be 0 or 1")
-    return array.reshape(shape)
+    return np.frombuffer(payload, dtype=dtype, count=count, offset=data_offset).reshape(shape)
 
 
 @dataclass(frozen=True)
