@@ -203,3 +203,21 @@ def test_checkpoints_are_limited_and_need_episodes(spawn):
     trace = spawn("kakade-two-state-v1", "trace", "--budget", "4")
     with pytest.raises(rlbench.InvalidArgument, match="trace"):
         trace.evaluate(lambda o: 0, checkpoint=True)
+
+
+@pytest.mark.parametrize("access", ["seeded-generative", "reset"])
+def test_the_client_counts_the_samples_as_the_server_does(spawn, access):
+    session = spawn("mountain-car-v1", access, "--budget", "50", instances=4)
+    if access == "seeded-generative":
+        states, _ = session.start_batch(count=3)
+        session.start_batch(seeds=[1, 2])
+        session.sample_batch(states, [0, 1, 2])
+        expected = 3 + 2 + 3
+    else:
+        session.reset_batch()
+        session.step_batch([1, 1, 1, 1])
+        session.reset_batch([0, 2])
+        expected = 4 + 4 + 2
+    assert session.used == expected and session.remaining == 50 - expected
+    record = session.evaluate_batch(lambda observations, episodes, step: np.ones(len(observations), dtype=np.int64))
+    assert record["samples_used"] == expected

@@ -173,6 +173,7 @@ def test_one_sampled_iteration_moves_toward_the_optimum(spawn):
 def test_smoke_a_tiny_budget_run_is_scored():
     record = run_agent(2000, "--episodes-per-iteration", "4", "--checkpoint-every", "1")
     assert record["status"] == "complete" and 1600 <= record["samples_used"] <= 2000
+    assert record["budget_refusals"] == 0, "it stops before the server refuses a call"
     assert 0 <= record["score"] <= 18 and len(record["checkpoints"]) >= 2
 
 

@@ -39,6 +39,7 @@ def test_smoke_a_tiny_budget_run_is_scored(variant, mode):
     record = run_agent("kakade-two-state-v1", 1000, 20, "--variant", variant, "--mode", mode,
                        "--episodes-per-step", "4", "--checkpoint-every", every)
     assert record["status"] == "complete" and 800 <= record["samples_used"] <= 1000
+    assert record["budget_refusals"] == 0, "it stops before the server refuses a call"
     assert 0 <= record["score"] <= 18 and len(record["checkpoints"]) >= 2
 
 

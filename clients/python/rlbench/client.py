@@ -102,7 +102,9 @@ class Session:
     Attributes filled from the `welcome`: `problem` (versioned id), `access`, `budget`,
     `evaluation_episodes`, `instances`, `discount`, `horizon`, `reward_range`,
     `observation_space`, `action_space`, `state_space` (None below the generative model),
-    and `welcome` itself (the raw message, unknown fields included).
+    and `welcome` itself (the raw message, unknown fields included). `used` counts the samples
+    this session's calls have spent, as the server counts them, and `remaining` what is left:
+    an agent that checks `remaining` before a call is never refused one.
     """
 
     def __init__(self, transport: StreamTransport, access: str, *, instances: int = 1,
@@ -118,6 +120,7 @@ class Session:
         self.problem = welcome["problem"]["name"]
         self.access = welcome["access"]
         self.budget = welcome["budget"]
+        self.used = 0
         self.evaluation_episodes = welcome["evaluation_episodes"]
         self.instances = welcome["instances"]
         self.discount = welcome["discount"]
@@ -157,6 +160,11 @@ class Session:
         return reply
 
 
+    @property
+    def remaining(self) -> int:
+        """Samples the budget has left for this session's calls."""
+        return self.budget - self.used
+
     def _require_state_space(self) -> Space:
         if self.state_space is None:
             raise AccessDenied(f"states are hidden under the {self.access} access model")
@@ -190,6 +198,7 @@ class Session:
         else:
             request["seeds"] = np.asarray(seeds, dtype=np.uint64)
         reply = self._call(request, "start_reply")
+        self.used += len(request["seeds"]) if seeds is not None else request["count"]
         return reply["states"], reply["observations"]
 
     def sample(self, state, action, seed: int | None = None) -> Transition:
@@ -207,6 +216,7 @@ class Session:
         if seeds is not None:
             request["seeds"] = np.asarray(seeds, dtype=np.uint64)
         reply = self._call(request, "sample_reply")
+        self.used += len(reply["rewards"])
         return TransitionBatch(reply["states"], reply["observations"], reply["rewards"], reply["terminal"])
 
     # ---- reset and trace --------------------------------------------------------------
@@ -222,6 +232,7 @@ class Session:
         if instances is not None:
             request["instances"] = np.asarray(instances, dtype=np.int64)
         reply = self._call(request, "reset_reply")
+        self.used += len(reply["instances"])
         return reply["instances"], reply["observations"]
 
     def step(self, action) -> Step:
@@ -234,6 +245,7 @@ class Session:
     def step_batch(self, actions) -> StepBatch:
         """One action per instance, in instance order. Costs one sample per instance."""
         reply = self._call({"type": "step", "actions": self.action_space.as_batch(actions)}, "step_reply")
+        self.used += len(reply["rewards"])
         return StepBatch(reply["observations"], reply["rewards"], reply["terminated"], reply["truncated"])
 
     # ---- evaluation ---------------------------------------------------------------------
