@@ -11,7 +11,7 @@ grid over (x, v) with the problem's dynamics, discount 0.99 and terminal rewards
 V bilinearly at the successor; the grid's greedy policy (one-step look-ahead) is then scored by
 the server like any agent. Coarser grids show how close the grid value is to converged.
 
-    python agents/kernel-reinforce/reproduce_mountain_car.py        (about 30 minutes on 2 cores)
+    python agents/kernel-reinforce/reproduce_mountain_car.py        (about 15 minutes on 2 cores)
 
 writes results/case_study.json, results/learning_curves.png and results/fig4_3_policy.png, and
 prints the tables of the README.
@@ -39,8 +39,11 @@ BUDGET = 200_000
 """Samples per run. Ten steps of a working policy take about 70,000 to 110,000 (50 episodes of about 100 steps,
 plus the filler steps of the lockstep); a policy that stops reaching the top or the wall runs 1000-step
 episodes, 50,000 samples a step, and the budget ends it after three or four: for the naive variant, whose
-every step costs time in proportion to its centres, that is what keeps this script to half an hour."""
+every step costs time in proportion to its centres, that is what keeps its runs short."""
 SEEDS = (0, 1, 2)
+NAIVE_SEEDS = (0,)
+"""The naive variant keeps every centre, so each of its steps costs time in proportion to all the centres so
+far; one seed (and fewer steps) keeps the script to about a quarter of an hour."""
 STEPS = 10
 EPISODES = 100
 GRID = 401
@@ -54,7 +57,7 @@ RUNS = {
     "functional, pumping prior": replace(SHARED, step_size=30.0, basis_size=1500, prior=PUMP),
     # The same step size as the functional variant; two steps show what it does, and save time.
     "naive, pumping prior, alpha 30": replace(SHARED, variant="naive", step_size=30.0, prior=PUMP, gradient_steps=2),
-    "naive, pumping prior, alpha 1": replace(SHARED, variant="naive", step_size=1.0, prior=PUMP),
+    "naive, pumping prior, alpha 1": replace(SHARED, variant="naive", step_size=1.0, prior=PUMP, gradient_steps=5),
 }
 
 
@@ -231,7 +234,7 @@ def main() -> None:
     results, agents = {}, {}
     for name, settings in RUNS.items():
         results[name] = []
-        for seed in SEEDS:
+        for seed in NAIVE_SEEDS if settings.variant == "naive" else SEEDS:
             agent, result = run(settings, seed)
             results[name].append(result)
             agents.setdefault(name, agent)  # seed 0's policy goes in the figure
