@@ -4,7 +4,7 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
-PACKAGES := clients/python server[dask] problems[gym] agents/random agents/value-iteration agents/psdp agents/psdp-generative agents/approximate-policy-iteration agents/monte-carlo-search agents/robust-value-iteration agents/reinforce agents/natural-policy-gradient[plots] agents/kernel-reinforce[plots] agents/derivative-propagation[plots] agents/covariant-kernel-policy-search[plots] agents/guaranteed-performance agents/bayesian-robust-policy-search[plots]
+PACKAGES := clients/python server[dask] problems[gym] agents/random agents/value-iteration agents/psdp agents/psdp-generative agents/approximate-policy-iteration agents/monte-carlo-search agents/robust-value-iteration agents/reinforce agents/natural-policy-gradient[plots] agents/kernel-reinforce[plots] agents/derivative-propagation[plots] agents/covariant-kernel-policy-search[plots] agents/guaranteed-performance agents/bayesian-robust-policy-search[plots] agents/robust-psdp
 RUN := $(BIN)/rlbench run
 # The C and Rust clients link Debian's msgpack-c and libzmq; valgrind checks the C one;
 # headless Chromium checks the leaderboard page.
@@ -12,7 +12,7 @@ NATIVE_PACKAGES := libmsgpack-dev libzmq3-dev pkg-config valgrind chromium
 CARGO := cargo --quiet
 RUST_PACKAGES := clients/rust agents/sparse-sampling-rust
 
-.PHONY: install native c c-agents rust demo test bench leaderboard leaderboard-ci reproduce-psdp reproduce-robust reproduce-npg reproduce-reinforce reproduce-kernel reproduce-dp reproduce-tetris reproduce-portfolio reproduce-guaranteed reproduce-helicopter clean
+.PHONY: install native c c-agents rust demo test bench leaderboard leaderboard-ci reproduce-psdp reproduce-robust reproduce-npg reproduce-reinforce reproduce-kernel reproduce-dp reproduce-tetris reproduce-portfolio reproduce-guaranteed reproduce-helicopter reproduce-robust-psdp clean
 
 install: $(STAMP)
 
@@ -122,6 +122,10 @@ reproduce-guaranteed: $(STAMP)
 # Thesis 10.5: Bayesian against certainty-equivalent policy search on the helicopter, scored on held-out models.
 reproduce-helicopter: $(STAMP)
 	$(BIN)/python agents/bayesian-robust-policy-search/helicopter_case_study.py
+
+# Thesis 10.4.1: robust Monte-Carlo PSDP against certainty equivalence with few samples.
+reproduce-robust-psdp: $(STAMP)
+	$(BIN)/python agents/robust-psdp/posterior_study.py
 
 bench: $(STAMP) c rust
 	$(BIN)/python -m pip install -q envpool

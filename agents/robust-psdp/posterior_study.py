@@ -1,0 +1,87 @@
+"""Robust Monte-Carlo PSDP against certainty equivalence when the data are few (thesis 10.4.1).
+
+On the slippery chain (agents/guaranteed-performance/slippery-chain.pomdp, horizon 20), for n
+samples per (s, a) and each of SEEDS data sets drawn by a server with that seed, both planners
+see the same counts: robust PSDP over MODELS posterior draws, and PSDP on the posterior mean.
+Each policy is then judged three ways:
+
+- the posterior-expected return over HELD_OUT fresh posterior models (the Bayesian criterion
+  robust PSDP optimises), and its 10% quantile over those models;
+- its exact return on the true problem, from the explicit tables;
+- the server's score on the true problem (EPISODES episodes, fixed secret).
+
+    python agents/robust-psdp/posterior_study.py        (about a minute)
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+
+import rlbench
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+from robust_psdp import Settings, learn  # noqa: E402
+
+PROBLEM = f"file:{HERE.parent / 'guaranteed-performance/slippery-chain.pomdp'}"
+KWARGS = '{"horizon": 20}'
+SAMPLES = (1, 2, 5, 20)
+SEEDS = range(10)
+MODELS, HELD_OUT, EPISODES = 100, 1000, 1000
+SECRET = "a5" * 32
+
+
+def serve(access: str, *options: str) -> list[str]:
+    return [sys.executable, "-m", "rlbench_server", "serve", PROBLEM, "--kwargs", KWARGS, "--eval-secret", SECRET,
+            "--access", access, *options]
+
+
+def returns(models: np.ndarray, reward: np.ndarray, continues: np.ndarray, start: np.ndarray, policy: np.ndarray,
+            discount: float) -> np.ndarray:
+    """The exact expected return of the non-stationary `policy` in each model, from `start`: the
+    probability of being in s and still running, pushed forward step by step."""
+    S = len(start)
+    here, total = np.broadcast_to(start, (len(models), S)).copy(), np.zeros(len(models))
+    for t in range(len(policy)):
+        total += discount ** t * (here * reward[np.arange(S), policy[t]]).sum(axis=1)
+        here = np.einsum("ms,msj->mj", here, models[:, np.arange(S), policy[t]]) * continues
+    return total
+
+
+def main() -> None:
+    with rlbench.spawn(serve("explicit"), access="explicit") as session:
+        tables, discount, horizon = session.tables(), session.discount, session.horizon
+    true_model = np.zeros((1, tables.num_states, tables.num_actions, tables.num_states))
+    t = tables.transition
+    np.add.at(true_model, (0, t["state"], t["action"], t["next_state"]), t["probability"])
+    true_reward, true_continues = np.asarray(tables.reward, float), (~np.asarray(tables.terminal)).astype(float)
+    true_start = np.zeros(tables.num_states)
+    np.add.at(true_start, tables.start["state"], tables.start["probability"])
+    print("| n per (s, a) | planner | posterior-expected return | its 10% quantile | true return | server score |\n"
+          "|---|---|---|---|---|---|")
+    for n in SAMPLES:
+        rows = {"robust PSDP": [], "certainty equivalence": []}
+        for seed in SEEDS:
+            for name, settings in (("robust PSDP", Settings(models=MODELS, samples_per_pair=n, seed=seed)),
+                                   ("certainty equivalence", Settings(mean=True, samples_per_pair=n, seed=seed))):
+                budget = n * (tables.num_states * tables.num_actions + 1)
+                with rlbench.spawn(serve("generative", "--budget", str(budget), "--seed", str(seed),
+                                         "--episodes", str(EPISODES)), access="generative") as session:
+                    policy, posterior = learn(session, settings)
+                    record = session.evaluate_batch(
+                        lambda observations, episodes, step: policy[min(step, horizon - 1)][observations])
+                held_out = posterior.draw(HELD_OUT, np.random.default_rng(10_000 + seed))
+                continues = (~posterior.counts.terminal).astype(float)
+                judged = returns(held_out, posterior.reward(), continues, posterior.start(), policy, discount)
+                exact = returns(true_model, true_reward, true_continues, true_start, policy, discount)[0]
+                rows[name].append((judged.mean(), np.quantile(judged, 0.1), exact, record["score"]))
+        for name, values in rows.items():
+            mean = np.mean(values, axis=0)
+            print(f"| {n} | {name} | {mean[0]:.3f} | {mean[1]:.3f} | {mean[2]:.3f} | {mean[3]:.3f} |")
+
+
+if __name__ == "__main__":
+    main()
