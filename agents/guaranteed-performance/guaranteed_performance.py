@@ -178,14 +178,13 @@ def draw(session: rlbench.Session, states: np.ndarray, actions: np.ndarray, coun
         counts.add(s, a, batch.states, batch.rewards, batch.terminal)
 
 
-def learn(session: rlbench.Session, settings: Settings) -> tuple[np.ndarray, float, int]:
-    """Sample, build the confidence model, plan against it: the robust policy, its lower bound, and n."""
-    if not 0 < settings.delta < 1:
-        raise SystemExit(f"guaranteed performance: --delta must lie in (0, 1), got {settings.delta}")
-    S, A = fully_observed_discrete(session, "guaranteed performance")
-    n = settings.samples_per_pair or session.budget // (S * A + 1)
+def sample_every_pair(session: rlbench.Session, samples_per_pair: int, who: str) -> tuple[Counts, int]:
+    """n start draws and n samples of every (s, a) (n = samples_per_pair, or 0 to spread the budget:
+    budget // (|S| |A| + 1)): their counts, and n."""
+    S, A = fully_observed_discrete(session, who)
+    n = samples_per_pair or session.budget // (S * A + 1)
     if n < 1 or n * (S * A + 1) > session.budget:
-        raise SystemExit(f"guaranteed performance: {n} samples of each of the {S * A} pairs and of the start "
+        raise SystemExit(f"{who}: {n} samples of each of the {S * A} pairs and of the start "
                          f"do not fit in the budget of {session.budget}; it needs at least {S * A + 1}")
     counts = Counts.empty(S, A)
     step = session.welcome["limits"]["max_batch"]
@@ -194,6 +193,14 @@ def learn(session: rlbench.Session, settings: Settings) -> tuple[np.ndarray, flo
         np.add.at(counts.starts, starts, 1)
     pairs = np.arange(S * A)
     draw(session, np.repeat(pairs // A, n), np.repeat(pairs % A, n), counts)
+    return counts, n
+
+
+def learn(session: rlbench.Session, settings: Settings) -> tuple[np.ndarray, float, int]:
+    """Sample, build the confidence model, plan against it: the robust policy, its lower bound, and n."""
+    if not 0 < settings.delta < 1:
+        raise SystemExit(f"guaranteed performance: --delta must lie in (0, 1), got {settings.delta}")
+    counts, n = sample_every_pair(session, settings.samples_per_pair, "guaranteed performance")
     policy, bound = plan_in_set(counts, session.reward_range, session.discount, session.horizon,
                                 settings.delta, "min")
     return policy, bound, n

@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 import rlbench
-from guaranteed_performance import Counts, draw, fully_observed_discrete
+from guaranteed_performance import Counts, sample_every_pair
 from rlbench.settings import parse_settings
 
 
@@ -122,16 +122,7 @@ def learn(session: rlbench.Session, settings: Settings) -> tuple[np.ndarray, Pos
     if settings.models < 1 or settings.iterations < 1 or settings.prior <= 0 or not 0 < settings.exploration <= 1:
         raise SystemExit("robust-psdp: --models and --iterations must be at least 1, --prior positive and "
                          "--exploration in (0, 1]")
-    S, A = fully_observed_discrete(session, "robust-psdp")
-    n = settings.samples_per_pair or session.budget // (S * A + 1)
-    if n < 1 or n * (S * A + 1) > session.budget:
-        raise SystemExit(f"robust-psdp: {n} samples of each of the {S * A} pairs and of the start do not fit in "
-                         f"the budget of {session.budget}")
-    counts = Counts.empty(S, A)
-    starts, _ = session.start_batch(count=n)
-    np.add.at(counts.starts, starts, 1)
-    pairs = np.arange(S * A)
-    draw(session, np.repeat(pairs // A, n), np.repeat(pairs % A, n), counts)
+    counts, _ = sample_every_pair(session, settings.samples_per_pair, "robust-psdp")
     posterior = Posterior(counts, settings.prior)
     rng = np.random.default_rng(settings.seed)
     models = posterior.mean() if settings.mean else posterior.draw(settings.models, rng)
