@@ -219,5 +219,8 @@ def test_the_client_counts_the_samples_as_the_server_does(spawn, access):
         session.reset_batch([0, 2])
         expected = 4 + 4 + 2
     assert session.used == expected and session.remaining == 50 - expected
+    session.afford(50 - expected)
+    with pytest.raises(rlbench.BudgetExhausted, match="would pass the budget"):
+        session.afford(51 - expected)
     record = session.evaluate_batch(lambda observations, episodes, step: np.ones(len(observations), dtype=np.int64))
     assert record["samples_used"] == expected

@@ -78,31 +78,18 @@ def returns_along(path: list[tuple], discount: float) -> list[tuple]:
     return out[::-1]
 
 
-class Budget:
-    """The samples this agent has spent, so that it stops before the server would refuse a call."""
-
-    def __init__(self, limit: int):
-        self.limit, self.used = limit, 0
-
-    def spend(self, samples: int) -> None:
-        if self.used + samples > self.limit:
-            raise rlbench.BudgetExhausted(f"{samples} more samples would pass the budget of {self.limit}")
-        self.used += samples
-
-
 def collect(session: rlbench.Session, policy: Policy, episodes: int, every_step: bool,
-            rng: np.random.Generator, budget: Budget | None = None) -> Samples:
+            rng: np.random.Generator) -> Samples:
     """Run `episodes` episodes of `policy`, each with a uniformly random action at a uniform step tau.
 
     The instances step together. One whose episode ends is reset at once; once `episodes` have
     started it runs filler episodes, not recorded, until the last counted one ends (keeping the
-    first episodes to end would favour short ones). A call that `budget` cannot pay for raises
-    BudgetExhausted before it is sent (resets cost one sample per instance, steps one each).
+    first episodes to end would favour short ones). A call the budget cannot pay for raises
+    BudgetExhausted before it is sent (`Session.afford`; resets cost one sample per instance, steps one each).
     """
     n, discount = session.instances, session.discount
     samples, scores = [], []
-    budget = budget or Budget(session.budget)
-    budget.spend(n)
+    session.afford(n)
     _, o = session.reset_batch()
     counted = np.arange(n) < episodes  # this instance's episode is one of the `episodes`
     started = int(counted.sum())
@@ -112,7 +99,7 @@ def collect(session: rlbench.Session, policy: Policy, episodes: int, every_step:
         a = policy(o)
         explore = t == tau
         a[explore] = rng.integers(session.action_space.n, size=int(explore.sum()))
-        budget.spend(n)
+        session.afford(n)
         step = session.step_batch(a + session.action_space.start)
         from_start += discount ** t * step.rewards
         for i in np.flatnonzero(t >= tau):
@@ -125,7 +112,7 @@ def collect(session: rlbench.Session, policy: Policy, episodes: int, every_step:
         fresh = ended[:max(episodes - started, 0)]
         counted[ended], counted[fresh], started = False, True, started + len(fresh)
         if ended.size and counted.any():
-            budget.spend(len(ended))
+            session.afford(len(ended))
             _, o[ended] = session.reset_batch(ended)
             t[ended], tau[ended], from_start[ended] = 0, rng.integers(session.horizon, size=ended.size), 0
             for i in ended:
@@ -204,11 +191,11 @@ def main(settings: Settings) -> None:
             policy = lambda observations: np.zeros(len(observations), dtype=np.int64)
         else:
             raise ValueError(f"approximate policy iteration needs Discrete or Box observations, not {space}")
-        best, best_score, iteration, budget = policy, -np.inf, 0, Budget(session.budget)
+        best, best_score, iteration = policy, -np.inf, 0
         for iteration in range(1, settings.iterations + 1):
             acting = epsilon_greedy(policy, settings.epsilon, actions_n, rng)
             try:
-                samples = collect(session, acting, settings.episodes_per_iteration, settings.every_step, rng, budget)
+                samples = collect(session, acting, settings.episodes_per_iteration, settings.every_step, rng)
             except rlbench.BudgetExhausted:
                 break  # the episodes cut short are dropped, and so is the unfinished iteration
             if samples.scores.mean() > best_score:

@@ -69,17 +69,17 @@ def explore(session: rlbench.Session, settings: Settings) -> tuple[np.ndarray, f
 
     policy, value = replan()
     planned = np.zeros((S, A))  # the counts of the last plan
-    used, episodes = 0, 0
-    while used + 2 <= session.budget:
+    episodes = 0
+    while session.remaining >= 2:
         observation = int(session.reset())
         counts.starts[observation] += 1
-        used, t, ended = used + 1, 0, False
-        while not ended and used < session.budget:
+        t, ended = 0, False
+        while not ended and session.remaining:
             action = int(act(policy, t)[observation])
             step = session.step(action)
             counts.add(np.array([observation]), np.array([action]), np.array([step.observation]),
                        np.array([step.reward]), np.array([step.terminated]))
-            observation, used, t = int(step.observation), used + 1, t + 1
+            observation, t = int(step.observation), t + 1
             ended = step.terminated or step.truncated
         episodes += 1
         tried = counts.transitions.sum(axis=2)

@@ -323,13 +323,6 @@ def move(f: KernelFunction, settings: Settings, indices: np.ndarray, gradient: n
     f.add_to(np.arange(len(f)), settings.step_size * at_centres)
 
 
-def afford(session: rlbench.Session, samples: int) -> None:
-    """Stop before a call the budget cannot pay for: the server would refuse it, and the
-    leaderboard counts a refused call against the agent."""
-    if session.remaining < samples:
-        raise rlbench.BudgetExhausted(f"{samples} more samples would pass the budget ({session.remaining} left)")
-
-
 def credits(rewards: np.ndarray, discount: float, decay: float) -> np.ndarray:
     """sum_{t' >= t} decay^(t'-t) discount^t' r_t' for each t."""
     out, tail = np.zeros(len(rewards)), 0.0
@@ -422,7 +415,7 @@ class Agent:
         kept) after that, because every instance steps together; keeping the first `count` to end
         instead would favour short episodes."""
         session, n = self.session, self.session.instances
-        afford(session, n)
+        session.afford(n)  # the leaderboard counts a refused call against the agent
         _, observations = session.reset_batch()
         kept = np.arange(n) < count
         started = int(kept.sum())
@@ -430,7 +423,7 @@ class Agent:
         done: list[Episode] = []
         while kept.any():
             points, chosen, g = self.act(observations)
-            afford(session, n)
+            session.afford(n)
             step = session.step_batch(self.action_ids[chosen])
             for i in np.flatnonzero(kept):
                 paths[i].append((points[i], g[i], step.rewards[i]))
@@ -442,7 +435,7 @@ class Agent:
             kept[ended], kept[fresh], started = False, True, started + len(fresh)
             observations = step.observations.copy()
             if ended.size and kept.any():
-                afford(session, len(ended))
+                session.afford(len(ended))
                 _, observations[ended] = session.reset_batch(ended)
             for i in ended:
                 paths[i] = []
@@ -471,12 +464,12 @@ class Agent:
         settings, f, session = self.settings, self.f, self.session
         shrink = 1 - settings.step_size * settings.regularisation
         baseline = mean_by_step(history[-settings.episodes_per_step:]) if settings.baseline else np.zeros(0)
-        afford(session, 1)
+        session.afford(1)
         _, observations = session.reset_batch()
         indices, eligibility, points, scores, rewards = [], np.zeros((0, f.coefficients.shape[1])), [], [], []
         for t in range(session.horizon):
             point, chosen, g = self.act(observations)
-            afford(session, 1)
+            session.afford(1)
             step = session.step_batch(self.action_ids[chosen])
             indices.append(f.add(point, np.zeros_like(g))[0])
             eligibility = np.vstack([settings.eligibility_decay * eligibility, g])

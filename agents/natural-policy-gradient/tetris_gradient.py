@@ -193,18 +193,17 @@ class Player:
 
     def __init__(self, session: rlbench.Session, rng: np.random.Generator):
         self.session, self.rng = session, rng
-        self.samples, self.exhausted = 0, False
+        self.exhausted = False
         n = session.instances
         self.acting = np.zeros((n, FEATURES))
         self.observations = None
         self.paths: list[list] = [[] for _ in range(n)]
 
     def _start(self, instances: np.ndarray, theta: np.ndarray) -> bool:
-        if self.samples + len(instances) + self.session.instances > self.session.budget:
+        if len(instances) + self.session.instances > self.session.remaining:
             self.exhausted = True
             return False
         _, observations = self.session.reset_batch(instances)
-        self.samples += len(instances)
         if self.observations is None:
             self.observations = np.array(observations)
         else:
@@ -220,14 +219,13 @@ class Player:
         if self.observations is None and not self._start(np.arange(n), theta):
             return done
         while len(done) < count:
-            if self.samples + n > self.session.budget:
+            if n > self.session.remaining:
                 self.exhausted = True
                 break
             phi, fits = placements(self.observations)
             pi = gibbs(phi, fits, self.acting)
             a = draw(pi, self.rng)
             step = self.session.step_batch(a)
-            self.samples += n
             psi, fisher = scores(phi, pi, a), state_fisher(phi, pi)
             for i in range(n):
                 self.paths[i].append((psi[i], step.rewards[i], fisher[i]))

@@ -27,7 +27,7 @@ from typing import Any, Callable, NamedTuple, Sequence
 
 import numpy as np
 
-from rlbench.errors import AccessDenied, ConnectionClosed, RlbenchError, error_from_wire
+from rlbench.errors import AccessDenied, BudgetExhausted, ConnectionClosed, RlbenchError, error_from_wire
 from rlbench.spaces import Space, space_from_wire
 from rlbench.wire import PROTOCOL_VERSIONS, StreamTransport, decode, encode
 
@@ -164,6 +164,13 @@ class Session:
     def remaining(self) -> int:
         """Samples the budget has left for this session's calls."""
         return self.budget - self.used
+
+    def afford(self, samples: int) -> None:
+        """Raise BudgetExhausted, sending nothing, unless `samples` more fit the budget: an agent
+        that calls this before each costed call is never refused one by the server."""
+        if samples > self.remaining:
+            raise BudgetExhausted(f"{samples} more samples would pass the budget ({self.remaining} of "
+                                  f"{self.budget} left)")
 
     def _require_state_space(self) -> Space:
         if self.state_space is None:
