@@ -14,9 +14,18 @@ import zmq
 import zmq.auth
 from hypothesis import HealthCheck, given, settings, strategies as st
 
+import hashlib
+from pathlib import Path
+
+import numpy as np
+
 import rlbench
 from rlbench.wire import encode, decode
 from conftest import TEST_SECRET, serve_command
+from rlbench_server import registry
+from rlbench_server.session import Hosted, Session, SessionConfig
+
+TIGER = Path(__file__).resolve().parents[1] / "problems/rlbench_problems/pomdp_files/tiger.pomdp"
 
 STEPS, CLIENTS = 1000, 50
 
@@ -67,15 +76,31 @@ def trajectory(session: rlbench.Session, actions: list[int]) -> list[list[float]
     return observations
 
 
-def test_fifty_parallel_clients_each_get_the_trajectory_a_pipe_gives(listen, spawn):
+def lone_trajectory(session_id: str, actions: list[int]) -> list[list[float]]:
+    """The observations of a session with this id alone on a server of the listen fixture's settings."""
+    secret = bytes.fromhex(TEST_SECRET)
+    number = next(n for n in range(10 * CLIENTS)
+                  if hashlib.sha256(secret + n.to_bytes(8, "big")).digest()[:8].hex() == session_id)
+    session = Session(Hosted(registry.make("mountain-car-v1")), SessionConfig(budget=100_000, seed=3, eval_secret=secret),
+                      number=number)
+    session.handle({"type": "hello", "protocol": [1], "access": "reset"})
+    observations = [session.handle({"type": "reset"})["observations"][0].tolist()]
+    for action in actions:
+        step = session.handle({"type": "step", "actions": np.array([action])})
+        observations.append(step["observations"][0].tolist())
+        if step["terminated"][0] or step["truncated"][0]:
+            observations.append(session.handle({"type": "reset"})["observations"][0].tolist())
+    return observations
+
+
+def test_fifty_parallel_clients_each_get_the_trajectory_their_session_gives_alone(listen):
     address = listen("mountain-car-v1", "--budget", "100000")
-    expected = {client: trajectory(spawn("mountain-car-v1", "reset", "--seed", "3"), actions_of(client))
-                for client in (0, 1, 2)}
-    results, errors = {}, []
+    results, sessions, errors = {}, {}, []
 
     def run(client: int) -> None:
         try:
             with rlbench.connect(address, access="reset", timeout=30) as session:
+                sessions[client] = session.welcome["session"]
                 results[client] = trajectory(session, actions_of(client))
         except Exception as error:  # collected: a thread's exception would vanish otherwise
             errors.append(error)
@@ -85,10 +110,26 @@ def test_fifty_parallel_clients_each_get_the_trajectory_a_pipe_gives(listen, spa
         thread.start()
     for thread in threads:
         thread.join(timeout=120)
-    assert not errors and len(results) == CLIENTS
-    for client, observations in expected.items():
-        assert results[client] == observations
-    assert len({str(results[c]) for c in range(CLIENTS)}) > 3  # the clients really did differ
+    assert not errors and len(results) == CLIENTS and len(set(sessions.values())) == CLIENTS
+    for client in (0, 1, 2, CLIENTS - 1):  # interleaved with 49 others, as if alone
+        assert results[client] == lone_trajectory(sessions[client], actions_of(client))
+    assert len({str(results[c]) for c in range(CLIENTS)}) == CLIENTS
+
+
+def test_two_sessions_of_one_server_never_share_a_draw(listen):
+    """No rehearsal: a second session cannot replay the first one's life or starts (SPEC.md 6)."""
+    address = listen(f"file:{TIGER}", "--budget", "400")
+    lives = []
+    for _ in range(2):
+        with rlbench.connect(address, access="trace", timeout=10) as session:
+            lives.append([(int(step.observation), float(step.reward)) for step in (session.step(0) for _ in range(200))])
+    assert lives[0] != lives[1]  # listening: the same actions, heard differently
+    starts = []
+    address = listen("mountain-car-v1", "--budget", "100")
+    for _ in range(2):
+        with rlbench.connect(address, access="generative", timeout=10) as session:
+            starts.append(session.start_batch(count=20)[0].tolist())
+    assert starts[0] != starts[1] and not set(map(tuple, starts[0])) & set(map(tuple, starts[1]))
 
 
 def test_sessions_have_their_own_budgets_and_evaluations(listen):

@@ -76,8 +76,8 @@ class Settings:
     iterations: int = 0
     """Steps of theta; 0: as many as the budget pays for."""
     checkpoint_every: int = 0
-    """Ask the server for a free checkpoint score every this many iterations, from iteration 0
-    (0: none; the server allows 20 per session)."""
+    """Ask the server for a checkpoint score every this many iterations, from iteration 0, while the
+    budget can pay for one (0: none; the server allows 20 per session)."""
     greedy_evaluation: bool = False
     """Let the server score the most probable placement instead of the stochastic policy."""
     seed: int = int(os.environ.get("RLBENCH_SEED", "0"))
@@ -269,7 +269,8 @@ def learn(session: rlbench.Session, settings: Settings, rng: np.random.Generator
     iteration, lines = 0, None
     while True:
         if settings.checkpoint_every and iteration % settings.checkpoint_every == 0 \
-                and len(checkpoints) < session.welcome["limits"]["max_checkpoints"]:
+                and len(checkpoints) < session.welcome["limits"]["max_checkpoints"] \
+                and session.checkpoint_cost <= session.remaining:
             record = session.evaluate_batch(evaluation_policy(theta, settings, rng), checkpoint=True)
             checkpoints.append({**record, "iteration": iteration, "training_lines": lines})
         if iteration == settings.iterations > 0:

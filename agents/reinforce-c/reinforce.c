@@ -262,6 +262,8 @@ int main(int argc, char **argv) {
     double gamma = s.trace_decay >= 0 ? s.trace_decay : welcome->discount;
     /* A reset and up to `horizon` steps: the most one episode can cost. */
     long episode_cost = welcome->horizon > 0 ? welcome->horizon + 1 : 1;
+    /* What the server holds back for a checkpoint: each of its episodes run to the horizon. */
+    long checkpoint_cost = welcome->checkpoint_episodes * episode_cost;
     long samples_used = 0, update = 0, checkpoints_taken = 0;
     evaluation how = {&p, s.greedy_evaluation};
     while (update < s.updates && samples_used + episode_cost <= welcome->budget) {
@@ -282,7 +284,7 @@ int main(int argc, char **argv) {
         update++;
         if (curve) fprintf(curve, "%ld,%ld,%.6f\n", update, samples_used, return_sum / (double)episodes);
         if (error != RLB_OK) break;
-        if (checkpoints_taken < s.checkpoints &&
+        if (checkpoints_taken < s.checkpoints && samples_used + checkpoint_cost <= welcome->budget &&
             samples_used >= (checkpoints_taken + 1) * (welcome->budget / (s.checkpoints + 1))) {
             rlb_result point;
             if (rlb_checkpoint(session, act, &how, &point) != RLB_OK) {
@@ -290,6 +292,7 @@ int main(int argc, char **argv) {
                 s.checkpoints = checkpoints_taken;  /* the server said no; train on */
             } else {
                 checkpoints_taken++;
+                samples_used = point.samples_used;  /* a checkpoint's episodes are paid for */
             }
         }
     }

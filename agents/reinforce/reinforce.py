@@ -74,7 +74,7 @@ class Settings:
     (on a POMDP the stochastic one can be far better)."""
     checkpoints: int = 5
     """Reset model: checkpoint evaluations (SPEC.md 7.7) spread over the budget, the server's
-    learning curve of the run; they cost no budget."""
+    learning curve of the run; each costs its episodes' resets and steps, taken from training."""
     seed: int = int(os.environ.get("RLBENCH_SEED", "0"))
     """Seed of the agent's own generator (the runner passes its --seed as RLBENCH_SEED)."""
 
@@ -163,25 +163,23 @@ class EpisodeSampler:
     An instance whose episode ends (terminated, truncated, or cut at `horizon`) is reset and
     starts its next episode at once, with the policy's weights at that moment; each episode
     keeps the weights it began with, so its score terms are those of the policy that drew it
-    (the episodes in flight at an update finish with older weights). Counts the samples it
-    spends and never asks for more than the budget.
+    (the episodes in flight at an update finish with older weights). It never asks for more
+    samples than the session has left (`Session.remaining`, which checkpoints spend too).
     """
 
     def __init__(self, session: rlbench.Session, policy: Policy, horizon: int, rng: np.random.Generator):
         self.session, self.policy, self.rng = session, policy, rng
         self.horizon = horizon
-        self.samples = 0
         self.exhausted = False
         self.acting: np.ndarray | None = None  # weights of each instance's running episode [N, F, A]
         self.observations: np.ndarray | None = None
         self.paths: list[list] = [[] for _ in range(session.instances)]
 
     def _start(self, instances: np.ndarray) -> bool:
-        if self.samples + len(instances) + self.session.instances > self.session.budget:
+        if len(instances) + self.session.instances > self.session.remaining:
             self.exhausted = True  # no budget for the resets and one step more
             return False
         _, observations = self.session.reset_batch(instances)
-        self.samples += len(instances)
         if self.observations is None:
             self.observations = np.array(observations)
             self.acting = np.repeat(self.policy.weights[None], len(instances), axis=0)
@@ -198,14 +196,13 @@ class EpisodeSampler:
         if self.observations is None and not self._start(np.arange(n)):
             return done
         while len(done) < count:
-            if self.samples + n > self.session.budget:
+            if n > self.session.remaining:
                 self.exhausted = True
                 break
             phi = self.policy.features(self.observations)
             p = softmax(np.einsum("nf,nfa->na", phi, self.acting))
             a = draw(p, self.rng)
             step = self.session.step_batch(a + self.session.action_space.start)
-            self.samples += n
             for i in range(n):
                 self.paths[i].append((phi[i], a[i], p[i], step.rewards[i]))
             self.observations = np.array(step.observations)
@@ -272,13 +269,15 @@ def reinforce(session: rlbench.Session, policy: Policy, settings: Settings, rng:
         updates += 1
         if settings.baseline:
             baseline = step_baseline(episodes, session.discount, beta, horizon)
-        taken += take_checkpoint(session, policy, settings, rng, sampler.samples, taken)
-    return f"REINFORCE: {updates} updates, {sampler.samples} samples"
+        taken += take_checkpoint(session, policy, settings, rng, taken)
+    return f"REINFORCE: {updates} updates, {session.used} samples"
 
 
-def take_checkpoint(session, policy: Policy, settings: Settings, rng, samples: int, taken: int) -> int:
-    """A checkpoint evaluation once `samples` passes the next of `checkpoints` even marks; 1 if taken."""
-    if taken >= settings.checkpoints or samples < (taken + 1) * session.budget // (settings.checkpoints + 1):
+def take_checkpoint(session, policy: Policy, settings: Settings, rng, taken: int) -> int:
+    """A checkpoint evaluation once the samples used pass the next of `checkpoints` even marks, if
+    the budget can still pay for one; 1 if taken."""
+    if taken >= settings.checkpoints or session.used < (taken + 1) * session.budget // (settings.checkpoints + 1) \
+            or session.checkpoint_cost > session.remaining:
         return 0
     try:
         session.evaluate_batch(lambda observations, *_: evaluation_actions(session, policy, settings, rng, observations),

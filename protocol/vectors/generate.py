@@ -332,7 +332,7 @@ def message_vectors() -> list[dict]:
               "problem_version": 1, "problem_kwargs": {}, "access": "explicit", "protocol_version": 1, "criterion": "discounted_return",
               "score": 15.999535175519473, "ci95": [9.634853890516439, 22.364216460522506],
               "returns": [OPTIMAL, STAY, OPTIMAL, OPTIMAL], "episodes": 4, "samples_used": 7, "budget": 1000000,
-              "counts": {"start": 2, "sample": 3, "reset": 1, "step": 1}, "budget_refusals": 0, "checkpoints": [], "instances": 1, "training_seed": 1,
+              "counts": {"start": 2, "sample": 3, "reset": 1, "step": 1, "checkpoint": 0}, "budget_refusals": 0, "checkpoints": [], "instances": 1, "training_seed": 1,
               "eval_seed_commitment": "sha256:43b49a2c3e0ff35075185aee16824380a6c26eb6e6e0f764f8acda42b22ce28e",
               "session": SESSION, "wall_time_s": 0.25}})
     request("close", "end the session", {"type": "close", "id": 11})
@@ -416,7 +416,7 @@ def message_vectors() -> list[dict]:
               "status": "complete", "problem": "mountain-car-v1", "problem_id": "mountain-car",
               "problem_version": 1, "problem_kwargs": {}, "access": "trace", "protocol_version": 1, "criterion": "average_reward",
               "score": -1.0, "ci95": [-1.0, -1.0], "returns": [-1.0, -1.0], "episodes": 2, "samples_used": 2,
-              "budget": 2, "counts": {"start": 0, "sample": 0, "reset": 0, "step": 2}, "budget_refusals": 0, "checkpoints": [], "instances": 2,
+              "budget": 2, "counts": {"start": 0, "sample": 0, "reset": 0, "step": 2, "checkpoint": 0}, "budget_refusals": 0, "checkpoints": [], "instances": 2,
               "training_seed": None,
               "eval_seed_commitment": "sha256:43b49a2c3e0ff35075185aee16824380a6c26eb6e6e0f764f8acda42b22ce28e",
               "session": SESSION, "wall_time_s": 0.0625}})

@@ -40,6 +40,15 @@ log = logging.getLogger("rlbench.server")
 # Checkpoint k's episode j is driven by evaluation seed index OFFSET + k * STRIDE + j (SPEC.md 10).
 CHECKPOINT_SEED_OFFSET = 2**63
 CHECKPOINT_SEED_STRIDE = 2**32
+TRAINING_STREAM_LABEL = b"rlbench training"
+"""Appended to secret and session id to key a session's own training stream (SPEC.md 6, "Seeds")."""
+
+
+def training_generator(secret: bytes, session: bytes, seed: int | None) -> np.random.Generator:
+    """The server's randomness for one session (generative, reset, trace): its own stream, which
+    no other session of the server shares and which the agent cannot predict without the secret."""
+    entropy = int.from_bytes(hashlib.sha256(secret + session + TRAINING_STREAM_LABEL).digest(), "big")
+    return np.random.default_rng(np.random.SeedSequence(entropy, spawn_key=() if seed is None else (seed,)))
 
 
 @dataclass
@@ -65,7 +74,7 @@ class SessionConfig:
     max_checkpoints: int = 20
     """Most checkpoint evaluations (`evaluate` with `checkpoint`) a session may ask for."""
     checkpoint_episodes: int = 10
-    """Episodes of one checkpoint evaluation."""
+    """Episodes of one checkpoint evaluation; each start and step of them costs one sample."""
 
     def __post_init__(self):
         if self.budget < 0 or min(self.evaluation_episodes, self.max_batch, self.max_instances,
@@ -125,14 +134,14 @@ class Session:
         self.phase = "handshake"  # -> "open" -> "evaluating" -> "finished"
         self.closed = False
         self.record: dict | None = None
-        self.counts = {"start": 0, "sample": 0, "reset": 0, "step": 0}
+        self.counts = {"start": 0, "sample": 0, "reset": 0, "step": 0, "checkpoint": 0}
         self.used = 0
+        self.reserved = 0
+        """Samples set aside for the checkpoint running now: its episodes' most starts and steps."""
         self.budget_refusals = 0
         self._checkpoints: list[dict] = []
         self._checkpointing = False
-        entropy = int.from_bytes(config.eval_secret, "big")
-        spawn_key = () if config.seed is None else (config.seed,)
-        self.generator = np.random.default_rng(np.random.SeedSequence(entropy, spawn_key=spawn_key))
+        self.generator = training_generator(config.eval_secret, self.id, config.seed)
         self._seeds = EvaluationSeeds(config.eval_secret, self.id)
         self._handlers = {
             "hello": self._hello,
@@ -179,10 +188,11 @@ class Session:
 
     def _charge(self, kind: str, count: int) -> None:
         """Refuse the call unless `count` more samples fit the budget (nothing is spent yet)."""
-        if self.used + count > self.config.budget:
+        if self.used + self.reserved + count > self.config.budget:
             self.budget_refusals += 1
+            held = f", {self.reserved} held for the running checkpoint" if self.reserved else ""
             raise BudgetExhausted(f"{kind} of {count} would exceed the budget: "
-                                  f"{self.used} of {self.config.budget} samples used")
+                                  f"{self.used} of {self.config.budget} samples used{held}")
 
     def _spend(self, kind: str, count: int) -> None:
         self.counts[kind] += count
@@ -432,14 +442,18 @@ class Session:
                 raise OutOfSequence(f"under trace the score is the whole life's average reward: "
                                     f"{self.used} of {self._life_length} steps taken")
             return self._finish(self._life_score())
-        if checkpoint:  # seeds of their own, disjoint from the final evaluation's
+        if checkpoint:  # seeds of their own, disjoint from the final evaluation's; paid for like reset and step
+            episodes = self.config.checkpoint_episodes
+            self._charge("checkpoint", episodes * (1 + self.problem.horizon))
             first = CHECKPOINT_SEED_OFFSET + len(self._checkpoints) * CHECKPOINT_SEED_STRIDE
-            indices = range(first, first + self.config.checkpoint_episodes)
+            indices = range(first, first + episodes)
         else:
             indices = range(self.config.evaluation_episodes)
-        self._checkpointing = checkpoint
         generators = [self._seeds.generator(i) for i in indices]
         self._evaluation = _Evaluation(generators, *self.simulator.start_batch(generators))
+        self._checkpointing = checkpoint
+        if checkpoint:
+            self.reserved = len(generators) * (1 + self.problem.horizon)
         self.phase = "evaluating"
         return self._observe()
 
@@ -475,7 +489,11 @@ class Session:
         return self._finish({"criterion": "discounted_return", "returns": returns})
 
     def _checkpoint(self, returns: list[float]) -> dict:
-        """A checkpoint's result: scored like the final one, and the session goes on."""
+        """A checkpoint's result: scored like the final one, charged its starts and steps, and the
+        session goes on."""
+        evaluation = self._evaluation
+        self.reserved = 0
+        self._spend("checkpoint", len(evaluation.steps) + int(evaluation.steps.sum()))
         score, ci95 = mean_with_ci95(returns)
         checkpoint = {"status": "checkpoint", "checkpoint": len(self._checkpoints), "samples_used": self.used,
                       "budget": self.config.budget, "score": score, "ci95": ci95, "returns": returns,

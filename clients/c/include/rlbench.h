@@ -145,6 +145,9 @@ typedef struct rlb_welcome {
     int64_t budget, evaluation_episodes, instances, horizon;
     double discount, reward_range[2];
     int64_t max_frame, max_batch, max_instances;
+    /* Checkpoint evaluations (SPEC.md 7.7): at most max_checkpoints of checkpoint_episodes
+     * episodes each; 0 where the server does not say. */
+    int64_t max_checkpoints, checkpoint_episodes;
     rlb_space observation_space, action_space;
     const rlb_space *state_space;               /* NULL below generative */
     const rlb_array *initial_observations;      /* trace only, else NULL */
@@ -247,8 +250,11 @@ typedef struct rlb_result {
 RLB_API rlb_error rlb_evaluate(rlb_session *session, rlb_policy policy, void *user,
                                rlb_result *result);
 /* A checkpoint (SPEC.md 7.7): the policy is scored on the welcome's checkpoint_episodes
- * episodes of seeds of their own, at no cost to the budget, and the session goes on. result
- * holds the checkpoint record (record_json has "status": "checkpoint"). Not under trace. */
+ * episodes of seeds of their own, and the session goes on. It is paid for like reset and
+ * step: one sample per episode started and per step taken (result->samples_used is the
+ * session's total after it), and it needs checkpoint_episodes * (horizon + 1) samples left to
+ * begin (RLB_ERR_BUDGET_EXHAUSTED otherwise). result holds the checkpoint record (record_json
+ * has "status": "checkpoint"). Not under trace. */
 RLB_API rlb_error rlb_checkpoint(rlb_session *session, rlb_policy policy, void *user,
                                  rlb_result *result);
 

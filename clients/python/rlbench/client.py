@@ -277,15 +277,27 @@ class Session:
 
         With `checkpoint`, the server scores the policy on `welcome["checkpoint_episodes"]`
         episodes of their own seeds, returns a checkpoint record (`status` "checkpoint"), and
-        the session goes on: a learning curve, at no cost to the budget. The final record lists
-        every checkpoint (a leaderboard plots them). Not under trace.
+        the session goes on: a learning curve. A checkpoint is paid for like `reset` and `step`:
+        one sample per episode started and per step taken, and it needs `checkpoint_cost` samples
+        left to begin (raises BudgetExhausted here otherwise). The final record lists every
+        checkpoint (a leaderboard plots them). Not under trace.
         """
+        if checkpoint and self.access != "trace":  # under trace the server says why not
+            self.afford(self.checkpoint_cost)
         request = {"type": "evaluate", "checkpoint": True} if checkpoint else {"type": "evaluate"}
         reply = self._call(request, "observe", "result")
         while reply["type"] == "observe":
             actions = policy(reply["observations"], reply["episodes"], reply["step"])
             reply = self._call({"type": "act", "actions": self.action_space.as_batch(actions)}, "observe", "result")
+        if checkpoint:  # its episodes' starts and steps are spent now
+            self.used = reply["record"]["samples_used"]
         return reply["record"]
+
+    @property
+    def checkpoint_cost(self) -> int:
+        """The most samples one checkpoint can cost (SPEC.md 7.7): each of its episodes started and
+        run to the horizon. The server holds this much back while the checkpoint runs."""
+        return int(self.welcome["checkpoint_episodes"]) * (1 + self.horizon)
 
     # ---- housekeeping -------------------------------------------------------------------
 

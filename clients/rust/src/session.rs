@@ -670,13 +670,16 @@ impl Session {
     }
 
     /// Scores `policy` at a checkpoint (SPEC.md 7.7): a learning-curve point on the welcome's
-    /// `checkpoint_episodes` episodes of seeds of their own, at no cost to the budget. The
-    /// session goes on afterwards, and the final record lists every checkpoint.
+    /// `checkpoint_episodes` episodes of seeds of their own. It is paid for like `reset` and
+    /// `step` (one sample per episode started and per step taken; the record's `samples_used`
+    /// is the session's total after it) and needs `checkpoint_episodes * (horizon + 1)` samples
+    /// left to begin. The session goes on afterwards, and the final record lists every checkpoint.
     ///
     /// # Errors
     ///
-    /// [`Error::LimitExceeded`] past `limits.max_checkpoints`, [`Error::InvalidArgument`] under
-    /// trace, and any error of `act` or of the policy.
+    /// [`Error::LimitExceeded`] past `limits.max_checkpoints`, [`Error::BudgetExhausted`] when the
+    /// budget cannot pay for it, [`Error::InvalidArgument`] under trace, and any error of `act`
+    /// or of the policy.
     ///
     /// # Examples
     ///
@@ -686,7 +689,7 @@ impl Session {
     /// # let server = [python.as_str(), "-m", "rlbench_server", "serve", "kakade-two-state-v1"];
     /// let mut session = rlbench::spawn(&server, "reset")?;
     /// let point = session.checkpoint(|_, observe| Ok(Batch::from(Array::vector(vec![0i64; observe.episodes.len()]))))?;
-    /// assert_eq!((point.checkpoint, point.samples_used), (0, 0));
+    /// assert_eq!((point.checkpoint, point.samples_used), (0, 10 * 101)); // 10 episodes, each a start and 100 steps
     /// session.reset(None)?; // the session goes on
     /// # Ok::<(), rlbench::Error>(())
     /// ```
