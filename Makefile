@@ -7,8 +7,8 @@ STAMP := $(VENV)/.installed
 PACKAGES := clients/python server[dask] problems[gym] agents/random agents/value-iteration agents/psdp agents/psdp-generative agents/approximate-policy-iteration agents/monte-carlo-search agents/robust-value-iteration agents/reinforce agents/natural-policy-gradient[plots] agents/kernel-reinforce[plots] agents/derivative-propagation[plots] agents/covariant-kernel-policy-search[plots] agents/guaranteed-performance agents/bayesian-robust-policy-search[plots] agents/robust-psdp
 RUN := $(BIN)/rlbench run
 # The C and Rust clients link Debian's msgpack-c and libzmq; valgrind checks the C one;
-# headless Chromium checks the leaderboard page.
-NATIVE_PACKAGES := libmsgpack-dev libzmq3-dev pkg-config valgrind chromium
+# headless Chromium checks the leaderboard page; bubblewrap sandboxes every agent.
+NATIVE_PACKAGES := libmsgpack-dev libzmq3-dev pkg-config valgrind chromium bubblewrap
 CARGO := cargo --quiet
 RUST_PACKAGES := clients/rust agents/sparse-sampling-rust
 
@@ -18,7 +18,7 @@ install: $(STAMP)
 
 # Installs the native packages when they are missing (as root: CI runs as root).
 native:
-	@if ! { pkg-config --exists msgpack libzmq && command -v valgrind && command -v chromium; } >/dev/null 2>&1; then \
+	@if ! { pkg-config --exists msgpack libzmq && command -v valgrind && command -v chromium && command -v bwrap; } >/dev/null 2>&1; then \
 	  echo "installing $(NATIVE_PACKAGES) with apt-get"; \
 	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $(NATIVE_PACKAGES) >/dev/null; \
 	fi
@@ -66,12 +66,14 @@ test: $(STAMP) c c-agents rust
 	$(BIN)/python -m pytest -q -n auto tests
 
 # The full leaderboard (every agent, every track, every seed); reruns resume where they stopped.
-leaderboard: $(STAMP) native
+# The clients and the Rust agents' crates are built here, outside the sandbox: a build inside
+# it has no network, and the agents' copies of the client folders are read-only.
+leaderboard: $(STAMP) c rust
 	$(BIN)/rlbench leaderboard --out results/leaderboard
 	$(BIN)/python leaderboard/check_page.py results/leaderboard/index.html
 
 # The small one CI runs: four tracks at small budgets, two seeds each.
-leaderboard-ci: $(STAMP) native
+leaderboard-ci: $(STAMP) c rust
 	$(BIN)/rlbench leaderboard --tracks-file leaderboard/tracks-ci.toml --seeds 2 --out results/leaderboard-ci
 	$(BIN)/python leaderboard/check_page.py results/leaderboard-ci/index.html
 

@@ -32,6 +32,14 @@ def serve_command(problem: str, *options: str) -> list[str]:
     return [sys.executable, "-m", "rlbench_server", "serve", problem, "--eval-secret", TEST_SECRET, *options]
 
 
+@pytest.fixture(autouse=True)
+def _agents_may_read_tmp_path(request):
+    """Agents run sandboxed, as an unprivileged uid when the tests run as root: pytest's private
+    (0700) tmp_path must be readable by others for an agent script written there."""
+    if "tmp_path" in request.fixturenames:
+        request.getfixturevalue("tmp_path").chmod(0o755)
+
+
 @pytest.fixture
 def spawn():
     """spawn(problem, access, *server_options, **session_options) -> a live rlbench.Session over pipes."""

@@ -8,6 +8,7 @@ import pytest
 
 import rlbench
 from conftest import TEST_SECRET, in_process
+from rlbench_server.session import SessionConfig
 
 GAMMA, HORIZON = 0.9, 100
 OPTIMAL_TWO_STATE = 2 * (GAMMA - GAMMA**HORIZON) / (1 - GAMMA)  # switch once, then stay in 1
@@ -22,7 +23,7 @@ def test_every_call_costs_what_the_spec_says(spawn):
     session.reset_batch()  # 2 (two instances)
     session.step_batch([1, 1])  # 2
     record = session.evaluate(lambda observation: 1)
-    assert record["counts"] == {"start": 5, "sample": 2, "reset": 2, "step": 2}
+    assert record["counts"] == {"start": 5, "sample": 2, "reset": 2, "step": 2, "checkpoint": 0}
     assert record["samples_used"] == 11 and record["budget"] == 20
 
 
@@ -83,7 +84,7 @@ def test_the_result_file_reveals_the_secret_behind_the_commitment(tmp_path):
     from rlbench_server import runner
 
     agent = [sys.executable, "-c", "import rlbench; s = rlbench.connect(); print(sorted(s.evaluate(lambda o: 0)))"]
-    outcome = runner.run("kakade-two-state-v1", "reset", agent, budget=10, episodes=2)
+    outcome = runner.run("kakade-two-state-v1", "reset", agent, SessionConfig(budget=10, evaluation_episodes=2))
     record = outcome.record
     secret = bytes.fromhex(record["eval_secret"])
     assert len(secret) == 32 and record["eval_seed_commitment"] == (
@@ -162,20 +163,54 @@ def test_a_planner_may_sample_during_evaluation(spawn):
     assert record["counts"]["sample"] == 100 * 2 * 2 * 2
 
 
-def test_a_checkpoint_scores_without_spending_and_the_session_goes_on(spawn):
-    session = spawn("kakade-two-state-v1", "reset", "--budget", "10", "--episodes", "3")
+CHECKPOINT_COST = 10 * (1 + HORIZON)  # ten two-state episodes, which never end before the horizon
+
+
+def test_a_checkpoint_is_paid_for_and_the_session_goes_on(spawn):
+    session = spawn("kakade-two-state-v1", "reset", "--budget", str(2 + 2 * CHECKPOINT_COST + 5), "--episodes", "3")
     assert session.welcome["checkpoint_episodes"] == 10 and session.welcome["limits"]["max_checkpoints"] == 20
+    assert session.checkpoint_cost == CHECKPOINT_COST
     session.reset(), session.step(1)
     checkpoint = session.evaluate(lambda o: 0, checkpoint=True)
     assert checkpoint["status"] == "checkpoint" and checkpoint["checkpoint"] == 0
-    assert checkpoint["samples_used"] == 2 and checkpoint["episodes"] == 10
+    assert checkpoint["samples_used"] == 2 + CHECKPOINT_COST and checkpoint["episodes"] == 10
+    assert session.used == 2 + CHECKPOINT_COST  # the client counts it as the server does
     assert checkpoint["score"] == pytest.approx(ALWAYS_STAY_TWO_STATE, rel=1e-12)
     assert session.step(0).observation == 1  # the training episode resumes in state 1
     second = session.evaluate(lambda o: 1 if o == 0 else 0, checkpoint=True)  # switch once, then stay
     assert second["checkpoint"] == 1 and second["score"] == pytest.approx(OPTIMAL_TWO_STATE, rel=1e-12)
+    with pytest.raises(rlbench.BudgetExhausted):  # 4 samples left cannot pay for a third
+        session.evaluate(lambda o: 0, checkpoint=True)
     record = session.evaluate(lambda o: 0)
-    assert record["samples_used"] == 3 and record["episodes"] == 3
-    assert [(c["samples_used"], c["episodes"]) for c in record["checkpoints"]] == [(2, 10), (3, 10)]
+    assert record["samples_used"] == 3 + 2 * CHECKPOINT_COST and record["episodes"] == 3
+    assert record["counts"] == {"start": 0, "sample": 0, "reset": 1, "step": 2, "checkpoint": 2 * CHECKPOINT_COST}
+    assert [(c["samples_used"], c["episodes"]) for c in record["checkpoints"]] == [
+        (2 + CHECKPOINT_COST, 10), (3 + 2 * CHECKPOINT_COST, 10)]
+
+
+def test_a_checkpoint_costs_the_steps_its_episodes_took_and_holds_back_the_horizon_while_it_runs():
+    session = in_process("mountain-car-v1", budget=5000, checkpoint_episodes=4, seed=0)
+    session.handle({"type": "hello", "protocol": [1], "access": "generative"})
+    reply = session.handle({"type": "evaluate", "checkpoint": True})
+    assert session.reserved == 4 * 201  # four episodes of a start and up to 200 steps
+    states = session.handle({"type": "start", "count": 1})["states"]  # a planner may sample meanwhile
+    assert session.handle({"type": "sample", "states": states, "actions": np.array([0])})["type"] == "sample_reply"
+    assert session.handle({"type": "start", "count": 5000 - 2 - 4 * 201 + 1})["code"] == "budget_exhausted"
+    while reply["type"] == "observe":  # push with the velocity: every episode reaches the goal early
+        velocity = reply["observations"][:, 1]
+        reply = session.handle({"type": "act", "actions": np.where(velocity >= 0, 2, 0)})
+    steps = -np.array(reply["record"]["returns"])  # -1 a step
+    assert steps.max() < 200 and session.reserved == 0
+    assert session.counts["checkpoint"] == 4 + steps.sum() and session.used == 2 + 4 + steps.sum()
+    assert session.budget_refusals == 1
+
+
+def test_a_checkpoint_the_budget_cannot_pay_for_is_refused():
+    session = in_process("kakade-two-state-v1", budget=CHECKPOINT_COST - 1)
+    session.handle({"type": "hello", "protocol": [1], "access": "explicit"})
+    reply = session.handle({"type": "evaluate", "checkpoint": True})
+    assert reply["code"] == "budget_exhausted" and session.phase == "open" and session.budget_refusals == 1
+    assert session.handle({"type": "evaluate"})["type"] == "observe"  # the final evaluation is free
 
 
 def test_checkpoints_have_seeds_of_their_own():
@@ -192,7 +227,7 @@ def test_checkpoints_have_seeds_of_their_own():
 
 
 def test_checkpoints_are_limited_and_need_episodes(spawn):
-    limited = in_process("kakade-two-state-v1", max_checkpoints=1, checkpoint_episodes=1)
+    limited = in_process("kakade-two-state-v1", budget=10_000, max_checkpoints=1, checkpoint_episodes=1)
     limited.handle({"type": "hello", "protocol": [1], "access": "reset"})
     assert limited.handle({"type": "evaluate", "checkpoint": True})["type"] == "observe"
     for _ in range(100):  # the horizon

@@ -8,6 +8,8 @@ import pytest
 
 from conftest import TEST_SECRET
 from rlbench_server import runner
+from rlbench_server.sandbox import Limits
+from rlbench_server.session import SessionConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 AGENT = str(ROOT / "agents/reinforce-c/build/reinforce")
@@ -15,8 +17,8 @@ RANDOM = [sys.executable, str(ROOT / "agents/random/random_agent.py")]
 
 
 def score(problem: str, agent: list[str], budget: int, seed: int = 1) -> float:
-    outcome = runner.run(problem, "reset", agent, budget=budget, episodes=100, seed=seed, eval_secret=TEST_SECRET,
-                         time_limit=300)
+    config = SessionConfig(budget=budget, evaluation_episodes=100, seed=seed, eval_secret=bytes.fromhex(TEST_SECRET))
+    outcome = runner.run(problem, "reset", agent, config, limits=Limits(time_limit_s=300))
     assert outcome.agent_exit_code == 0 and outcome.record is not None, outcome
     return outcome.record["score"]
 
@@ -34,6 +36,6 @@ def test_a_whole_agent_run_is_clean_under_valgrind():
     valgrind = shutil.which("valgrind")
     assert valgrind, "`make test` installs valgrind"
     command = [valgrind, "--quiet", "--leak-check=full", "--errors-for-leak-kinds=all", "--error-exitcode=99", AGENT]
-    outcome = runner.run("kakade-two-state-v1", "reset", command, budget=2_000, episodes=5, seed=2,
-                         eval_secret=TEST_SECRET, time_limit=300)
+    config = SessionConfig(budget=2_000, evaluation_episodes=5, seed=2, eval_secret=bytes.fromhex(TEST_SECRET))
+    outcome = runner.run("kakade-two-state-v1", "reset", command, config, limits=Limits(time_limit_s=300))
     assert outcome.agent_exit_code == 0 and outcome.record is not None and outcome.record["episodes"] == 5

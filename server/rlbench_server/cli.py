@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import inspect
 import json
 import logging
 import math
 import os
+import signal
 import sys
+from pathlib import Path
 
 import click
 
@@ -15,9 +19,10 @@ from rlbench.access import ACCESS_MODELS, derivable_from, includes
 from rlbench.spaces import Box, Discrete
 from rlbench.wire import MAX_FRAME_BYTES, StreamTransport
 from rlbench.zmq_transport import CLIENT_KEY_VARIABLE, SERVER_KEY_VARIABLE
-from rlbench_server import registry, runner
+from rlbench_server import registry, runner, sandbox
 from rlbench_server.problem import Problem
-from rlbench_server.serve import serve_stream
+from rlbench_server.sandbox import Limits, make_non_dumpable
+from rlbench_server.serve import send_record, serve_stream, write_record
 from rlbench_server.session import Hosted, SessionConfig
 
 ACCESS_CHOICE = click.Choice(ACCESS_MODELS)
@@ -40,25 +45,41 @@ KWARGS_OPTION = click.option("--kwargs", "kwargs", callback=_parse_kwargs, defau
 
 
 def _session_options(function):
-    """The server-side settings shared by `serve` and `run`."""
+    """The server-side settings shared by `serve` and `run`, handed on as one `config`."""
     options = [
         KWARGS_OPTION,
         click.option("--budget", type=click.IntRange(min=0), default=100_000, show_default=True,
-                     help="Samples the session may draw (starts, samples, resets and steps)."),
+                     help="Samples the session may draw (starts, samples, resets and steps; checkpoint steps too)."),
         click.option("--episodes", type=click.IntRange(min=1), default=100, show_default=True,
                      help="Evaluation episodes (under trace: blocks of the life)."),
         click.option("--seed", type=click.IntRange(min=0), default=None,
                      help="Seed of the server's own randomness (and RLBENCH_SEED for the agent)."),
         click.option("--eval-secret", default=None, metavar="HEX",
-                     help="Fix the evaluation secret (reproducible scores); by default it is random."),
+                     help="Fix the evaluation secret (reproducible scores); by default it is random. Any process "
+                          "of your uid can read a command line: `rlbench run` hands it to its server by a pipe."),
         click.option("--max-frame", type=click.IntRange(min=1024, max=MAX_FRAME_BYTES), default=MAX_FRAME_BYTES,
                      show_default=True, help="Largest message the server accepts, in bytes."),
         click.option("--max-batch", type=click.IntRange(min=1), default=SessionConfig.max_batch, show_default=True,
                      help="Most items in one batched call (start, sample, reset, step); more get limit_exceeded."),
+        click.option("--max-checkpoints", type=click.IntRange(min=0), default=SessionConfig.max_checkpoints,
+                     show_default=True, help="Most checkpoint evaluations a session may ask for."),
+        click.option("--checkpoint-episodes", type=click.IntRange(min=1), default=SessionConfig.checkpoint_episodes,
+                     show_default=True, help="Episodes of one checkpoint evaluation (each step costs one sample)."),
     ]
+
+    @functools.wraps(function)
+    def with_config(*args, budget, episodes, seed, eval_secret, max_frame, max_batch, max_checkpoints,
+                    checkpoint_episodes, **rest):
+        config = SessionConfig(budget=budget, evaluation_episodes=episodes, seed=seed, max_frame=max_frame,
+                               max_batch=max_batch, max_checkpoints=max_checkpoints,
+                               checkpoint_episodes=checkpoint_episodes)
+        if eval_secret is not None:
+            config.eval_secret = _secret(eval_secret)
+        return function(*args, config=config, **rest)
+
     for option in reversed(options):
-        function = option(function)
-    return function
+        with_config = option(with_config)
+    return with_config
 
 
 def _make(name: str, kwargs: dict) -> Problem:
@@ -185,31 +206,53 @@ def check(problem, kwargs, as_json):
                    "Required on tcp.")
 @click.option("--authorized-keys", type=click.Path(exists=True, file_okay=False), default=None,
               help="With --listen: the folder of client certificates (NAME.key) allowed in. Required on tcp.")
-def serve(problem, access, kwargs, budget, episodes, seed, eval_secret, max_frame, max_batch, max_instances, result_path,
-          listen, allow_remote, idle_timeout, max_sessions, curve_secret, authorized_keys):
+@click.option("--eval-secret-fd", type=click.IntRange(min=0), default=None, metavar="FD",
+              help="Read the evaluation secret (hex) from this inherited descriptor, to its end: a secret in no "
+                   "argv, environment or file. `rlbench run` uses it.")
+@click.option("--result-fd", type=click.IntRange(min=0), default=None, metavar="FD",
+              help="Write the result record (JSON) to this inherited descriptor and close it (a pipe to a runner).")
+@click.option("--die-with-parent", is_flag=True, help="Exit when the process (thread) that started this one does.")
+def serve(problem, access, kwargs, config, max_instances, result_path, listen, allow_remote, idle_timeout,
+          max_sessions, curve_secret, authorized_keys, eval_secret_fd, result_fd, die_with_parent):
     """Serve PROBLEM to one client on stdin/stdout, or to many with --listen."""
+    make_non_dumpable()  # the secret is in this process's memory: no other process of our uid may read it
+    if die_with_parent:
+        sandbox.die_with_parent()
     logging.basicConfig(level=logging.WARNING, format="rlbench serve: %(message)s")
+    if eval_secret_fd is not None:
+        with os.fdopen(eval_secret_fd) as stream:
+            config.eval_secret = _secret(stream.read().strip())
     instance = _make(problem, kwargs)
     _require_access(instance, access)
-    config = SessionConfig(budget=budget, evaluation_episodes=episodes, seed=seed, max_frame=max_frame,
-                           max_batch=max_batch, max_instances=max_instances,
-                           access=None if access is None else derivable_from(access))
-    if eval_secret is not None:
-        config.eval_secret = _secret(eval_secret)
+    config.max_instances = max_instances
+    config.access = None if access is None else derivable_from(access)
     try:
         hosted = Hosted(instance)
     except ValueError as error:  # invalid tables or factors: `rlbench check` says more
         raise click.ClickException(f"{instance.name()} cannot be served: {error}") from None
     if listen is not None:
+        if result_fd is not None:
+            raise click.BadParameter("--listen writes one record per session: use --result FOLDER",
+                                     param_hint="--result-fd")
         curve = _curve_keys(listen, curve_secret, authorized_keys)
         _serve_zmq(hosted, config, listen, allow_remote, idle_timeout, max_sessions, result_path, curve)
         return
     if curve_secret or authorized_keys:
         raise click.BadParameter("CURVE keys apply to --listen only", param_hint="--curve-secret")
+    sinks = []
+    if result_path is not None:
+        sinks.append(functools.partial(write_record, path=result_path))
+    if result_fd is not None:
+        sinks.append(functools.partial(send_record, fd=result_fd))
+
+    def deliver(record: dict) -> None:
+        for sink in sinks:
+            sink(record)
+
     # The protocol owns the real stdout; anything a problem prints goes to stderr instead.
     protocol_out = os.dup(1)
     os.dup2(2, 1)
-    serve_stream(hosted, config, StreamTransport(0, protocol_out, max_frame), result_path)
+    serve_stream(hosted, config, StreamTransport(0, protocol_out, config.max_frame), deliver)
 
 
 def _curve_keys(address: str, server_secret: str | None, authorized_keys: str | None):
@@ -282,25 +325,35 @@ def _names(context, parameter, values: tuple[str, ...]) -> list[str] | None:
               help="Run only the first N training seeds of each track (a quick look; the track says how many count).")
 @click.option("--dask", "dask_address", default=None, metavar="ADDRESS",
               help="Send the cells to this Dask distributed scheduler instead of local workers.")
-def leaderboard(agents, tracks, tracks_file, agents_dir, out, workers, seeds, dask_address):
-    """Run every (agent, track, seed) cell not yet recorded in OUT, then write the tables and the page."""
-    from pathlib import Path
+@click.option("--readable", multiple=True, type=click.Path(exists=True, file_okay=False),
+              help="A folder every agent may read, besides the system, Python and the clients next to --agents-dir.")
+def leaderboard(agents, tracks, tracks_file, agents_dir, out, workers, seeds, dask_address, readable):
+    """Run every (agent, track, seed) cell not yet recorded in OUT, then write the tables and the page.
 
+    Every build and every cell runs sandboxed; there is no way to turn that off here.
+    """
     from rlbench_server import leaderboard as board
     from rlbench_server import report
     from rlbench_server.manifest import load_agents, load_tracks
 
+    make_non_dumpable()
     try:
         chosen_tracks = load_tracks(Path(tracks_file), tracks)
         chosen_agents = load_agents(Path(agents_dir), agents)
     except ValueError as error:
         raise click.ClickException(str(error)) from None
-    out = Path(out)
+    try:
+        sandbox.check_available()
+    except sandbox.SandboxUnavailable as error:
+        raise click.ClickException(f"the leaderboard runs every agent sandboxed, and cannot here: {error}") from None
+    out = Path(out).resolve()
+    arena = board.Arena(out, (*board.default_readable(Path(agents_dir)), *(Path(p).resolve() for p in readable)))
     cells = board.grid(chosen_agents, chosen_tracks, seeds)
     todo = board.pending(cells, out)
     click.echo(f"{len(cells)} cells, {len(cells) - len(todo)} already recorded in {out}", err=True)
-    with click.progressbar(length=len(todo), label="running cells", show_eta=True, file=sys.stderr) as bar:
-        board.run_grid(cells, out, workers=workers, dask_address=dask_address, progress=bar.update)
+    with _stoppable(), click.progressbar(length=len(todo), label="running cells", show_eta=True,
+                                         file=sys.stderr) as bar:
+        board.run_grid(cells, arena, workers=workers, dask_address=dask_address, progress=bar.update)
     table, page = report.write(out, board.read_rows(out), chosen_tracks)
     click.echo(table.read_text())
     click.echo(f"page: {page.resolve()}")
@@ -313,31 +366,81 @@ def _secret(text: str) -> bytes:
         raise click.BadParameter("the evaluation secret must be hex", param_hint="--eval-secret") from None
 
 
+class Stopped(BaseException):
+    """SIGINT or SIGTERM arrived: unwind, so that every `finally` ends what it started."""
+
+    def __init__(self, signum: int):
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+@contextlib.contextmanager
+def _stoppable():
+    """Turn SIGINT and SIGTERM into `Stopped` for the block; exit 128 + the signal's number after it."""
+    def stop(signum, frame):
+        raise Stopped(signum)
+
+    previous = {signum: signal.signal(signum, stop) for signum in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    except Stopped as stopped:
+        click.echo(f"stopped by {stopped}: every process started here has ended", err=True)
+        sys.exit(128 + stopped.signum)
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+
+
+def _sandbox_options(function):
+    """The limits of a sandboxed agent, for `run`."""
+    defaults = Limits()
+    options = [
+        click.option("--time-limit", type=click.FloatRange(min=0), default=None,
+                     help="Kill the agent after this many seconds (its CPU time is capped just above)."),
+        click.option("--memory-mb", type=click.IntRange(min=16), default=defaults.memory_mb, show_default=True,
+                     help="Memory of all the agent's processes together, and each one's address space."),
+        click.option("--max-processes", type=click.IntRange(min=1), default=defaults.max_processes,
+                     show_default=True, help="Processes and threads the agent may hold at once."),
+        click.option("--readable", multiple=True, type=click.Path(exists=True, file_okay=False),
+                     help="A folder the sandboxed agent may read, besides the system, Python and the current one."),
+        click.option("--no-sandbox", is_flag=True,
+                     help="Run the agent unconfined, as you (the record says sandbox: false): it can then read the "
+                          "server's memory and signal it, and its limits bind its first process only."),
+    ]
+    for option in reversed(options):
+        function = option(function)
+    return function
+
+
 @main.command(context_settings={"allow_interspersed_args": False})
 @click.option("--problem", required=True, help="Versioned problem id (mountain-car-v1) or source (file:PATH).")
 @click.option("--access", type=ACCESS_CHOICE, required=True, help="The session's access model.")
 @_session_options
-@click.option("--time-limit", type=click.FloatRange(min=0), default=None, help="Kill the agent after this many seconds.")
+@_sandbox_options
 @click.option("--json", "as_json", is_flag=True, help="Print the server's result record as JSON.")
 @click.argument("agent_command", nargs=-1, required=True)
-def run(problem, access, kwargs, budget, episodes, seed, eval_secret, max_frame, max_batch, time_limit, as_json,
+def run(problem, access, kwargs, config, time_limit, memory_mb, max_processes, readable, no_sandbox, as_json,
         agent_command):
-    """Run AGENT_COMMAND against PROBLEM over pipes and print the server's score.
+    """Run AGENT_COMMAND, sandboxed, against PROBLEM over pipes and print the server's score.
 
     Example: rlbench run --problem mountain-car-v1 --access reset -- python agents/random/random_agent.py
     """
+    make_non_dumpable()  # this process knows the secret too
     _require_access(_make(problem, kwargs), access)
-    if eval_secret is not None:
-        _secret(eval_secret)
+    limits = Limits(memory_mb=memory_mb, max_processes=max_processes, time_limit_s=time_limit)
     try:
-        outcome = runner.run(problem, access, list(agent_command), kwargs=kwargs, budget=budget, episodes=episodes,
-                             seed=seed, eval_secret=eval_secret, max_frame=max_frame, max_batch=max_batch,
-                             time_limit=time_limit)
+        with _stoppable():
+            outcome = runner.run(problem, access, list(agent_command), config, kwargs=kwargs, limits=limits,
+                                 sandbox=not no_sandbox, readable=[Path(p) for p in readable])
+    except sandbox.SandboxUnavailable as error:
+        raise click.ClickException(f"cannot sandbox the agent: {error} (or pass --no-sandbox)") from None
     except OSError as error:
         raise click.ClickException(f"cannot start the agent {agent_command[0]!r}: {error.strerror}") from None
     record = outcome.record
     if record is None:
-        reason = "timed out" if outcome.timed_out else f"exited with code {outcome.agent_exit_code}"
+        reason = ("timed out" if outcome.timed_out else
+                  f"went over {memory_mb} MB" if outcome.memory_exceeded else
+                  f"exited with code {outcome.agent_exit_code}")
         failure = {"status": "no_result", "problem": problem, "access": access,
                    "detail": f"the agent {reason} before the server finished evaluating it"}
         click.echo(json.dumps(failure, indent=2) if as_json else f"no score: {failure['detail']}")

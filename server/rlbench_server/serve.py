@@ -12,6 +12,7 @@ import json
 import logging
 import os
 import tempfile
+from typing import Callable
 
 from rlbench.errors import ConnectionClosed, FrameTooLarge, LimitExceeded, MalformedMessage, TruncatedFrame
 from rlbench.wire import Transport, decode, encode
@@ -21,8 +22,12 @@ log = logging.getLogger("rlbench.server")
 
 
 def serve_stream(hosted: Hosted, config: SessionConfig, transport: Transport,
-                 result_path: str | None = None) -> Session:
-    """Run one session to its end; write its result record to `result_path` when it has one."""
+                 on_record: Callable[[dict], None] | None = None) -> Session:
+    """Run one session to its end; hand its result record to `on_record` when it has one.
+
+    The record passed on adds `eval_secret`: this secret served this session alone, which is
+    over, so it has nothing left to hide (SPEC.md 10, "Revealing the secret").
+    """
     session = Session(hosted, config)
     while not session.closed:
         try:
@@ -41,10 +46,9 @@ def serve_stream(hosted: Hosted, config: SessionConfig, transport: Transport,
             reply = session.handle(decode(body))
         except MalformedMessage as error:
             reply = error_reply(error, None)
-        if session.record is not None and result_path is not None:
-            # This secret served this session alone, which is over: the file reveals it.
-            write_record({**session.record, "eval_secret": config.eval_secret.hex()}, result_path)
-            result_path = None
+        if session.record is not None and on_record is not None:
+            on_record({**session.record, "eval_secret": config.eval_secret.hex()})
+            on_record = None
         if not _send(transport, reply):
             break
     transport.close()
@@ -62,6 +66,15 @@ def _send(transport: Transport, reply: dict) -> bool:
         log.warning("client went away: %s", error)
         return False
     return True
+
+
+def send_record(record: dict, fd: int) -> None:
+    """Write the result record as JSON to the descriptor `fd` (a pipe to the runner), then close it."""
+    try:
+        with os.fdopen(fd, "w") as stream:
+            json.dump(record, stream)
+    except OSError as error:  # the runner is gone: nobody is left to trust the record
+        log.warning("cannot send the result record: %s", error)
 
 
 def write_record(record: dict, path: str) -> None:
