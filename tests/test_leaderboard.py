@@ -16,6 +16,7 @@ import pytest
 from rlbench_server import leaderboard as board
 from rlbench_server import report, runner
 from rlbench_server.manifest import load_agent, load_agents, load_tracks
+from rlbench_server.session import SessionConfig
 from rlbench_server.statistics import (iqm, optimality_gap, probability_of_improvement, stratified_bootstrap_ci,
                                        tie_groups)
 
@@ -37,6 +38,7 @@ time_limit_s = {time_limit}
 memory_mb = 2048
 random_score = 7.0
 best_score = 18.0
+worst_score = 0.0
 """
 
 STAY = """
@@ -141,12 +143,13 @@ def test_the_agent_environment_holds_no_secret(arena):
             session.evaluate(lambda observation: 0)
     """)
     row = rows_of(agents, tracks, out, "--seeds", "1")[0]
-    log = next((out / "logs").glob("snoop-*.log")).read_text()
+    log = next((out / "cells").glob("snoop-*/agent.log")).read_text()
     environment = json.loads(log.split("ENVIRONMENT ", 1)[1].splitlines()[0])
     assert row["eval_secret"] not in log
-    assert set(environment) <= {"PATH", "HOME", "LANG", "LC_ALL", "TMPDIR", "RLBENCH_ADDRESS", "RLBENCH_ACCESS",
-                                "RLBENCH_SEED"}
-    assert "--eval-secret" not in runner.server_command("p", "reset", {}, 1, 1, 0, None, 1024, 16, "r.json")
+    assert set(environment) <= {"PATH", "HOME", "LANG", "LC_ALL", "LC_CTYPE", "TMPDIR", "PWD", "RLBENCH_ADDRESS",
+                                "RLBENCH_ACCESS", "RLBENCH_SEED"}
+    command = runner.server_command("p", "reset", {}, SessionConfig(eval_secret=bytes.fromhex(row["eval_secret"])), 5, 6)
+    assert row["eval_secret"] not in " ".join(command) and "--eval-secret-fd" in command
 
 
 def test_a_crashing_agent_is_a_crash_row(arena):
@@ -155,6 +158,8 @@ def test_a_crashing_agent_is_a_crash_row(arena):
     rows = rows_of(agents, tracks, out, "--seeds", "2")
     assert [row["status"] for row in rows] == ["crash", "crash"] and "code 3" in rows[0]["detail"]
     assert rows[0]["score"] is None
+    entry = report.per_track(rows, load_tracks(tracks)[0])[0]
+    assert entry.iqm == (0.0 - 7.0) / 11 and entry.runs_ok == 0 and entry.runs == 2  # counted at the floor
 
 
 def test_an_agent_that_does_not_build_is_a_row_too(arena):
@@ -207,10 +212,9 @@ def test_a_forged_score_changes_nothing(arena):
 
 def test_a_killed_leaderboard_resumes_without_running_a_recorded_cell_twice(arena):
     agents, tracks, out = arena()
-    home = make_agent(agents, "counted", """
-        import os, time, rlbench
-        with open("runs.log", "a") as runs:
-            runs.write(os.environ["RLBENCH_SEED"] + "\\n")
+    make_agent(agents, "counted", """
+        import time, rlbench
+        print("ran at", time.time())
         time.sleep(0.5)
         with rlbench.connect() as session:
             session.evaluate(lambda observation: 0)
@@ -221,14 +225,16 @@ def test_a_killed_leaderboard_resumes_without_running_a_recorded_cell_twice(aren
         time.sleep(0.1)
     os.killpg(process.pid, signal.SIGKILL)
     process.communicate(timeout=30)
+    with open(out / board.RESULTS_FILE, "a") as results:
+        results.write('{"agent": "counted", "cut sh')  # a row a kill cut short
     before = board.read_rows(out)
     assert 2 <= len(before) < 5
+    logs = {row["seed"]: next((out / "cells").glob(f"*_seed{row['seed']}/agent.log")).read_text() for row in before}
     after = rows_of(agents, tracks, out, "--workers", "1")
     assert len(after) == 5 and len({board.row_key(row) for row in after}) == 5
     assert after[:len(before)] == before
-    runs = (home / "runs.log").read_text().split()
-    for row in before:
-        assert runs.count(str(row["seed"])) == 1  # recorded cells never ran again
+    for seed, log in logs.items():  # recorded cells never ran again
+        assert next((out / "cells").glob(f"*_seed{seed}/agent.log")).read_text() == log
     rerun = rows_of(agents, tracks, out)
     assert rerun == after  # nothing left to run
 
@@ -238,10 +244,10 @@ def test_dask_gives_the_records_local_workers_give(arena, tmp_path):
     agents, tracks, out = arena()
     make_agent(agents, "random", (ROOT / "agents/random/random_agent.py").read_text())
     cells = board.grid(load_agents(agents), load_tracks(tracks))
-    local = board.run_grid(cells, tmp_path / "local", workers=2)
+    local = board.run_grid(cells, board.Arena(tmp_path / "local"), workers=2)
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                                   dashboard_address=None) as cluster:
-        remote = board.run_grid(cells, tmp_path / "dask", dask_address=cluster.scheduler_address)
+        remote = board.run_grid(cells, board.Arena(tmp_path / "dask"), dask_address=cluster.scheduler_address)
 
     def essence(rows):  # the deterministic part: two-state's dynamics are deterministic
         return sorted((r["seed"], r["status"], r["score"], tuple(r["returns"])) for r in rows)
@@ -296,7 +302,7 @@ def test_the_markdown_and_the_page_hold_a_table_per_track(arena):
 
 
 def test_checkpoints_become_learning_curves(arena):
-    agents, tracks, out = arena()
+    agents, tracks, out = arena(budget=10 * 101)  # one checkpoint: ten episodes of a start and 100 steps
     make_agent(agents, "learner", """
         import rlbench
         with rlbench.connect() as session:
@@ -304,10 +310,11 @@ def test_checkpoints_become_learning_curves(arena):
             session.evaluate(lambda observation: 1 if observation == 0 else 0)  # the optimum
     """)
     row = rows_of(agents, tracks, out, "--seeds", "1")[0]
-    assert [c["samples_used"] for c in row["checkpoints"]] == [0]
+    assert [c["samples_used"] for c in row["checkpoints"]] == [10 * 101]
     assert row["checkpoints"][0]["normalised_score"] == pytest.approx((ALWAYS_STAY_TWO_STATE - 7) / 11, rel=1e-12)
     curve = report.learning_curves([row], load_tracks(tracks)[0])["learner"]
-    assert curve == [(0.0, pytest.approx((ALWAYS_STAY_TWO_STATE - 7) / 11)), (0.0, pytest.approx(row["normalised_score"]))]
+    assert curve == [(1010.0, pytest.approx((ALWAYS_STAY_TWO_STATE - 7) / 11)),
+                     (1010.0, pytest.approx(row["normalised_score"]))]
     assert "Learning curves" in (out / "index.html").read_text()
 
 

@@ -1,26 +1,31 @@
 """`rlbench leaderboard`: every (agent, track, seed) cell, run in isolation, recorded, resumable.
 
-Each cell is one `rlbench run`: a problem server and the agent as two processes wired by pipes.
-The agent is untrusted:
+Each cell is one `rlbench run` (`runner.run`): a problem server and the agent, sandboxed, as
+two processes wired by pipes. The agent is untrusted, and so is its build:
 
-- it runs under `prlimit` (address space `memory_mb`, CPU time) and a wall-clock limit;
-- its environment is a fresh, minimal one, and the evaluation secret never leaves the server
-  process (the server draws it; its result file reveals it after the run);
-- only the server's result file counts; whatever the agent prints goes to a log file.
+- each agent folder is copied to `OUT/stage/NAME-VERSION/` and built there in the sandbox
+  (`rlbench_server.sandbox`), the copy bound read-write at the folder's own path, with no
+  network and a minimal environment; its cells then run from that copy, read-only;
+- a cell sees the system, Python, the thin clients, its staged folder and a private /tmp, and
+  nothing of OUT: no other cell, no results, no logs;
+- the evaluation secret reaches the server by a pipe and the record comes back by another
+  (the row reveals the secret once the cell is over); whatever the agent prints goes to its
+  cell's log through the runner, cut at `LOG_LIMIT_BYTES`.
 
-Every cell ends as a row of `results.jsonl`, failures included (crash, timeout, over_budget,
-build_failed). A cell whose key (agent, agent version, track, track version, seed) is already
-in the file is skipped, so an interrupted leaderboard resumes where it stopped.
+Only this process writes OUT: `results.jsonl` (one row per cell, failures included: crash,
+timeout, memory, over_budget, build_failed), `cells/LABEL/agent.log`, `builds/`, and the
+tables. A row is one whole line written at once, and a line cut short by a kill is dropped on
+the next start, so a rerun resumes where the last one stopped: a cell whose key (agent, agent
+version, track, track version, seed) has a row is skipped.
 """
 
 from __future__ import annotations
 
 import json
-import math
 import os
 import shutil
 import socket
-import sys
+import threading
 import time
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass
@@ -29,10 +34,17 @@ from typing import Callable, Iterable
 
 from rlbench_server import runner
 from rlbench_server.manifest import Agent, Track
+from rlbench_server.sandbox import Bind, Limits, Sandbox, toolchain_paths, uid_slot
+from rlbench_server.session import SessionConfig
 
 RESULTS_FILE = "results.jsonl"
-LOG_FOLDER = "logs"
-CPU_SLACK_S = 10  # CPU seconds above the wall-clock limit before the kernel stops the agent
+CELL_FOLDER = "cells"
+BUILD_FOLDER = "builds"
+STAGE_FOLDER = "stage"
+LOG_LIMIT_BYTES = 4 * 2**20
+"""The most of an agent's output a cell log keeps; the rest is read and dropped."""
+BUILD_LIMITS = Limits(memory_mb=8192, max_processes=512, time_limit_s=900, file_size_mb=2048, scratch_mb=2048)
+"""A build may compile (cargo runs a process per crate, rustc many threads)."""
 
 
 @dataclass(frozen=True)
@@ -47,7 +59,21 @@ class Cell:
 
     @property
     def label(self) -> str:
+        """A file name: names and versions are checked to be safe ones (`manifest`)."""
         return f"{self.agent.name}-{self.agent.version}_{self.track.key}_seed{self.seed}"
+
+
+@dataclass(frozen=True)
+class Arena:
+    """Where the cells of one leaderboard run: the output folder and what agents may read."""
+
+    out: Path
+    readable: tuple[Path, ...] = ()
+    """Folders every agent may read besides the system and Python (the thin clients)."""
+
+    def stage(self, agent: Agent) -> Path:
+        """The copy of the agent's folder that its build writes and its cells run from."""
+        return self.out / STAGE_FOLDER / f"{agent.name}-{agent.version}"
 
 
 def row_key(row: dict) -> tuple:
@@ -75,39 +101,62 @@ def read_rows(out: Path) -> list[dict]:
     return rows
 
 
-def agent_environment() -> dict[str, str]:
-    """A minimal environment: a PATH that finds this Python first, and nothing secret."""
-    path = os.pathsep.join([os.path.dirname(sys.executable), os.environ.get("PATH", "/usr/bin:/bin")])
-    keep = {name: os.environ[name] for name in ("HOME", "LANG", "LC_ALL", "TMPDIR") if name in os.environ}
-    return {"PATH": path, **keep}
+def _drop_partial_line(path: Path) -> None:
+    """Cut a last line that a kill left without its newline, so the next row starts a line."""
+    if not path.exists() or path.stat().st_size == 0:
+        return
+    data = path.read_bytes()
+    if not data.endswith(b"\n"):
+        with open(path, "r+b") as handle:
+            handle.truncate(data.rfind(b"\n") + 1)
 
 
-def limited(command: list[str], track: Track) -> list[str]:
-    """The agent's command under its rlimits (prlimit from util-linux)."""
-    prlimit = shutil.which("prlimit")
-    if prlimit is None:
-        raise RuntimeError("prlimit (util-linux) is needed to run untrusted agents with limits")
-    memory = track.memory_mb * 1024 * 1024
-    cpu = int(math.ceil(track.time_limit_s)) + CPU_SLACK_S
-    return [prlimit, f"--as={memory}", f"--cpu={cpu}", "--", *command]
+class _CappedLog:
+    """A pipe whose other end the agent writes; a thread copies at most `limit` bytes to `path`."""
+
+    def __init__(self, path: Path, limit: int = LOG_LIMIT_BYTES):
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self.read_end, self.write_end = os.pipe()
+        self._thread = threading.Thread(target=self._copy, args=(path, limit), daemon=True)
+        self._thread.start()
+
+    def _copy(self, path: Path, limit: int) -> None:
+        kept = 0
+        with open(self.read_end, "rb", buffering=0) as source, open(path, "wb") as log:
+            while chunk := source.read(65536):
+                if kept < limit:
+                    log.write(chunk[:limit - kept])
+                    kept += len(chunk)
+                    if kept >= limit:
+                        log.write(b"\n[rlbench: the log is cut here, at its limit]\n")
+
+    def close(self) -> None:
+        """Close our write end and wait until the agent's copies are closed too (it has ended)."""
+        os.close(self.write_end)
+        self._thread.join()
 
 
-def run_cell(cell: Cell, out: Path) -> dict:
+def run_cell(cell: Cell, arena: Arena) -> dict:
     """Run one cell and return its row (never raises for the agent's faults)."""
     agent, track = cell.agent, cell.track
-    (out / LOG_FOLDER).mkdir(parents=True, exist_ok=True)
     started = time.time()
-    with open(out / LOG_FOLDER / f"{cell.label}.log", "w") as log:
-        try:
-            outcome = runner.run(track.problem, track.access, limited(list(agent.run), track), budget=track.budget,
-                                 episodes=track.episodes, kwargs=track.kwargs, seed=cell.seed,
-                                 time_limit=track.time_limit_s, cwd=str(agent.folder),
-                                 environment=agent_environment(), agent_output=log.fileno())
-        except OSError as error:
-            return _row(cell, "crash", None, started, detail=f"cannot start the agent: {error}")
+    config = SessionConfig(budget=track.budget, evaluation_episodes=track.episodes, seed=cell.seed,
+                           max_checkpoints=track.max_checkpoints, checkpoint_episodes=track.checkpoint_episodes)
+    limits = Limits(memory_mb=track.memory_mb, max_processes=track.max_processes, time_limit_s=track.time_limit_s)
+    log = _CappedLog(arena.out / CELL_FOLDER / cell.label / "agent.log")
+    try:
+        outcome = runner.run(track.problem, track.access, list(agent.run), config, kwargs=track.kwargs, limits=limits,
+                             cwd=agent.folder, agent_output=log.write_end, readable=arena.readable,
+                             hidden=[arena.out], binds=[Bind(arena.stage(agent), agent.folder)])
+    except OSError as error:
+        return _row(cell, "crash", None, started, detail=f"cannot start the agent: {error}")
+    finally:
+        log.close()
     record = outcome.record
     if outcome.timed_out:
         status, detail = "timeout", f"killed after {track.time_limit_s} s"
+    elif outcome.memory_exceeded:
+        status, detail = "memory", f"killed holding {outcome.peak_memory_mb:.0f} MB, over its {track.memory_mb} MB"
     elif record is None:
         status, detail = "crash", f"the agent exited with code {outcome.agent_exit_code} before its result"
     elif record.get("budget_refusals", 0) > 0:
@@ -129,7 +178,7 @@ def _row(cell: Cell, status: str, record: dict | None, started: float, detail: s
         "score": record.get("score"), "normalised_score": None if "score" not in record else track.normalise(record["score"]),
         "returns": record.get("returns"), "samples_used": record.get("samples_used"), "budget": track.budget,
         "checkpoints": [{**c, "normalised_score": track.normalise(c["score"])} for c in record.get("checkpoints", [])],
-        "budget_refusals": record.get("budget_refusals"),
+        "budget_refusals": record.get("budget_refusals"), "sandbox": record.get("sandbox"),
         "wall_time_s": wall, "steps_per_s": record["samples_used"] / wall if wall else None,
         "cell_time_s": time.time() - started, "hostname": socket.gethostname(),
         "session": record.get("session"), "eval_seed_commitment": record.get("eval_seed_commitment"),
@@ -137,17 +186,56 @@ def _row(cell: Cell, status: str, record: dict | None, started: float, detail: s
     }
 
 
-def build_agents(agents: Iterable[Agent], out: Path) -> dict[str, str]:
-    """Build each agent once; returns {agent name: why its build failed} for the failures."""
+def build_agents(agents: Iterable[Agent], arena: Arena) -> dict[str, str]:
+    """Stage and build each agent in the sandbox; returns {agent name: why its build failed}."""
     failures = {}
-    (out / LOG_FOLDER).mkdir(parents=True, exist_ok=True)
+    (arena.out / BUILD_FOLDER).mkdir(parents=True, exist_ok=True)
     for agent in agents:
-        result = agent.build_it()
-        if result is not None:
-            (out / LOG_FOLDER / f"build_{agent.name}-{agent.version}.log").write_text(result.stdout + result.stderr)
-            if result.returncode != 0:
-                failures[agent.name] = f"`{agent.build}` exited with code {result.returncode}"
+        stage = arena.stage(agent)
+        if stage.exists():
+            shutil.rmtree(stage)
+        shutil.copytree(agent.folder, stage, symlinks=True)
+        if not agent.build:
+            continue
+        log = _CappedLog(arena.out / BUILD_FOLDER / f"{agent.name}-{agent.version}.log")
+        try:
+            with uid_slot() as uid:
+                if uid is not None:  # the build drops to this uid: the stage must be its own
+                    _chown_tree(stage, uid)
+                sandbox = Sandbox([*arena.readable, *toolchain_paths()], [arena.out], BUILD_LIMITS)
+                command = sandbox.command(["sh", "-c", agent.build], agent.folder, uid=uid,
+                                          binds=[Bind(stage, agent.folder, writable=True)])
+                outcome = runner.run_confined(command, agent.folder, BUILD_LIMITS, _build_environment(),
+                                              output=log.write_end)
+        finally:
+            log.close()
+        if outcome.timed_out:
+            failures[agent.name] = f"`{agent.build}` took longer than {BUILD_LIMITS.time_limit_s} s"
+        elif outcome.memory_exceeded:
+            failures[agent.name] = f"`{agent.build}` went over {BUILD_LIMITS.memory_mb} MB"
+        elif outcome.exit_code != 0:
+            failures[agent.name] = f"`{agent.build}` exited with code {outcome.exit_code}"
     return failures
+
+
+def _chown_tree(folder: Path, uid: int) -> None:
+    for root, folders, files in os.walk(folder):
+        for name in [*folders, *files]:
+            os.chown(os.path.join(root, name), uid, uid, follow_symlinks=False)
+    os.chown(folder, uid, uid)
+
+
+def _build_environment() -> dict[str, str]:
+    """What a compiler needs: PATH with cargo's folder, and where rustup and cargo keep toolchains."""
+    environment = runner.minimal_environment()
+    for name, folder in (("CARGO_HOME", ".cargo"), ("RUSTUP_HOME", ".rustup")):
+        path = Path(os.environ.get(name, Path.home() / folder))
+        if path.is_dir():
+            environment[name] = str(path.resolve())
+    if "CARGO_HOME" in environment:
+        environment["PATH"] = os.pathsep.join([str(Path(environment["CARGO_HOME"]) / "bin"), environment["PATH"]])
+    environment["CARGO_NET_OFFLINE"] = "true"  # no network in the sandbox: crates come from cargo's cache
+    return environment
 
 
 def pending(cells: list[Cell], out: Path) -> list[Cell]:
@@ -156,33 +244,45 @@ def pending(cells: list[Cell], out: Path) -> list[Cell]:
     return [cell for cell in cells if cell.key not in done]
 
 
-def run_grid(cells: list[Cell], out: Path, *, workers: int = 1, dask_address: str | None = None,
+def run_grid(cells: list[Cell], arena: Arena, *, workers: int = 1, dask_address: str | None = None,
              progress: Callable[[int], None] = lambda done: None) -> list[dict]:
-    """Run the cells not yet recorded in `out`, appending each row as it comes; returns the new rows."""
+    """Run the cells not yet recorded in the arena, appending each row as it comes; returns the new rows.
+
+    An exception (Ctrl-C, SIGTERM turned into one) kills every cell still running and records
+    none of them: their rows would be the interruption's, not the agents'.
+    """
+    out = arena.out
     out.mkdir(parents=True, exist_ok=True)
+    results_path = out / RESULTS_FILE
+    _drop_partial_line(results_path)
     todo = pending(cells, out)
-    failures = build_agents({cell.agent for cell in todo}, out)
-    rows = []
-    with open(out / RESULTS_FILE, "a") as results:
+    rows: list[dict] = []
+    results = os.open(results_path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+    try:
         def record(row: dict) -> None:
-            results.write(json.dumps(row) + "\n")
-            results.flush()
-            os.fsync(results.fileno())  # a kill loses at most the cells still running
+            os.write(results, (json.dumps(row) + "\n").encode())  # one write: a row is whole or absent
+            os.fsync(results)
             rows.append(row)
             progress(1)
 
+        failures = build_agents({cell.agent for cell in todo}, arena)
         runnable = []
         for cell in todo:
             if cell.agent.name in failures:
                 record(_row(cell, "build_failed", None, time.time(), detail=failures[cell.agent.name]))
             else:
                 runnable.append(cell)
-        for row in _execute(runnable, out, workers, dask_address):
+        for row in _execute(runnable, arena, workers, dask_address):
             record(row)
+    except BaseException:
+        runner.terminate_all()
+        raise
+    finally:
+        os.close(results)
     return rows
 
 
-def _execute(cells: list[Cell], out: Path, workers: int, dask_address: str | None):
+def _execute(cells: list[Cell], arena: Arena, workers: int, dask_address: str | None):
     """Rows of `cells` as they finish: on local worker threads (each cell is two processes) or on Dask."""
     if not cells:
         return
@@ -190,10 +290,20 @@ def _execute(cells: list[Cell], out: Path, workers: int, dask_address: str | Non
         from distributed import Client, as_completed as dask_completed
 
         with Client(dask_address) as client:
-            futures = client.map(run_cell, cells, out=out, pure=False)
+            futures = client.map(run_cell, cells, arena=arena, pure=False)
             for future in dask_completed(futures):
                 yield future.result()
         return
-    with ThreadPoolExecutor(max_workers=workers) as pool:
-        for future in as_completed([pool.submit(run_cell, cell, out) for cell in cells]):
+    pool = ThreadPoolExecutor(max_workers=workers)
+    try:
+        for future in as_completed([pool.submit(run_cell, cell, arena) for cell in cells]):
             yield future.result()
+    finally:
+        runner.terminate_all()  # nothing, after a clean finish; every running cell, after an interruption
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def default_readable(agents_folder: Path) -> tuple[Path, ...]:
+    """The thin clients next to the agents folder (C and Rust agents build against them)."""
+    clients = agents_folder.resolve().parent / "clients"
+    return (clients,) if clients.is_dir() else ()

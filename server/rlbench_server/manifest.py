@@ -8,8 +8,8 @@ score depends on, so scores are only ever compared within one track and version.
 from __future__ import annotations
 
 import fnmatch
+import re
 import shlex
-import subprocess
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,8 +20,20 @@ else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
 from rlbench.access import ACCESS_MODELS
+from rlbench_server.sandbox import Limits
+from rlbench_server.session import SessionConfig
 
 MINIMUM_SEEDS = 5
+NAME = re.compile(r"[a-z0-9][a-z0-9._-]*")
+"""Agent and track names: safe as file names and as table cells (no '/', '..', '|' or newline)."""
+VERSION = re.compile(r"[A-Za-z0-9][A-Za-z0-9._+-]*")
+LANGUAGE = re.compile(r"[a-z0-9][a-z0-9+#._-]*")
+
+
+def _checked(pattern: re.Pattern, value, field: str, where: str) -> str:
+    if not isinstance(value, str) or not pattern.fullmatch(value) or ".." in value:
+        raise ValueError(f"{where}: `{field}` = {value!r} must match {pattern.pattern} (and hold no '..')")
+    return value
 
 
 @dataclass(frozen=True)
@@ -41,12 +53,6 @@ class Agent:
     def enters(self, track: "Track") -> bool:
         return track.access in self.access and any(fnmatch.fnmatchcase(track.name, p) for p in self.tracks)
 
-    def build_it(self) -> subprocess.CompletedProcess | None:
-        """Run the build command in the agent's folder (None if there is nothing to build)."""
-        if not self.build:
-            return None
-        return subprocess.run(self.build, shell=True, cwd=self.folder, capture_output=True, text=True)
-
 
 @dataclass(frozen=True)
 class Track:
@@ -63,8 +69,13 @@ class Track:
     memory_mb: int
     random_score: float
     best_score: float
+    worst_score: float
+    """The lowest score the problem allows: what a cell that ends without a clean score counts as."""
     kwargs: dict = field(default_factory=dict)
     description: str = ""
+    max_processes: int = Limits.max_processes
+    max_checkpoints: int = SessionConfig.max_checkpoints
+    checkpoint_episodes: int = SessionConfig.checkpoint_episodes
 
     @property
     def key(self) -> str:
@@ -73,6 +84,11 @@ class Track:
     def normalise(self, score: float) -> float:
         """0 for the random agent's score, 1 for the best known one."""
         return (score - self.random_score) / (self.best_score - self.random_score)
+
+    @property
+    def floor(self) -> float:
+        """The normalised score of a cell that crashed, timed out, went over a limit or wrote no record."""
+        return self.normalise(self.worst_score)
 
 
 def _required(table: dict, name: str, where: str):
@@ -92,8 +108,10 @@ def load_agent(manifest: Path) -> Agent:
     run = shlex.split(_required(table, "run", where))
     if not run:
         raise ValueError(f"{where}: `run` is empty")
-    return Agent(name=_required(table, "name", where), version=str(_required(table, "version", where)),
-                 language=_required(table, "language", where), folder=manifest.parent.resolve(),
+    return Agent(name=_checked(NAME, _required(table, "name", where), "name", where),
+                 version=_checked(VERSION, str(_required(table, "version", where)), "version", where),
+                 language=_checked(LANGUAGE, _required(table, "language", where), "language", where),
+                 folder=manifest.parent.resolve(),
                  build=table.get("build", ""), run=tuple(run), access=access,
                  tracks=tuple(table.get("tracks", ["*"])))
 
@@ -109,8 +127,15 @@ def _chosen(items: list, names: list[str] | None, kind: str, where: Path) -> lis
 
 
 def load_agents(folder: Path, names: list[str] | None = None) -> list[Agent]:
-    """Every `folder/*/agent.toml`, or only those named."""
-    return _chosen([load_agent(path) for path in sorted(folder.glob("*/agent.toml"))], names, "agent", folder)
+    """Every `folder/*/agent.toml`, or only those named; ValueError if two share a name."""
+    agents = [load_agent(path) for path in sorted(folder.glob("*/agent.toml"))]
+    seen: dict[str, Agent] = {}
+    for agent in agents:
+        if agent.name in seen:
+            raise ValueError(f"two agents are named {agent.name!r}: {seen[agent.name].folder / 'agent.toml'} and "
+                             f"{agent.folder / 'agent.toml'}; rename one")
+        seen[agent.name] = agent
+    return _chosen(agents, names, "agent", folder)
 
 
 def load_tracks(path: Path, names: list[str] | None = None) -> list[Track]:
@@ -123,13 +148,20 @@ def load_tracks(path: Path, names: list[str] | None = None) -> list[Track]:
         where = f"{path}: track {entry.get('name', '?')}"
         fields = {name: _required(entry, name, where) for name in (
             "name", "version", "problem", "access", "budget", "episodes", "seeds", "time_limit_s",
-            "memory_mb", "random_score", "best_score")}
-        track = Track(**fields, kwargs=entry.get("kwargs", {}), description=entry.get("description", ""))
+            "memory_mb", "random_score", "best_score", "worst_score")}
+        optional = {name: entry[name] for name in ("kwargs", "description", "max_processes", "max_checkpoints",
+                                                   "checkpoint_episodes") if name in entry}
+        _checked(NAME, fields["name"], "name", where)
+        track = Track(**fields, **optional)
         if track.access not in ACCESS_MODELS:
             raise ValueError(f"{where}: unknown access model {track.access!r}")
         if track.seeds < MINIMUM_SEEDS:
             raise ValueError(f"{where}: a track needs at least {MINIMUM_SEEDS} training seeds")
         if track.best_score == track.random_score:
             raise ValueError(f"{where}: best_score equals random_score, so scores cannot be normalised")
+        if not track.worst_score <= track.random_score < track.best_score:
+            raise ValueError(f"{where}: expected worst_score <= random_score < best_score")
+        if track.name in {t.name for t in tracks}:
+            raise ValueError(f"{where}: two tracks are named {track.name!r}")
         tracks.append(track)
     return _chosen(tracks, names, "track", path)

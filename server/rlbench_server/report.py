@@ -1,7 +1,10 @@
 """The leaderboard's outputs: `leaderboard.md` and a static, self-contained `index.html`.
 
-Only `ok` rows enter the statistics; every other row is counted and listed with its status.
-Normalised scores: 0 is the track's random score, 1 its best known score.
+Every row of a track enters its statistics: an `ok` row with its normalised score, any other
+(crash, timeout, memory, over_budget, build_failed) at the track's floor, the normalised
+`worst_score`, so that failing on the seeds it would lose never lifts an agent. Failed rows are
+listed with their status and what they counted as. Normalised scores: 0 is the track's random
+score, 1 its best known score.
 """
 
 from __future__ import annotations
@@ -37,8 +40,14 @@ class Entry:
     rank: int = 0
 
 
-def _ok_scores(rows: list[dict], agent: str, track: str) -> list[float]:
-    return [r["normalised_score"] for r in rows if r["agent"] == agent and r["track"] == track and r["status"] == "ok"]
+def counted(row: dict, track: Track) -> float:
+    """A row's normalised score as the statistics count it: the floor unless the cell ended ok."""
+    return row["normalised_score"] if row["status"] == "ok" else track.floor
+
+
+def _counted_scores(rows: list[dict], agent: str, track: Track) -> list[float]:
+    return [counted(r, track) for r in rows if r["agent"] == agent and r["track"] == track.name
+            and r["track_version"] == track.version]
 
 
 def per_track(rows: list[dict], track: Track) -> list[Entry]:
@@ -47,35 +56,31 @@ def per_track(rows: list[dict], track: Track) -> list[Entry]:
     entries = {}
     for agent in sorted({r["agent"] for r in rows}):
         mine = [r for r in rows if r["agent"] == agent]
-        scores = _ok_scores(rows, agent, track.name)
-        raw = [r["score"] for r in mine if r["status"] == "ok"]
-        if not scores:
-            continue
+        scores = _counted_scores(rows, agent, track)
+        raw = [r["score"] if r["status"] == "ok" else track.worst_score for r in mine]
         entries[agent] = Entry(agent, mine[-1]["agent_version"], mine[-1]["language"], iqm(scores),
-                               stratified_bootstrap_ci([scores], iqm), len(scores), len(mine),
-                               mean_score=sum(raw) / len(raw))
+                               stratified_bootstrap_ci([scores], iqm), sum(r["status"] == "ok" for r in mine),
+                               len(mine), mean_score=sum(raw) / len(raw))
     return _ranked(entries)
 
 
 def across_tracks(rows: list[dict], tracks: list[Track]) -> list[Entry]:
-    """Per agent over the tracks it has ok runs on: IQM, optimality gap and P(improvement over random)."""
+    """Per agent over the tracks it entered: IQM, optimality gap and P(improvement over random)."""
     current = {(t.name, t.version) for t in tracks}
     rows = [r for r in rows if (r["track"], r["track_version"]) in current]
     entries = {}
     for agent in sorted({r["agent"] for r in rows}):
         mine = [r for r in rows if r["agent"] == agent]
-        names = sorted({r["track"] for r in mine})
-        strata = [s for s in (_ok_scores(rows, agent, name) for name in names) if s]
-        if not strata:
-            continue
+        entered = [t for t in tracks if any(r["track"] == t.name for r in mine)]
+        strata = [_counted_scores(rows, agent, track) for track in entered]
         pooled = [score for stratum in strata for score in stratum]
         entry = Entry(agent, mine[-1]["agent_version"], mine[-1]["language"], iqm(pooled),
-                      stratified_bootstrap_ci(strata, iqm), len(pooled), len(mine),
+                      stratified_bootstrap_ci(strata, iqm), sum(r["status"] == "ok" for r in mine), len(mine),
                       optimality_gap=optimality_gap(pooled), tracks=len(strata))
-        shared = [name for name in names if _ok_scores(rows, agent, name) and _ok_scores(rows, BASELINE_AGENT, name)]
+        shared = [t for t in entered if _counted_scores(rows, BASELINE_AGENT, t)]
         if agent != BASELINE_AGENT and shared:
-            entry.improvement = probability_of_improvement([_ok_scores(rows, agent, n) for n in shared],
-                                                           [_ok_scores(rows, BASELINE_AGENT, n) for n in shared])
+            entry.improvement = probability_of_improvement([_counted_scores(rows, agent, t) for t in shared],
+                                                           [_counted_scores(rows, BASELINE_AGENT, t) for t in shared])
         entries[agent] = entry
     return _ranked(entries)
 
@@ -98,35 +103,48 @@ def _number(value: float | None, digits: int = 3) -> str:
     return "–" if value is None else f"{value:.{digits}f}"
 
 
-def _failures(rows: list[dict]) -> list[dict]:
-    return [r for r in rows if r["status"] != "ok"]
+def _failures(rows: list[dict], tracks: list[Track]) -> list[tuple[dict, Track]]:
+    """The rows of the current tracks that did not end ok, each with its track."""
+    by_key = {(t.name, t.version): t for t in tracks}
+    return [(r, by_key[r["track"], r["track_version"]]) for r in rows
+            if r["status"] != "ok" and (r["track"], r["track_version"]) in by_key]
+
+
+def _cell(text) -> str:
+    """Text for a markdown table cell: no newline or '|' of it can break the table."""
+    return " ".join(str(text).split()).replace("|", "\\|")
+
+
+INTRODUCTION = ("Normalised scores: 0 = the random agent, 1 = the best known score of the track. IQM over training "
+                "seeds with a 95% stratified-bootstrap interval; agents whose intervals overlap share a rank (=). "
+                "A run that crashed, timed out, went over a limit or wrote no record counts at the track's floor "
+                "(its lowest possible score, normalised) in every statistic.")
 
 
 def markdown(rows: list[dict], tracks: list[Track]) -> str:
-    lines = ["# rlbench leaderboard", "",
-             "Normalised scores: 0 = the random agent, 1 = the best known score of the track. IQM over training "
-             "seeds with a 95% stratified-bootstrap interval; agents whose intervals overlap share a rank (=).", ""]
+    lines = ["# rlbench leaderboard", "", INTRODUCTION, ""]
     for track in tracks:
         entries = per_track(rows, track)
         lines += [f"## {track.key}: {track.problem}, {track.access}, budget {track.budget:,}", "",
                   track.description, "",
                   "| rank | agent | IQM (normalised) | 95% CI | mean score | ok runs |", "|---|---|---|---|---|---|"]
-        lines += [f"| {_rank_text(entries, e)} | {e.agent} {e.version} ({e.language}) | {e.iqm:.3f} | "
-                  f"[{e.ci[0]:.3f}, {e.ci[1]:.3f}] | {_number(e.mean_score, 4)} | {e.runs_ok}/{e.runs} |"
-                  for e in entries] or ["| – | no ok runs yet | | | | |"]
+        lines += [f"| {_rank_text(entries, e)} | {_cell(e.agent)} {_cell(e.version)} ({_cell(e.language)}) | "
+                  f"{e.iqm:.3f} | [{e.ci[0]:.3f}, {e.ci[1]:.3f}] | {_number(e.mean_score, 4)} | {e.runs_ok}/{e.runs} |"
+                  for e in entries] or ["| – | no runs yet | | | | |"]
         lines.append("")
     overall = across_tracks(rows, tracks)
     lines += ["## Across tracks", "",
               "Over the tracks each agent entered; P(improvement) is over the random agent on the tracks both ran.", "",
               "| rank | agent | tracks | IQM | 95% CI | optimality gap | P(improvement) |", "|---|---|---|---|---|---|---|"]
-    lines += [f"| {_rank_text(overall, e)} | {e.agent} {e.version} | {e.tracks} | {e.iqm:.3f} | "
+    lines += [f"| {_rank_text(overall, e)} | {_cell(e.agent)} {_cell(e.version)} | {e.tracks} | {e.iqm:.3f} | "
               f"[{e.ci[0]:.3f}, {e.ci[1]:.3f}] | {_number(e.optimality_gap)} | {_number(e.improvement)} |"
               for e in overall]
-    failures = _failures(rows)
+    failures = _failures(rows, tracks)
     if failures:
-        lines += ["", "## Runs that did not finish cleanly", "", "| agent | track | seed | status | detail |",
-                  "|---|---|---|---|---|"]
-        lines += [f"| {r['agent']} | {r['track']} | {r['seed']} | {r['status']} | {r['detail']} |" for r in failures]
+        lines += ["", "## Runs that did not finish cleanly", "",
+                  "| agent | track | seed | status | counted as (normalised) | detail |", "|---|---|---|---|---|---|"]
+        lines += [f"| {_cell(r['agent'])} | {_cell(r['track'])} | {r['seed']} | {_cell(r['status'])} | "
+                  f"{track.floor:.3f} (floor) | {_cell(r['detail'])} |" for r, track in failures]
     return "\n".join(lines) + "\n"
 
 
@@ -224,6 +242,12 @@ th{background:#f3f3f3}.bar{fill:#4a7fb5}.ci{stroke:#111;stroke-width:2}.tick{str
 details{margin-bottom:2rem}"""
 
 
+def _counted_text(row: dict, track: Track | None) -> str:
+    if track is None:
+        return "– (not a current track)"
+    return f"{counted(row, track):.3f}" + ("" if row["status"] == "ok" else " (floor)")
+
+
 def page(rows: list[dict], tracks: list[Track]) -> str:
     """The static page: per-track tables with score bars, the cross-track table, and every run."""
     sections = []
@@ -242,15 +266,16 @@ def page(rows: list[dict], tracks: list[Track]) -> str:
                            [[_rank_text(overall, e), f"{e.agent} {e.version}", str(e.tracks), f"{e.iqm:.3f}",
                              f"[{e.ci[0]:.3f}, {e.ci[1]:.3f}]", _number(e.optimality_gap), _number(e.improvement)]
                             for e in overall])
-    runs = _table(["agent", "track", "seed", "status", "score", "samples used", "wall time (s)", "commitment", "detail"],
+    by_key = {(t.name, t.version): t for t in tracks}
+    runs = _table(["agent", "track", "seed", "status", "score", "counted as (normalised)", "samples used",
+                   "wall time (s)", "commitment", "detail"],
                   [[f"{r['agent']} {r['agent_version']}", f"{r['track']}-v{r['track_version']}", str(r["seed"]),
-                    r["status"], _number(r["score"], 4), str(r["samples_used"] or 0), _number(r["wall_time_s"], 2),
-                    (r["eval_seed_commitment"] or "")[:19], r["detail"]] for r in rows])
+                    r["status"], _number(r["score"], 4), _counted_text(r, by_key.get((r["track"], r["track_version"]))),
+                    str(r["samples_used"] or 0), _number(r["wall_time_s"], 2), (r["eval_seed_commitment"] or "")[:19],
+                    r["detail"]] for r in rows])
     return ("<!doctype html><html lang=\"en\"><head><meta charset=\"utf-8\"><title>rlbench leaderboard</title>"
             f"<style>{STYLE}</style></head><body><h1>rlbench leaderboard</h1>"
-            "<p>Normalised scores: 0 = the random agent, 1 = the best known score of the track. IQM over training "
-            "seeds with a 95% stratified-bootstrap interval (bars and whiskers); agents whose intervals overlap "
-            "share a rank (=).</p>" + "".join(sections)
+            f"<p>{html.escape(INTRODUCTION)} Bars and whiskers draw the IQM and its interval.</p>" + "".join(sections)
             + f"<h2>Across tracks</h2>{overall_table}"
             + f"<details><summary>Every run ({len(rows)})</summary>{runs}</details></body></html>\n")
 
