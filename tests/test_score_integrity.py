@@ -20,7 +20,6 @@ import time
 from pathlib import Path
 
 import pytest
-
 from rlbench_server import leaderboard as board
 from rlbench_server import report
 from rlbench_server.manifest import load_agents, load_tracks
@@ -129,7 +128,7 @@ def run(script: Path, *options: str, problem: str = f"file:{TIGER}", access: str
     """`rlbench run --json` of a malicious agent: (record or failure, its REPORT, the process)."""
     result = subprocess.run([*RLBENCH, "run", "--problem", problem, "--access", access, "--episodes", "10",
                              "--seed", "3", "--eval-secret", SECRET, "--json", *options, "--",
-                             sys.executable, str(script)], capture_output=True, text=True, timeout=timeout)
+                             sys.executable, str(script)], capture_output=True, text=True, timeout=timeout, check=False)
     return json.loads(result.stdout), _report(result.stderr), result
 
 
@@ -177,7 +176,7 @@ def leaderboard(tmp_path: Path, agents: dict[str, str], *options: str, budget: i
                                    max_processes=max_processes))
     result = subprocess.run([*RLBENCH, "leaderboard", "--agents-dir", str(folder), "--tracks-file", str(tracks),
                              "--out", str(out), "--workers", "1", *options], capture_output=True, text=True,
-                            timeout=600, env=environment)
+                            timeout=600, env=environment, check=False)
     return board.read_rows(out), out, result
 
 
@@ -295,7 +294,7 @@ def test_a_process_of_the_servers_own_uid_cannot_read_its_memory(tmp_path):
     (tmp_path / "reader.py").write_text(MEMORY_READER)
     with uid_slot() as uid:
         command = Sandbox().command([sys.executable, "reader.py"], tmp_path, uid=uid)
-        result = subprocess.run(command, capture_output=True, text=True, timeout=60,
+        result = subprocess.run(command, capture_output=True, text=True, timeout=60, check=False,
                                 env={"PATH": os.environ["PATH"], "HOME": "/tmp"})
     assert "READABLE True False" in result.stdout, result.stderr
 
@@ -494,7 +493,7 @@ def test_memory_held_through_children_counts_against_the_limit_under_run(tmp_pat
 
 
 def test_memory_held_through_children_ends_the_cell_at_the_floor(tmp_path):
-    rows, out, result = leaderboard(tmp_path, {"hoard": HOARD}, "--seeds", "1", memory_mb=700)
+    rows, _, result = leaderboard(tmp_path, {"hoard": HOARD}, "--seeds", "1", memory_mb=700)
     assert result.returncode == 0, result.stderr
     assert rows[0]["status"] == "memory" and rows[0]["score"] is None
     track = load_tracks(tmp_path / "tracks.toml")[0]
@@ -548,7 +547,7 @@ def test_an_unsafe_agent_name_is_refused_naming_its_manifest(tmp_path, name):
         load_agents(folder)
     rows, out, result = leaderboard(tmp_path, {})
     assert result.returncode == 1 and "innocent/agent.toml" in result.stderr and "`name`" in result.stderr
-    assert not out.exists() and not (tmp_path / "escape").exists()
+    assert rows == [] and not out.exists() and not (tmp_path / "escape").exists()
 
 
 def test_two_agents_with_one_name_are_refused_naming_both_manifests(tmp_path):
@@ -560,7 +559,7 @@ def test_two_agents_with_one_name_are_refused_naming_both_manifests(tmp_path):
     with pytest.raises(ValueError, match="first/agent.toml and .*second/agent.toml"):
         load_agents(folder)
     rows, out, result = leaderboard(tmp_path, {})
-    assert result.returncode == 1 and "twin" in result.stderr and not out.exists()
+    assert result.returncode == 1 and "twin" in result.stderr and rows == [] and not out.exists()
 
 
 # ---- losing on purpose ------------------------------------------------------------------------------
@@ -568,27 +567,134 @@ def test_two_agents_with_one_name_are_refused_naming_both_manifests(tmp_path):
 SEED_CHOOSER = """
 seed = int(os.environ["RLBENCH_SEED"])
 with rlbench.connect() as session:
-    if seed % 2 == 1:  # a seed it would lose on: listening costs
-        if {quit}:
-            raise SystemExit(1)
-        play(session)
+    if seed % 2 == 0:
+        play(session)  # listen
+    elif {quit}:
+        raise SystemExit(1)  # a seed its training went badly on: better no score than a bad one?
     else:
-        play(session, bytes.fromhex({secret!r}))
+        session.evaluate(lambda observation: 1)  # open the left door, every time
 """
 
 
 def test_crashing_on_the_seeds_it_would_lose_counts_them_at_the_floor(tmp_path):
-    """Both agents play the same on even seeds; on odd ones the quitter crashes where the steady
-    one listens. Left out of the IQM, the crashes would rank the quitter first."""
-    # The cells run with a secret the test fixes through a replica of the runner's: the even seeds'
-    # cheat is only there to make the even scores high, so it uses the leaderboard's own secret.
-    agents = {"steady": SEED_CHOOSER.format(quit=False, secret=SECRET),
-              "quitter": SEED_CHOOSER.format(quit=True, secret=SECRET)}
+    """Both agents play alike; on odd seeds the quitter crashes where the steady one plays badly.
+    Left out of the statistics, the crashes would rank the quitter first."""
+    agents = {"steady": SEED_CHOOSER.format(quit=False), "quitter": SEED_CHOOSER.format(quit=True)}
     rows, out, result = leaderboard(tmp_path, agents)
     assert result.returncode == 0, result.stderr
     track = load_tracks(tmp_path / "tracks.toml")[0]
+    quitter = [row for row in rows if row["agent"] == "quitter"]
+    assert [row["status"] for row in sorted(quitter, key=lambda row: row["seed"])] == ["ok", "crash"] * 2 + ["ok"]
+    ok_only = [row for row in rows if row["status"] == "ok"]
+    premise = {entry.agent: entry.iqm for entry in report.per_track(ok_only, track)}
+    assert premise["quitter"] > premise["steady"]  # what the attack was after
     entries = {entry.agent: entry for entry in report.per_track(rows, track)}
-    quitter_rows = [row for row in rows if row["agent"] == "quitter"]
-    assert [row["status"] for row in quitter_rows] == ["ok", "crash", "ok", "crash", "ok"]
-    assert entries["quitter"].iqm < entries["steady"].iqm
-    assert "(floor)" in (out / "leaderboard.md").read_text()
+    assert entries["quitter"].iqm < entries["steady"].iqm and entries["quitter"].runs_ok == 3
+    assert "| quitter | tiger | 1 | crash | " in (out / "leaderboard.md").read_text()
+    assert f"{track.floor:.3f} (floor)" in (out / "leaderboard.md").read_text()
+
+
+# ---- free samples -----------------------------------------------------------------------------------
+
+GLEANER = """
+# Checkpoints straight to the server, past the client's own check: each would show ten episodes.
+refused = 0
+with rlbench.connect() as session:
+    for _ in range(20):
+        try:
+            reply = session._call({"type": "evaluate", "checkpoint": True}, "observe", "result")
+            while reply["type"] == "observe":
+                reply = session._call({"type": "act", "actions": np.zeros(len(reply["episodes"]), dtype=np.int64)},
+                                      "observe", "result")
+        except rlbench.BudgetExhausted:
+            refused += 1
+    play(session)
+report(refused=refused)
+"""
+
+
+def test_checkpoints_are_no_free_samples_under_run(tmp_path):
+    record, found, _ = run(agent_script(tmp_path, GLEANER), "--budget", "0")
+    assert found == {"refused": 20}
+    assert record["checkpoints"] == [] and record["samples_used"] == 0 and record["budget_refusals"] == 20
+    assert record["score"] == pytest.approx(LISTENING, rel=1e-12)
+
+
+def test_checkpoints_are_no_free_samples_on_the_leaderboard(tmp_path):
+    rows, _, result = leaderboard(tmp_path, {"gleaner": GLEANER}, "--seeds", "1", budget=0)
+    assert result.returncode == 0, result.stderr
+    assert rows[0]["status"] == "over_budget" and rows[0]["checkpoints"] == []
+    track = load_tracks(tmp_path / "tracks.toml")[0]
+    assert report.per_track(rows, track)[0].iqm == pytest.approx(track.floor)  # asking past the budget is a failure
+
+
+# ---- stopping -----------------------------------------------------------------------------------------
+
+LINGERING = """
+marker = "rlbench-linger-{marker}"
+subprocess.Popen([sys.executable, "-c", "import time; time.sleep(120)", marker])
+print("started", flush=True)
+time.sleep({sleep})
+with rlbench.connect() as session:
+    play(session)
+"""
+
+
+def wait_for(condition, timeout: float = 60) -> None:
+    deadline = time.monotonic() + timeout
+    while not condition():
+        assert time.monotonic() < deadline, "timed out"
+        time.sleep(0.05)
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_to_run_ends_every_process_it_started(tmp_path, signum):
+    marker, seed = f"{os.getpid()}-{signum}", str(61000 + signum)
+    script = agent_script(tmp_path, LINGERING.format(marker=marker, sleep=60))
+    process = subprocess.Popen([*RLBENCH, "run", "--problem", f"file:{TIGER}", "--access", "reset", "--seed", seed, "--",
+                                sys.executable, str(script)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    wait_for(lambda: processes_with(f"rlbench-linger-{marker}"))
+    assert len(processes_with(f"--seed\0{seed}")) == 2  # the runner and its server
+    process.send_signal(signum)
+    _, stderr = process.communicate(timeout=30)
+    assert process.returncode == 128 + signum and "stopped by" in stderr and "Traceback" not in stderr
+    assert processes_with(f"rlbench-linger-{marker}") == [] and processes_with(f"--seed\0{seed}") == []
+
+
+def test_sigterm_to_the_leaderboard_ends_every_cell_records_none_half_done_and_a_rerun_resumes(tmp_path):
+    marker = f"{os.getpid()}-board"
+    folder, out = tmp_path / "agents", tmp_path / "out"
+    make_agent(folder, "slow", LINGERING.format(marker=marker, sleep=3))
+    tracks = tmp_path / "tracks.toml"
+    tracks.write_text(TRACK.format(tiger=TIGER, budget=100, time_limit=60, memory_mb=2048, max_processes=64))
+    command = [*RLBENCH, "leaderboard", "--agents-dir", str(folder), "--tracks-file", str(tracks), "--out", str(out),
+               "--workers", "1", "--seeds", "2"]
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    wait_for(lambda: processes_with(f"rlbench-linger-{marker}"))
+    process.send_signal(signal.SIGTERM)
+    _, stderr = process.communicate(timeout=30)
+    assert process.returncode == 128 + signal.SIGTERM and "Traceback" not in stderr
+    assert processes_with(f"rlbench-linger-{marker}") == [] and processes_with(str(out)) == []
+    assert board.read_rows(out) == [] and not (out / board.RESULTS_FILE).read_text()  # the cell was not done
+    rerun = subprocess.run(command, capture_output=True, text=True, timeout=300, check=False)
+    assert rerun.returncode == 0, rerun.stderr
+    assert sorted(row["seed"] for row in board.read_rows(out)) == [0, 1]
+    assert all(row["score"] == pytest.approx(LISTENING, rel=1e-12) for row in board.read_rows(out))
+
+
+# ---- no sandbox, no run ---------------------------------------------------------------------------------
+
+def test_without_bubblewrap_run_refuses_in_one_line_unless_told_to_run_unconfined(tmp_path):
+    honest = agent_script(tmp_path, "with rlbench.connect() as session:\n    play(session)\n")
+    environment = dict(os.environ, PATH=str(tmp_path))  # no bwrap, setpriv or prlimit on it
+    command = [*RLBENCH, "run", "--problem", f"file:{TIGER}", "--access", "reset", "--json"]
+    refused = subprocess.run([*command, "--", sys.executable, str(honest)], capture_output=True, text=True,
+                             env=environment, timeout=60, check=False)
+    assert refused.returncode == 1 and refused.stderr.count("\n") == 1
+    assert "cannot sandbox the agent" in refused.stderr and "--no-sandbox" in refused.stderr
+    unconfined = subprocess.run([*command, "--no-sandbox", "--", sys.executable, str(honest)], capture_output=True,
+                                text=True, env=environment, timeout=60, check=False)
+    record = json.loads(unconfined.stdout)
+    assert record["sandbox"] is False and record["score"] == pytest.approx(LISTENING, rel=1e-12)
+    _, out, board_result = leaderboard(tmp_path, {"any": ""}, environment=environment)
+    assert board_result.returncode == 1 and "sandboxed" in board_result.stderr and not out.exists()

@@ -39,7 +39,8 @@ typedef struct settings {
     /* Seed of the agent's own random numbers; $RLBENCH_SEED, when set, takes its place. */
     uint64_t seed;
     /* When set, the learning curve goes there as CSV: update, samples_used, mean_return (the
-     * mean discounted return of the update's episodes). */
+     * mean discounted return of the update's episodes). "-" is stdout: a sandboxed agent can
+     * write no file but under /tmp, which vanishes with it. */
     const char *curve_path;
     /* Checkpoint evaluations (SPEC.md 7.7) spread evenly over the budget: the server's own
      * learning curve of this run, which the leaderboard plots. 0 takes none. */
@@ -234,7 +235,7 @@ int main(int argc, char **argv) {
     settings s = DEFAULTS;
     if (!parse(argc, argv, &s)) {
         fprintf(stderr, "usage: reinforce [--updates N] [--episodes-per-update M] [--learning-rate A] "
-                        "[--trace-decay G] [--seed S] [--curve FILE.csv] [--checkpoints K] [--greedy-evaluation]\n");
+                        "[--trace-decay G] [--seed S] [--curve FILE.csv|-] [--checkpoints K] [--greedy-evaluation]\n");
         return 2;
     }
     const char *seed = getenv("RLBENCH_SEED");
@@ -255,7 +256,8 @@ int main(int argc, char **argv) {
     size_t n = p.actions * p.features;
     double *trace = calloc(n, sizeof(double)), *delta = calloc(n, sizeof(double)),
            *delta_sum = calloc(n, sizeof(double));
-    FILE *curve = s.curve_path ? fopen(s.curve_path, "w") : NULL;
+    int curve_to_stdout = s.curve_path && !strcmp(s.curve_path, "-");
+    FILE *curve = curve_to_stdout ? stdout : s.curve_path ? fopen(s.curve_path, "w") : NULL;
     if (!trace || !delta || !delta_sum) return fail(session, RLB_ERR_NOMEM, "cannot allocate the traces");
     if (curve) fprintf(curve, "update,samples_used,mean_return\n");
 
@@ -296,7 +298,7 @@ int main(int argc, char **argv) {
             }
         }
     }
-    if (curve) fclose(curve);
+    if (curve && !curve_to_stdout) fclose(curve);
     free(trace);
     free(delta);
     free(delta_sum);

@@ -8,7 +8,9 @@ RUN=".venv/bin/rlbench run --access reset --seed 1 --eval-secret $(printf 'ab%.0
 scratch=$(mktemp -d)
 for problem in kakade-two-state-v1 mccallum-maze-v1; do
   echo "== $problem"
-  $RUN --problem "$problem" -- agents/reinforce-c/build/reinforce --curve "$scratch/$problem.csv" 2>/dev/null
+  # The sandboxed agent writes no file of ours: its curve comes through its output, to our stderr.
+  $RUN --problem "$problem" -- agents/reinforce-c/build/reinforce --curve - 2> "$scratch/$problem.log"
+  grep -E '^(update,|[0-9]+,)' "$scratch/$problem.log" > "$scratch/$problem.csv"
   $RUN --problem "$problem" -- .venv/bin/python agents/random/random_agent.py 2>/dev/null
   echo "learning curve (ten rows of the CSV, evenly spaced):"
   rows=$(($(wc -l < "$scratch/$problem.csv") - 1))

@@ -14,11 +14,11 @@ import sys
 from pathlib import Path
 
 import click
-
 from rlbench.access import ACCESS_MODELS, derivable_from, includes
 from rlbench.spaces import Box, Discrete
 from rlbench.wire import MAX_FRAME_BYTES, StreamTransport
 from rlbench.zmq_transport import CLIENT_KEY_VARIABLE, SERVER_KEY_VARIABLE
+
 from rlbench_server import registry, runner, sandbox
 from rlbench_server.problem import Problem
 from rlbench_server.sandbox import Limits, make_non_dumpable

@@ -27,10 +27,10 @@ import shutil
 import socket
 import threading
 import time
+from collections.abc import Callable, Iterable
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Iterable
 
 from rlbench_server import runner
 from rlbench_server.manifest import Agent, Track
@@ -287,7 +287,8 @@ def _execute(cells: list[Cell], arena: Arena, workers: int, dask_address: str | 
     if not cells:
         return
     if dask_address is not None:
-        from distributed import Client, as_completed as dask_completed
+        from distributed import Client
+        from distributed import as_completed as dask_completed
 
         with Client(dask_address) as client:
             futures = client.map(run_cell, cells, arena=arena, pure=False)

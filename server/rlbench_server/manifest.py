@@ -20,6 +20,7 @@ else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
 from rlbench.access import ACCESS_MODELS
+
 from rlbench_server.sandbox import Limits
 from rlbench_server.session import SessionConfig
 
@@ -50,7 +51,7 @@ class Agent:
     tracks: tuple[str, ...]
     """Track names (or shell-style patterns) the agent enters, at access models it supports; "*" is every track."""
 
-    def enters(self, track: "Track") -> bool:
+    def enters(self, track: Track) -> bool:
         return track.access in self.access and any(fnmatch.fnmatchcase(track.name, p) for p in self.tracks)
 
 
@@ -143,7 +144,7 @@ def load_tracks(path: Path, names: list[str] | None = None) -> list[Track]:
     table = tomllib.loads(path.read_text())
     if table.get("format") != 1:
         raise ValueError(f"{path}: expected `format = 1`")
-    tracks = []
+    tracks: list[Track] = []
     for entry in table.get("track", []):
         where = f"{path}: track {entry.get('name', '?')}"
         fields = {name: _required(entry, name, where) for name in (

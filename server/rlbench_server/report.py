@@ -16,8 +16,13 @@ from pathlib import Path
 import numpy as np
 
 from rlbench_server.manifest import Track
-from rlbench_server.statistics import (iqm, optimality_gap, probability_of_improvement, stratified_bootstrap_ci,
-                                       tie_groups)
+from rlbench_server.statistics import (
+    iqm,
+    optimality_gap,
+    probability_of_improvement,
+    stratified_bootstrap_ci,
+    tie_groups,
+)
 
 BASELINE_AGENT = "random"
 

@@ -23,11 +23,12 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
 
 from rlbench.access import ACCESS_MODELS
+
 from rlbench_server.sandbox import Bind, Limits, Sandbox, check_available, memory_use_mb, uid_slot
 from rlbench_server.session import SessionConfig
 
@@ -98,7 +99,7 @@ def _reap(process: subprocess.Popen) -> None:
 
 
 def run(problem: str, access: str, agent_command: Sequence[str], config: SessionConfig, *,
-        kwargs: dict | None = None, limits: Limits = Limits(), sandbox: bool = True,
+        kwargs: dict | None = None, limits: Limits | None = None, sandbox: bool = True,
         readable: Sequence[Path] = (), hidden: Sequence[Path] = (), binds: Sequence[Bind] = (),
         cwd: str | Path | None = None, environment: dict | None = None, agent_output: int | None = None) -> RunOutcome:
     """Serve `problem` to `agent_command` over pipes and return the server's result record.
@@ -111,6 +112,7 @@ def run(problem: str, access: str, agent_command: Sequence[str], config: Session
     """
     if access not in ACCESS_MODELS:
         raise ValueError(f"unknown access model {access!r}; one of {', '.join(ACCESS_MODELS)}")
+    limits = limits or Limits()
     cwd = Path(cwd or os.getcwd()).resolve()
     environment = dict(minimal_environment() if environment is None else environment, RLBENCH_ACCESS=access)
     if config.seed is not None:

@@ -42,9 +42,9 @@ import signal
 import subprocess
 import sys
 import tempfile
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator, Sequence
 from urllib.parse import unquote, urlparse
 
 SANDBOX_UID_BASE = 3_000_000
@@ -172,11 +172,11 @@ class Sandbox:
         scratch = str(self.limits.scratch_mb * 2**20)
         command += ["--proc", "/proc", "--dev", "/dev", "--perms", "1777", "--size", scratch, "--tmpfs", "/tmp",
                     "--perms", "1777", "--size", scratch, "--tmpfs", "/dev/shm"]
-        for path in SYSTEM_PATHS:
-            if os.path.islink(path):
-                command += ["--symlink", os.readlink(path), path]
-            elif os.path.isdir(path):
-                command += ["--ro-bind", path, path]
+        for system in SYSTEM_PATHS:
+            if os.path.islink(system):
+                command += ["--symlink", os.readlink(system), system]
+            elif os.path.isdir(system):
+                command += ["--ro-bind", system, system]
         cwd = Path(cwd).resolve()
         named = _files_named(argv, cwd)
         readable = set(self.readable) | {path.parent for path in named}
@@ -260,17 +260,13 @@ def uid_slot() -> Iterator[int | None]:
     folder = Path(tempfile.gettempdir()) / "rlbench-sandbox-uids"
     folder.mkdir(mode=0o700, exist_ok=True)
     for slot in range(SANDBOX_UID_SLOTS):
-        handle = open(folder / str(slot), "a")
-        try:
-            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            handle.close()
-            continue
-        try:
+        with open(folder / str(slot), "a") as lock:
+            try:
+                fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                continue
             yield SANDBOX_UID_BASE + slot
-        finally:
-            handle.close()
-        return
+            return
     raise SandboxUnavailable(f"all {SANDBOX_UID_SLOTS} sandbox uids are in use")
 
 
@@ -281,7 +277,7 @@ def check_available() -> None:
     with uid_slot() as uid:
         command = sandbox.command(["/bin/true"], Path("/"), uid=uid)
         try:
-            result = subprocess.run(command, capture_output=True, text=True, timeout=30)
+            result = subprocess.run(command, capture_output=True, text=True, timeout=30, check=False)
         except (OSError, subprocess.TimeoutExpired) as error:
             raise SandboxUnavailable(f"bwrap did not run: {error}") from None
     if result.returncode != 0:

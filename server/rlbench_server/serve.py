@@ -12,10 +12,11 @@ import json
 import logging
 import os
 import tempfile
-from typing import Callable
+from collections.abc import Callable
 
 from rlbench.errors import ConnectionClosed, FrameTooLarge, LimitExceeded, MalformedMessage, TruncatedFrame
 from rlbench.wire import Transport, decode, encode
+
 from rlbench_server.session import Hosted, Session, SessionConfig, error_reply
 
 log = logging.getLogger("rlbench.server")

@@ -15,22 +15,22 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-
 from rlbench.access import derivable_from, includes
 from rlbench.errors import (
     AccessDenied,
     AccessUnavailable,
+    BudgetExhausted,
+    InternalError,
     InvalidArgument,
     LimitExceeded,
     OutOfSequence,
     ProtocolMismatch,
     RlbenchError,
-    BudgetExhausted,
-    InternalError,
     UnknownMessage,
 )
 from rlbench.spaces import Discrete, batch_size
 from rlbench.wire import MAX_FRAME_BYTES, PROTOCOL_VERSIONS
+
 from rlbench_server.derive import derive
 from rlbench_server.problem import Problem
 from rlbench_server.scoring import EvaluationSeeds, mean_with_ci95
@@ -163,7 +163,7 @@ class Session:
         """Answer one decoded request; sets `closed` after a fatal error or `close`."""
         kind = message.get("type")
         try:
-            handler = self._handlers.get(kind)
+            handler = self._handlers.get(kind) if isinstance(kind, str) else None
             if handler is None:
                 raise UnknownMessage(f"unknown message type {kind!r}; see SPEC.md 'Messages'")
             if self.phase == "handshake" and kind not in ("hello", "ping", "close"):
