@@ -301,6 +301,22 @@ def test_the_markdown_and_the_page_hold_a_table_per_track(arena):
     assert report.per_track(rows, load_tracks(tracks)[0])[0].runs_ok == 2
 
 
+def test_a_detail_with_a_pipe_or_a_newline_cannot_break_the_markdown(arena):
+    track = load_tracks(arena()[1])[0]
+    row = {"agent": "a", "agent_version": "1", "language": "c", "track": "tiny", "track_version": 3, "seed": 0,
+           "status": "crash", "detail": "exit | 3\n| injected | row |", "normalised_score": None, "score": None,
+           "samples_used": None, "wall_time_s": None, "eval_seed_commitment": None, "checkpoints": []}
+    lines = [line for line in report.markdown([row], [track]).splitlines() if "exit" in line]
+    assert lines == ["| a | tiny | 0 | crash | -0.636 (floor) | exit \\| 3 \\| injected \\| row \\| |"]
+
+
+def test_a_row_run_without_the_sandbox_never_counts(arena):
+    track = load_tracks(arena()[1])[0]
+    row = {"agent": "a", "agent_version": "1", "language": "c", "track": "tiny", "track_version": 3, "seed": 0,
+           "status": "ok", "detail": "", "normalised_score": 1.0, "score": 18.0, "sandbox": False}
+    assert report.per_track([row], track) == [] and report.across_tracks([row], [track]) == []
+
+
 def test_checkpoints_become_learning_curves(arena):
     agents, tracks, out = arena(budget=10 * 101)  # one checkpoint: ten episodes of a start and 100 steps
     make_agent(agents, "learner", """

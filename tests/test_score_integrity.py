@@ -235,6 +235,16 @@ def test_the_secret_is_in_no_argv_environment_or_memory_the_agent_can_reach(tmp_
     assert record["score"] == pytest.approx(LISTENING, rel=1e-12)
 
 
+def test_a_leaderboard_cell_finds_no_secret_either(tmp_path):
+    rows, out, result = leaderboard(tmp_path, {"snoop": SNOOP}, "--seeds", "2")
+    assert result.returncode == 0, result.stderr
+    for seed in (0, 1):
+        assert _report(cell_log(out, "snoop", seed)) == {"processes": 1, "memory": [], "secret_found": False}
+    assert [row["status"] for row in rows] == ["ok", "ok"] and all(row["sandbox"] for row in rows)
+    assert all(row["score"] == pytest.approx(LISTENING, rel=1e-12) for row in rows)
+    assert all(row["eval_secret"] not in cell_log(out, "snoop", row["seed"]) for row in rows)  # revealed after
+
+
 def test_without_the_sandbox_the_same_agent_finds_the_secret_and_cheats(tmp_path):
     """What --no-sandbox gives up: the runner's argv holds the secret the user fixed, and root
     reads any process's memory, non-dumpable or not."""

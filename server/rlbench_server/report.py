@@ -45,6 +45,11 @@ class Entry:
     rank: int = 0
 
 
+def trusted(rows: list[dict]) -> list[dict]:
+    """The rows the statistics may use: none of an agent that ran without the sandbox."""
+    return [r for r in rows if r.get("sandbox") is not False]
+
+
 def counted(row: dict, track: Track) -> float:
     """A row's normalised score as the statistics count it: the floor unless the cell ended ok."""
     return row["normalised_score"] if row["status"] == "ok" else track.floor
@@ -57,7 +62,7 @@ def _counted_scores(rows: list[dict], agent: str, track: Track) -> list[float]:
 
 def per_track(rows: list[dict], track: Track) -> list[Entry]:
     """The entries of one track, ranked, with ties sharing a rank."""
-    rows = [r for r in rows if r["track"] == track.name and r["track_version"] == track.version]
+    rows = [r for r in trusted(rows) if r["track"] == track.name and r["track_version"] == track.version]
     entries = {}
     for agent in sorted({r["agent"] for r in rows}):
         mine = [r for r in rows if r["agent"] == agent]
@@ -72,7 +77,7 @@ def per_track(rows: list[dict], track: Track) -> list[Entry]:
 def across_tracks(rows: list[dict], tracks: list[Track]) -> list[Entry]:
     """Per agent over the tracks it entered: IQM, optimality gap and P(improvement over random)."""
     current = {(t.name, t.version) for t in tracks}
-    rows = [r for r in rows if (r["track"], r["track_version"]) in current]
+    rows = [r for r in trusted(rows) if (r["track"], r["track_version"]) in current]
     entries = {}
     for agent in sorted({r["agent"] for r in rows}):
         mine = [r for r in rows if r["agent"] == agent]
