@@ -171,10 +171,16 @@ def test_one_sampled_iteration_moves_toward_the_optimum(spawn):
 # ---- against a live server -------------------------------------------------------------------
 
 def test_smoke_a_tiny_budget_run_is_scored():
-    record = run_agent(2000, "--episodes-per-iteration", "4", "--checkpoint-every", "1")
-    assert record["status"] == "complete" and 1600 <= record["samples_used"] <= 2000
+    """Every episode runs the horizon, a reset and 100 steps, and a checkpoint costs 10 of them: a
+    checkpoint, an iteration of 4 episodes, a checkpoint, an iteration, the third checkpoint skipped
+    (172 samples left), and an iteration cut short by the budget."""
+    episode = 1 + 100
+    checkpoint = 10 * episode
+    record = run_agent(3000, "--episodes-per-iteration", "4", "--checkpoint-every", "1")
+    assert record["status"] == "complete" and record["samples_used"] == 3000
     assert record["budget_refusals"] == 0, "it stops before the server refuses a call"
-    assert 0 <= record["score"] <= 18 and len(record["checkpoints"]) >= 2
+    assert [c["samples_used"] for c in record["checkpoints"]] == [checkpoint, 2 * checkpoint + 4 * episode]
+    assert record["counts"]["checkpoint"] == 2 * checkpoint and 0 <= record["score"] <= 18
 
 
 def test_smoke_the_portfolio_case_study_runs_on_a_tiny_budget(monkeypatch):
@@ -186,11 +192,12 @@ def test_smoke_the_portfolio_case_study_runs_on_a_tiny_budget(monkeypatch):
 
     monkeypatch.setattr(study, "EVALUATION_EPISODES", 4)
     monkeypatch.setattr(study, "EPISODES_PER_ITERATION", 3)
-    monkeypatch.setattr(study, "BUDGET", 2 * 3 * 42)
+    monkeypatch.setattr(study, "BUDGET", 3 * (1 + 42) + 2 * study.CHECKPOINT_COST)  # an iteration, two checkpoints
     monkeypatch.setattr(study, "ITERATIONS", 1)
     settings = Settings(width=0.2, centres=20, episodes_per_iteration=3, iterations=1, checkpoint_every=1)
     run, agent = study.score_learner(learn, settings, seed=0)
-    assert run["iterations"] == 1 and len(run["checkpoints"]) == 2 and np.isfinite(run["sharpe"])
+    assert run["iterations"] == 1 and len(run["checkpoints"]) == 2 and run["samples_used"] == study.BUDGET
+    assert np.isfinite(run["sharpe"])
     reinforce = kernel_reinforce.Settings(width=0.2, episodes_per_step=3, gradient_steps=1, checkpoint_every=1)
     assert np.isfinite(study.score_learner(kernel_reinforce.learn, reinforce, seed=0)[0]["log_wealth"])
     fixed = study.score_fixed(study.buy_and_hold, seed=0)

@@ -165,14 +165,19 @@ def test_act_samples_the_policy():
 
 
 def test_smoke_run_against_a_live_server():
+    """The budget pays for two checkpoints and is one sample short of a third: the agent takes them at
+    iterations 0 and 3 and skips the one at 6 instead of being refused it."""
+    checkpoint_cost = 10 * (1 + 100)  # checkpoint_episodes x (a start and the horizon's steps); no state is terminal
     agent = Path(dp.__file__)
     command = [sys.executable, "-m", "rlbench_server", "run", "--problem", "sysadmin-ring-v1", "--kwargs", '{"n": 6}',
-               "--access", "explicit", "--budget", "0", "--seed", "1", "--episodes", "5", "--eval-secret", TEST_SECRET,
-               "--json", "--", sys.executable, str(agent), "--policy", "local", "--horizon", "20",
-               "--iterations", "3", "--step-size", "0.5", "--checkpoint-every", "3"]
+               "--access", "explicit", "--budget", str(3 * checkpoint_cost - 1), "--seed", "1", "--episodes", "5",
+               "--eval-secret", TEST_SECRET, "--json", "--", sys.executable, str(agent), "--policy", "local",
+               "--horizon", "20", "--iterations", "6", "--step-size", "0.5", "--checkpoint-every", "3"]
     completed = subprocess.run(command, capture_output=True, text=True, timeout=120)
     assert completed.returncode == 0, completed.stderr
     record = json.loads(completed.stdout)
     assert record["status"] == "complete" and record["episodes"] == 5
     assert 0 < record["score"] <= 6 / (1 - 0.95)
-    assert len(record["checkpoints"]) == 2              # iterations 0 and 3
+    assert [c["samples_used"] for c in record["checkpoints"]] == [checkpoint_cost, 2 * checkpoint_cost]
+    assert record["samples_used"] == record["counts"]["checkpoint"] == 2 * checkpoint_cost
+    assert record["budget_refusals"] == 0

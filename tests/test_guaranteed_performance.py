@@ -105,8 +105,10 @@ def test_the_lower_bound_holds_in_at_least_one_minus_delta_of_the_trials():
             bounds.append(bound)
     assert used == n and len(set(bounds)) == trials
     assert held >= math.ceil((1 - delta) * trials)
-    assert held == trials  # the bound is loose: with these seeds it never fails
-    assert 3.0 < min(bounds) and max(bounds) < 3.4  # measured: 3.04 to 3.33, against true values of 4.503 to 4.508
+    # The bound is loose. Over secrets 00..0f (20 trials each) it never failed, it stayed at least 1.08 below
+    # the true value (4.503 to 4.508), and it ran from 2.93 to 3.43 (mean 3.17, sd 0.09).
+    assert held == trials
+    assert 2.8 < min(bounds) and max(bounds) < 3.6
 
 
 def test_with_a_huge_budget_the_bound_approaches_the_optimum():

@@ -35,12 +35,19 @@ def random_function(rng, n=60, dimension=2, outputs=1, width=0.2) -> KernelFunct
 @pytest.mark.parametrize("variant", ["functional", "naive"])
 @pytest.mark.parametrize("mode", ["batch", "online"])
 def test_smoke_a_tiny_budget_run_is_scored(variant, mode):
-    every = "1" if mode == "batch" else "5"  # online, a step is one episode
-    record = run_agent("kakade-two-state-v1", 1000, 20, "--variant", variant, "--mode", mode,
+    """On the two-state MDP every episode runs the horizon: a reset and 100 steps, and a checkpoint
+    costs 10 of them. Batch: a checkpoint, a step of 4 episodes, a checkpoint, a step, the third
+    checkpoint skipped (172 samples left), and a batch cut short by the budget. Online (a step is one
+    episode): a checkpoint, 5 episodes, a checkpoint, and episodes until the budget ends one."""
+    episode = 1 + 100
+    checkpoint = 10 * episode
+    every, between = ("1", 4 * episode) if mode == "batch" else ("5", 5 * episode)
+    record = run_agent("kakade-two-state-v1", 3000, 20, "--variant", variant, "--mode", mode,
                        "--episodes-per-step", "4", "--checkpoint-every", every)
-    assert record["status"] == "complete" and 800 <= record["samples_used"] <= 1000
+    assert record["status"] == "complete" and record["samples_used"] == 3000
     assert record["budget_refusals"] == 0, "it stops before the server refuses a call"
-    assert 0 <= record["score"] <= 18 and len(record["checkpoints"]) >= 2
+    assert [c["samples_used"] for c in record["checkpoints"]] == [checkpoint, 2 * checkpoint + between]
+    assert record["counts"]["checkpoint"] == 2 * checkpoint and 0 <= record["score"] <= 18
 
 
 def test_smoke_mountain_car_with_the_prior_and_the_sparse_projection():

@@ -55,7 +55,9 @@ def test_the_exact_natural_gradient_finds_the_two_state_optimum_from_the_tables(
 
 
 def test_the_sampled_natural_gradient_learns_the_two_state_mdp_within_the_track_budget():
-    assert run(TWO_STATE, "reset", 20_000)["score"] > 17.0  # random about 7.2
+    # Random scores about 7.2. The MDP is deterministic, so the secret moves nothing (seeds 1 to 3 scored
+    # the same at secrets 00..0f); over --seed 0..15 the score ran from 17.71 to 17.97.
+    assert run(TWO_STATE, "reset", 20_000)["score"] > 17.0
 
 
 @pytest.mark.parametrize("options, message", [

@@ -82,8 +82,8 @@ def sampled_psdp(problem: str, kwargs: str, states_per_step: int, model: Model, 
 
 @pytest.mark.parametrize("problem, kwargs, states_per_step, tolerance", [
     ("random-maze-v1", SMALL_MAZE % "cell", 120, 0.0),
-    ("random-maze-v1", SMALL_MAZE % "walls", 120, 0.05),
-    ("mccallum-maze-v1", "{}", 80, 0.05),
+    ("random-maze-v1", SMALL_MAZE % "walls", 1000, 0.05),
+    ("mccallum-maze-v1", "{}", 80, 0.4),
 ])
 def test_classification_psdp_approaches_exact_psdp_as_the_samples_grow(problem, kwargs, states_per_step, tolerance):
     with rlbench.spawn(serve_command(problem, "--kwargs", kwargs), access="explicit") as session:
@@ -91,12 +91,13 @@ def test_classification_psdp_approaches_exact_psdp_as_the_samples_grow(problem, 
     exact = exact_random_walk_psdp(model, horizon, discount)
     gaps = [exact - sampled_psdp(problem, kwargs, n, model, horizon, discount) for n in (3, states_per_step)]
     assert gaps[0] > 1.0, "with 3 states per step most cells go unseen"
-    # Fully observed, the argmax per cell is exact once each cell is seen. Through a wall sensor
-    # the weighted sums are estimated, and so is mu (400 roll-forwards). The server's sampling
-    # stream follows its secret, so the test fixes it: over secrets 00..07 the gap at n = 120 on
-    # the small maze ran from -0.94 to +1.34 (up to 12% worse), and on McCallum's maze from -1.9
-    # to -0.2 (one unpinned CI run drew +0.6): the sampled policy mostly beats exact PSDP, whose
-    # ties go to the lowest action while sampled ones go to whichever the noise favours.
+    # Fully observed, the argmax per cell is exact once each cell is seen (gap 0 over secrets 00..0f).
+    # Through a wall sensor the weighted sums are estimated, and so is mu (400 roll-forwards). The
+    # server's sampling stream follows its secret, which the test pins. Over secrets 00..1f the gap on
+    # the small maze ran from -0.84 to +2.5 (23% worse) at n = 120, from -0.59 to +0.28 (2.5%) at
+    # n = 1000. On McCallum's maze, over secrets 00..0f, from -0.6 to +0.9 (15%) at n = 80 and no
+    # narrower at 400 or 1000 (-0.9 to +1.6): mu's noise stays. A negative gap is a sampled policy
+    # better than exact PSDP, whose ties go to the lowest action, sampled ones to the noise's favourite.
     assert gaps[1] <= tolerance * abs(exact), f"exact PSDP: {exact}, gaps {gaps}"
 
 

@@ -120,9 +120,10 @@ def test_the_sampler_cuts_episodes_at_its_horizon_and_never_passes_the_budget(sp
     session = spawn(TWO_STATE, "reset", "--budget", "1000", instances=8)
     sampler = EpisodeSampler(session, Policy(Features(session.observation_space), 2), 10, np.random.default_rng(0))
     episodes = sampler.collect(10 ** 6)
-    assert sampler.exhausted and sampler.samples <= 1000
     assert {len(e.rewards) for e in episodes} == {10}
     assert len(episodes) == 8 * (1000 // 88)  # a round is 8 resets and 80 steps; the last one cannot finish
+    # After 11 rounds (968 samples) the last starts with 8 resets and takes 3 of its steps: the budget, exactly.
+    assert sampler.exhausted and session.used == 1000
 
 
 @pytest.mark.parametrize("options, message", [

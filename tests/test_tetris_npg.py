@@ -133,7 +133,10 @@ def test_the_natural_gradient_learns_to_clear_lines_in_fifteen_iterations(spawn)
     session = spawn("tetris-v1", "reset", "--budget", "1000000", "--seed", "0", instances=16)
     _, checkpoints = learn(session, Settings(iterations=15, checkpoint_every=5, seed=0), np.random.default_rng(0))
     assert [c["iteration"] for c in checkpoints] == [0, 5, 10, 15]
-    assert checkpoints[0]["score"] < 1 and checkpoints[-1]["score"] > 3   # random placements: about 0.1
+    # Random placements clear about 0.1 lines a game. How soon the policy leaves random play depends on
+    # the stream: over secrets 00..0f (seed 0) and seeds 1..16 (secret 00) the first checkpoint ran from
+    # 0.0 to 0.3 lines and the one after 15 iterations from 1.6 to 57.7, below 3 in 4 of the 32 runs.
+    assert checkpoints[0]["score"] < 1 and checkpoints[-1]["score"] > 0.5
 
 
 def run(*options: str, budget: int = 3000) -> dict:
@@ -145,10 +148,13 @@ def run(*options: str, budget: int = 3000) -> dict:
 
 @pytest.mark.parametrize("gradient", ["natural", "standard"])
 def test_smoke_a_tiny_budget_run_is_scored_with_its_checkpoints(gradient):
+    """A checkpoint starts only while the budget has 10 games of 1000 pieces left, 10,010 samples; the
+    games before the third take about 700. The third checkpoint is the run's last costed call."""
+    budget = 3000 + 10 * (1 + 1000)
     record = run("--gradient", gradient, "--iterations", "2", "--checkpoint-every", "1",
-                 "--episodes-per-update", "4", "--instances", "4")
-    assert record["status"] == "complete" and record["samples_used"] <= 3000
-    assert len(record["checkpoints"]) == 3 and record["score"] >= 0
+                 "--episodes-per-update", "4", "--instances", "4", budget=budget)
+    assert record["status"] == "complete" and record["budget_refusals"] == 0 and record["score"] >= 0
+    assert len(record["checkpoints"]) == 3 and record["samples_used"] == record["checkpoints"][-1]["samples_used"]
 
 
 def test_a_run_stops_when_the_budget_runs_out():

@@ -86,7 +86,8 @@ class Settings:
     actions: str = ""
     """Comma-separated action ids the policy chooses among; empty: all."""
     checkpoint_every: int = 0
-    """Ask the server for a checkpoint score before learning and after every this many iterations (0: none)."""
+    """Ask the server for a checkpoint score before learning and after every this many iterations, while
+    the budget can pay for one (its episodes' resets and steps, taken from training; 0: none)."""
     seed: int = int(os.environ.get("RLBENCH_SEED", "0"))
     """Seed of the agent's own generator (the runner passes its --seed as RLBENCH_SEED)."""
 

@@ -13,7 +13,8 @@ checkpoint windows) and scores:
     learners start);
   * kernel REINFORCE (agents/kernel-reinforce, batch, functional, sparse projection) and
     covariant kernel policy search (Algorithm 4), learning from episodes of the same server, a
-    checkpoint after every iteration (10 windows of the checkpoint's own seeds).
+    checkpoint after every iteration (10 windows of the checkpoint's own seeds, paid from the
+    budget like the training windows).
 
 The evaluation and checkpoint windows depend on the secret only, not on the run's seed, so the
 fixed policies are scored once, and every policy is compared with buy-and-hold window by
@@ -54,7 +55,11 @@ SEEDS = (0, 1, 2)
 HORIZON = 42
 ITERATIONS = 9
 EPISODES_PER_ITERATION = 200
-BUDGET = (ITERATIONS + 1) * EPISODES_PER_ITERATION * HORIZON
+CHECKPOINT_EPISODES = 10
+CHECKPOINT_COST = CHECKPOINT_EPISODES * (1 + HORIZON)
+"""A checkpoint's windows are paid for like training's: a reset and HORIZON steps each."""
+BUDGET = ITERATIONS * EPISODES_PER_ITERATION * (1 + HORIZON) + (ITERATIONS + 1) * CHECKPOINT_COST
+"""A learner's ITERATIONS iterations and its ITERATIONS + 1 checkpoints, exactly."""
 EVALUATION_EPISODES = 2000
 SELL, HOLD, BUY = 0, 1, 2
 VARIANCE_LOW, VARIANCE_HIGH = 0.02, 5.0
@@ -74,7 +79,7 @@ REINFORCE = kernel_reinforce.Settings(width=WIDTH, step_size=3.0, regularisation
 def serve(kwargs: dict, seed: int, budget: int, instances: int = 1) -> rlbench.Session:
     command = [sys.executable, "-m", "rlbench_server", "serve", PROBLEM, "--access", "reset",
                "--kwargs", json.dumps(kwargs), "--budget", str(budget), "--episodes", str(EVALUATION_EPISODES),
-               "--seed", str(seed), "--eval-secret", SECRET]
+               "--checkpoint-episodes", str(CHECKPOINT_EPISODES), "--seed", str(seed), "--eval-secret", SECRET]
     return rlbench.spawn(command, access="reset", instances=instances)
 
 
@@ -131,7 +136,7 @@ def scores(sharpe: dict, wealth: dict) -> dict:
 
 def score_fixed(policy, seed: int = SEEDS[0]) -> dict:
     """The policy's checkpoints (the learners' checkpoint windows) and final scores, both rewards."""
-    with serve(SHARPE, seed, 0) as session:
+    with serve(SHARPE, seed, (ITERATIONS + 1) * CHECKPOINT_COST) as session:
         checkpoints = [session.evaluate_batch(policy, checkpoint=True)["score"] for _ in range(ITERATIONS + 1)]
         sharpe = session.evaluate_batch(policy)
     with serve({}, seed, 0) as session:

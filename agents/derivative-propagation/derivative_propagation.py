@@ -94,7 +94,8 @@ class Settings:
     max_sweeps: int = 50
     """Most forward-backward sweeps of LBP and DP."""
     checkpoint_every: int = 0
-    """Ask the server for a free checkpoint score every this many iterations (0: none)."""
+    """Ask the server for a checkpoint score every this many iterations while the budget can pay for one
+    (its episodes' starts and steps: under explicit access the budget is for checkpoints alone; 0: none)."""
     seed: int = int(os.environ.get("RLBENCH_SEED", "0"))
     """Seed of the generator the stochastic policy samples its actions from."""
 
@@ -365,7 +366,8 @@ def learn(session: rlbench.Session, settings: Settings, rng: np.random.Generator
     def record(theta, value, gradient):
         row = {"iteration": len(history), "seconds": time.perf_counter() - started, "approximate_value": value,
                "gradient_norm": float(np.linalg.norm(gradient)), "theta": theta.tolist()}
-        if settings.checkpoint_every and row["iteration"] % settings.checkpoint_every == 0:
+        if settings.checkpoint_every and row["iteration"] % settings.checkpoint_every == 0 \
+                and session.checkpoint_cost <= session.remaining:
             policy = lambda observations, episodes, step: act(model, theta, observations, rng)  # noqa: E731
             row["server_score"] = session.evaluate_batch(policy, checkpoint=True)["score"]
         history.append(row)

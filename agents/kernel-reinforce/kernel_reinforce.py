@@ -98,7 +98,8 @@ class Settings:
     actions: str = ""
     """Comma-separated action ids the policy chooses among ("0,2": push left or right); empty: all."""
     checkpoint_every: int = 0
-    """Ask the server for a checkpoint score before learning and after every this many steps (0: none)."""
+    """Ask the server for a checkpoint score before learning and after every this many steps, while the
+    budget can pay for one (its episodes' resets and steps, taken from training; 0: none)."""
     seed: int = int(os.environ.get("RLBENCH_SEED", "0"))
     """Seed of the agent's own generator (the runner passes its --seed as RLBENCH_SEED)."""
 
@@ -396,7 +397,8 @@ class Agent:
 
     def checkpoint(self, step: int) -> None:
         every = self.settings.checkpoint_every
-        if every and step % every == 0 and self.checkpoints < self.max_checkpoints:
+        if every and step % every == 0 and self.checkpoints < self.max_checkpoints \
+                and self.session.checkpoint_cost <= self.session.remaining:
             record = self.session.evaluate_batch(self.policy, checkpoint=True)
             self.checkpoints += 1
             print(f"kernel-reinforce: step {step}, {len(self.f)} centres, checkpoint score {record['score']:.4f}",

@@ -2,9 +2,9 @@
 
 Each run spawns a problem server (reset access, a fixed evaluation secret, the run's seed) and
 runs kernel_reinforce.learn in this process, with a checkpoint after every gradient step: the
-server scores the current policy on 10 episodes of the checkpoint's own seeds, at no cost to the
-budget. After the last step the server scores the final policy on 100 episodes. The secret is
-fixed, so every run is scored on the same start states.
+server scores the current policy on 10 episodes of the checkpoint's own seeds, paid from the
+budget (a sample per start and per step). After the last step the server scores the final policy
+on 100 episodes. The secret is fixed, so every run is scored on the same start states.
 
 "Near-optimal" is measured against a reference computed here: value iteration on a 401 x 401
 grid over (x, v) with the problem's dynamics, discount 0.99 and terminal rewards, interpolating

@@ -162,7 +162,11 @@ def stationary(chain: np.ndarray) -> np.ndarray:
     """d with d P = d and sum d = 1 (unique for an ergodic chain, which the average-reward forms assume)."""
     n = len(chain)
     system = np.vstack([chain.T - np.eye(n), np.ones((1, n))])
-    return np.linalg.lstsq(system, np.r_[np.zeros(n), 1.0], rcond=None)[0]
+    d = np.linalg.lstsq(system, np.r_[np.zeros(n), 1.0], rcond=None)[0]
+    # Where d is 0 (a terminal state, never entered: the chain restarts instead) lstsq leaves round-off
+    # of either sign, and a negative probability poisons sqrt(d) in exact_compatible.
+    d = np.maximum(d, 0.0)
+    return d / d.sum()
 
 
 def differential(model: Model, pi: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
@@ -328,7 +332,7 @@ def sampled_ascent(session: rlbench.Session, policy: Policy, settings: Settings,
         updates += 1
         if settings.baseline:
             baseline = step_baseline(episodes, session.discount, 1.0, horizon)
-    return f"natural gradient ({settings.estimator}, {settings.metric}): {updates} updates, {sampler.samples} samples"
+    return f"natural gradient ({settings.estimator}, {settings.metric}): {updates} updates, {session.used} samples"
 
 
 def check(settings: Settings) -> None:
