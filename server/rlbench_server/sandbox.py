@@ -259,6 +259,9 @@ def uid_slot() -> Iterator[int | None]:
         return
     folder = Path(tempfile.gettempdir()) / "rlbench-sandbox-uids"
     folder.mkdir(mode=0o700, exist_ok=True)
+    status = folder.lstat()
+    if status.st_uid != 0 or status.st_mode & 0o077 or not folder.is_dir() or folder.is_symlink():
+        raise SandboxUnavailable(f"{folder} must be a folder of root's alone (mode 0700): remove it")
     for slot in range(SANDBOX_UID_SLOTS):
         with open(folder / str(slot), "a") as lock:
             try:
