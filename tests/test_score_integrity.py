@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -267,8 +268,9 @@ def test_the_runner_and_the_server_hold_the_secret_in_no_argv(tmp_path):
         while len(started := processes_with("77001")) < 2 and time.monotonic() < deadline:
             time.sleep(0.05)
         assert len(started) == 2, "the server did not start"  # the runner and its server
-        for pid in started:
-            assert b"secret " not in Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ")
+        arguments = [Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0") for pid in started]
+        assert sorted(b"--eval-secret-fd" in argv for argv in arguments) == [False, True]  # the server alone
+        assert not any(re.fullmatch(rb"[0-9a-f]{64}", word) for argv in arguments for word in argv)
     finally:
         assert process.wait(timeout=60) == 0
 

@@ -248,8 +248,9 @@ def run_grid(cells: list[Cell], arena: Arena, *, workers: int = 1, dask_address:
              progress: Callable[[int], None] = lambda done: None) -> list[dict]:
     """Run the cells not yet recorded in the arena, appending each row as it comes; returns the new rows.
 
-    An exception (Ctrl-C, SIGTERM turned into one) kills every cell still running and records
-    none of them: their rows would be the interruption's, not the agents'.
+    An exception (Ctrl-C, SIGTERM turned into one) kills every cell still running here and records
+    none of them: their rows would be the interruption's, not the agents'. (Cells on Dask workers
+    run sandboxed there and end with their workers.)
     """
     out = arena.out
     out.mkdir(parents=True, exist_ok=True)

@@ -278,7 +278,7 @@ def check_available() -> None:
     """Raise SandboxUnavailable, with bwrap's own reason, unless a sandbox starts here."""
     sandbox = Sandbox(limits=Limits(memory_mb=512, time_limit_s=30))
     with uid_slot() as uid:
-        command = sandbox.command(["/bin/true"], Path("/"), uid=uid)
+        command = sandbox.command(["/bin/true"], Path("/usr"), uid=uid)  # a folder it binds anyway
         try:
             result = subprocess.run(command, capture_output=True, text=True, timeout=30, check=False)
         except (OSError, subprocess.TimeoutExpired) as error:
