@@ -710,3 +710,25 @@ def test_without_bubblewrap_run_refuses_in_one_line_unless_told_to_run_unconfine
     assert record["sandbox"] is False and record["score"] == pytest.approx(LISTENING, rel=1e-12)
     _, out, board_result = leaderboard(tmp_path, {"any": ""}, environment=environment)
     assert board_result.returncode == 1 and "sandboxed" in board_result.stderr and not out.exists()
+
+
+def test_a_symlink_in_an_agent_folder_reaches_nothing_outside(tmp_path):
+    private, closet = tmp_path / "private.txt", tmp_path / "closet"
+    private.write_text("the operator's")
+    private.chmod(0o600)
+    closet.mkdir(mode=0o700)
+    body = """
+        found = read(os.path.join(os.getcwd(), "link"))
+        with rlbench.connect() as session:
+            play(session)
+        report(found=None if found is None else found.decode())
+    """
+    folder = tmp_path / "agents"
+    make_agent(folder, "linker", textwrap.dedent(body))
+    (folder / "linker/link").symlink_to(private)
+    (folder / "linker/closet-link").symlink_to(closet)
+    rows, out, result = leaderboard(tmp_path, {}, "--seeds", "1")
+    assert result.returncode == 0, result.stderr
+    # Staging made the copy readable, not what its links point to.
+    assert private.stat().st_mode & 0o777 == 0o600 and closet.stat().st_mode & 0o777 == 0o700
+    assert _report(cell_log(out, "linker")) == {"found": None} and rows[0]["status"] == "ok"

@@ -353,7 +353,10 @@ def leaderboard(agents, tracks, tracks_file, agents_dir, out, workers, seeds, da
     click.echo(f"{len(cells)} cells, {len(cells) - len(todo)} already recorded in {out}", err=True)
     with _stoppable(), click.progressbar(length=len(todo), label="running cells", show_eta=True,
                                          file=sys.stderr) as bar:
-        board.run_grid(cells, arena, workers=workers, dask_address=dask_address, progress=bar.update)
+        try:
+            board.run_grid(cells, arena, workers=workers, dask_address=dask_address, progress=bar.update)
+        except sandbox.SandboxUnavailable as error:  # a folder of ours the sandbox cannot show: rerun resumes
+            raise click.ClickException(f"cannot sandbox a cell: {error}") from None
     table, page = report.write(out, board.read_rows(out), chosen_tracks)
     click.echo(table.read_text())
     click.echo(f"page: {page.resolve()}")

@@ -25,6 +25,7 @@ import json
 import os
 import shutil
 import socket
+import stat
 import threading
 import time
 from collections.abc import Callable, Iterable
@@ -34,7 +35,7 @@ from pathlib import Path
 
 from rlbench_server import runner
 from rlbench_server.manifest import Agent, Track
-from rlbench_server.sandbox import Bind, Limits, Sandbox, toolchain_paths, uid_slot
+from rlbench_server.sandbox import Bind, Limits, Sandbox, toolchain_homes, uid_slot
 from rlbench_server.session import SessionConfig
 
 RESULTS_FILE = "results.jsonl"
@@ -195,6 +196,7 @@ def build_agents(agents: Iterable[Agent], arena: Arena) -> dict[str, str]:
         if stage.exists():
             shutil.rmtree(stage)
         shutil.copytree(agent.folder, stage, symlinks=True)
+        _readable_by_anyone(stage)  # as root, builds and cells run as other uids
         if not agent.build:
             continue
         log = _CappedLog(arena.out / BUILD_FOLDER / f"{agent.name}-{agent.version}.log")
@@ -202,7 +204,7 @@ def build_agents(agents: Iterable[Agent], arena: Arena) -> dict[str, str]:
             with uid_slot() as uid:
                 if uid is not None:  # the build drops to this uid: the stage must be its own
                     _chown_tree(stage, uid)
-                sandbox = Sandbox([*arena.readable, *toolchain_paths()], [arena.out], BUILD_LIMITS)
+                sandbox = Sandbox([*arena.readable, *toolchain_homes().values()], [arena.out], BUILD_LIMITS)
                 command = sandbox.command(["sh", "-c", agent.build], agent.folder, uid=uid,
                                           binds=[Bind(stage, agent.folder, writable=True)])
                 outcome = runner.run_confined(command, agent.folder, BUILD_LIMITS, _build_environment(),
@@ -218,6 +220,17 @@ def build_agents(agents: Iterable[Agent], arena: Arena) -> dict[str, str]:
     return failures
 
 
+def _readable_by_anyone(folder: Path) -> None:
+    """Add read (and, to folders, search) permission for all; symlinks are left alone, never followed."""
+    for root, folders, files in os.walk(folder):
+        for name in [*folders, *files]:
+            path = os.path.join(root, name)
+            mode = os.lstat(path).st_mode
+            if not stat.S_ISLNK(mode):
+                os.chmod(path, mode | (0o555 if stat.S_ISDIR(mode) else 0o444))
+    os.chmod(folder, folder.lstat().st_mode | 0o555)
+
+
 def _chown_tree(folder: Path, uid: int) -> None:
     for root, folders, files in os.walk(folder):
         for name in [*folders, *files]:
@@ -227,11 +240,7 @@ def _chown_tree(folder: Path, uid: int) -> None:
 
 def _build_environment() -> dict[str, str]:
     """What a compiler needs: PATH with cargo's folder, and where rustup and cargo keep toolchains."""
-    environment = runner.minimal_environment()
-    for name, folder in (("CARGO_HOME", ".cargo"), ("RUSTUP_HOME", ".rustup")):
-        path = Path(os.environ.get(name, Path.home() / folder))
-        if path.is_dir():
-            environment[name] = str(path.resolve())
+    environment = runner.minimal_environment() | {name: str(path) for name, path in toolchain_homes().items()}
     if "CARGO_HOME" in environment:
         environment["PATH"] = os.pathsep.join([str(Path(environment["CARGO_HOME"]) / "bin"), environment["PATH"]])
     environment["CARGO_NET_OFFLINE"] = "true"  # no network in the sandbox: crates come from cargo's cache

@@ -24,7 +24,7 @@ leaderboard cell (its build step included) it therefore runs inside `bwrap` with
 
 It keeps only the descriptors it is handed (its protocol pipes and its log). The problem server
 runs outside, holds the secret, and makes itself non-dumpable (`make_non_dumpable`), so even a
-same-uid process cannot read its memory. `--no-sandbox` gives all of this up.
+same-uid process cannot read its memory. `--no-sandbox` gives up everything above but that.
 """
 
 from __future__ import annotations
@@ -127,11 +127,12 @@ def python_paths() -> list[Path]:
     return sorted(path for path in paths if path.exists())
 
 
-def toolchain_paths() -> list[Path]:
-    """Compilers that live outside the system folders (rustup's cargo and toolchains)."""
-    home = Path.home()
-    candidates = [os.environ.get("CARGO_HOME", home / ".cargo"), os.environ.get("RUSTUP_HOME", home / ".rustup")]
-    return [Path(path).resolve() for path in candidates if Path(path).is_dir()]
+def toolchain_homes() -> dict[str, Path]:
+    """Where compilers outside the system folders keep their toolchains, as the environment
+    variables that name them: rustup's cargo (CARGO_HOME) and toolchains (RUSTUP_HOME)."""
+    homes = {"CARGO_HOME": os.environ.get("CARGO_HOME", Path.home() / ".cargo"),
+             "RUSTUP_HOME": os.environ.get("RUSTUP_HOME", Path.home() / ".rustup")}
+    return {name: Path(path).resolve() for name, path in homes.items() if Path(path).is_dir()}
 
 
 @dataclass(frozen=True)
