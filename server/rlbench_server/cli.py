@@ -408,7 +408,7 @@ def _sandbox_options(function):
                      help="A folder the sandboxed agent may read, besides the system, Python and the current one."),
         click.option("--no-sandbox", is_flag=True,
                      help="Run the agent unconfined, as you (the record says sandbox: false): it can then read the "
-                          "server's memory and signal it, and its limits bind its first process only."),
+                          "server's memory and signal it; only --time-limit and --memory-mb still bind it."),
     ]
     for option in reversed(options):
         function = option(function)
