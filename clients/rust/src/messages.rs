@@ -348,6 +348,9 @@ pub struct Counts {
     pub sample: u64,
     pub reset: u64,
     pub step: u64,
+    /// The starts and steps of checkpoint evaluations (absent from older servers' records).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub checkpoint: Option<u64>,
 }
 
 /// `pong` and `close_reply`.
