@@ -7,7 +7,13 @@ one the agent prints (delta = 0.05). The second runs mbie.py under the reset mod
 optimistic policy and the robust policy of the same counts scored, next to the random agent.
 The optimum is backward induction on each problem's tables.
 
-    python agents/guaranteed-performance/bound_vs_samples.py        (about 4 minutes on a busy 2-core machine)
+    python agents/guaranteed-performance/bound_vs_samples.py        (about 3 minutes on a busy 2-core machine)
+
+Each row is one run at server seed 0; the server's training stream (SPEC.md 6) decides which
+transitions MBIE sees, and its scores move with it. `--spread K` reruns the MBIE rows at server
+seeds 0 .. K-1 (same secret) and prints the mean and range of each score over the K runs:
+
+    python agents/guaranteed-performance/bound_vs_samples.py --spread 10     (about 20 minutes)
 """
 
 from __future__ import annotations
@@ -29,10 +35,10 @@ SAMPLES_PER_PAIR = [10, 100, 1_000, 10_000, 100_000]
 BUDGETS = [500, 2_000, 5_000, 20_000]
 
 
-def run(problem: tuple[str, str], access: str, budget: int, agent: list[str]) -> tuple[dict, str]:
+def run(problem: tuple[str, str], access: str, budget: int, agent: list[str], seed: int = 0) -> tuple[dict, str]:
     """The result record and the agent's own output of one `rlbench run`."""
     command = [sys.executable, "-m", "rlbench_server", "run", "--problem", problem[0], "--kwargs", problem[1],
-               "--access", access, "--budget", str(budget), "--episodes", "1000", "--seed", "0",
+               "--access", access, "--budget", str(budget), "--episodes", "1000", "--seed", str(seed),
                "--eval-secret", SECRET, "--json", "--", sys.executable, *agent]
     result = subprocess.run(command, capture_output=True, text=True, check=True)
     return json.loads(result.stdout), result.stderr
@@ -80,5 +86,26 @@ def main() -> None:
                   f"| {best:.4f} |", flush=True)
 
 
+def spread(runs: int) -> None:
+    """The MBIE rows at server seeds 0 .. runs-1: mean [min, max] of each score, and how many runs beat random."""
+    for name, problem in (("slippery chain (horizon 20)", CHAIN), ("3x3 random maze, cell sensor", MAZE)):
+        best, _ = optimum(problem)
+        print(f"\nMBIE on the {name} (reset), delta = 0.05, server seeds 0-{runs - 1}, mean [min, max]:\n")
+        print("| budget | score, optimistic policy | score, robust policy | score, random agent "
+              "| optimistic above random | optimum |")
+        print("|---|---|---|---|---|---|")
+        for budget in BUDGETS:
+            scores = {final: [run(problem, "reset", budget, [str(HERE / "mbie.py"), "--final", final], seed)[0]["score"]
+                              for seed in range(runs)] for final in ("optimistic", "robust")}
+            scores["random"] = [run(problem, "reset", budget, [str(HERE.parent / "random" / "random_agent.py")],
+                                    seed)[0]["score"] for seed in range(runs)]
+            cells = [f"{sum(v) / runs:.3f} [{min(v):.3f}, {max(v):.3f}]" for v in scores.values()]
+            above = sum(o > r for o, r in zip(scores["optimistic"], scores["random"]))
+            print(f"| {budget:,} | {' | '.join(cells)} | {above} of {runs} | {best:.4f} |", flush=True)
+
+
 if __name__ == "__main__":
-    main()
+    if len(sys.argv) == 3 and sys.argv[1] == "--spread":
+        spread(int(sys.argv[2]))
+    else:
+        main()

@@ -6,11 +6,18 @@ from secret seeds. References: exact PSDP on the same problem's tables (random m
 random agent.
 
     make reproduce-psdp        (or: python agents/psdp-generative/score_vs_samples.py)
+
+Each row above is one run, and chance moves it: the server's training stream and evaluation
+seeds come from a fresh secret. `--spread K` reruns every maze row K times, run k with
+--seed k and the secret k repeated (reproducible bit for bit), and prints the spread of the scores.
+
+    python agents/psdp-generative/score_vs_samples.py --spread 10
 """
 
 from __future__ import annotations
 
 import json
+import statistics
 import subprocess
 import sys
 from pathlib import Path
@@ -33,9 +40,11 @@ CASES = [
 ]
 
 
-def run(problem: str, kwargs: str, access: str, agent: list[str], budget: int) -> dict:
+def run(problem: str, kwargs: str, access: str, agent: list[str], budget: int, seed: int = 0,
+        secret: str | None = None) -> dict:
     command = [sys.executable, "-m", "rlbench_server", "run", "--problem", problem, "--kwargs", kwargs, "--access",
-               access, "--budget", str(budget), "--seed", "0", "--json", "--", sys.executable, *agent]
+               access, "--budget", str(budget), "--seed", str(seed), *(["--eval-secret", secret] if secret else []),
+               "--json", "--", sys.executable, *agent]
     return json.loads(subprocess.run(command, capture_output=True, text=True, check=True).stdout)
 
 
@@ -67,5 +76,25 @@ def main() -> None:
                   run(problem, "{}", access, command, 0 if access == "explicit" else 1)), flush=True)
 
 
+def spread(runs: int) -> None:
+    """Every maze row `runs` times: run k with --seed k and the evaluation secret k repeated."""
+    print("| problem | agent | budget | runs | mean score | sd | min | median | max | median samples used |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for problem, kwargs, access, options, budgets in CASES:
+        if not problem.endswith("maze-v1"):
+            continue
+        for budget in budgets:
+            records = [run(problem, kwargs, access, [str(HERE / "psdp_generative.py"), *options], budget, seed=k,
+                           secret=f"{k:02x}" * 32) for k in range(runs)]
+            scores = [record["score"] for record in records]
+            used = statistics.median(record["samples_used"] for record in records)
+            print(f"| {problem} | psdp-generative {' '.join(options)} | {budget:,} | {runs} | {statistics.mean(scores):.2f} "
+                  f"| {statistics.stdev(scores):.2f} | {min(scores):.2f} | {statistics.median(scores):.2f} "
+                  f"| {max(scores):.2f} | {used:,.0f} |", flush=True)
+
+
 if __name__ == "__main__":
-    main()
+    if len(sys.argv) == 3 and sys.argv[1] == "--spread":
+        spread(int(sys.argv[2]))
+    else:
+        main()

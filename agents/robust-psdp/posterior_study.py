@@ -10,11 +10,17 @@ Each policy is then judged three ways:
 - its exact return on the true problem, from the explicit tables;
 - the server's score on the true problem (EPISODES episodes, fixed secret).
 
-    python agents/robust-psdp/posterior_study.py        (about a minute)
+Which planner does better depends on the data sets, so a second table pairs the two on each data
+set: in how many robust PSDP's true return is higher, equal or lower, and the mean difference
+with its range. `--data-sets K` uses seeds 0 .. K-1 instead of SEEDS.
+
+    python agents/robust-psdp/posterior_study.py                     (about a minute)
+    python agents/robust-psdp/posterior_study.py --data-sets 50      (about 6 minutes)
 """
 
 from __future__ import annotations
 
+import argparse
 import sys
 from pathlib import Path
 
@@ -52,6 +58,9 @@ def returns(models: np.ndarray, reward: np.ndarray, continues: np.ndarray, start
 
 
 def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--data-sets", type=int, default=len(SEEDS), help="data sets: server seeds 0 .. K-1")
+    seeds = range(parser.parse_args().data_sets)
     with rlbench.spawn(serve("explicit"), access="explicit") as session:
         tables, discount, horizon = session.tables(), session.discount, session.horizon
     true_model = np.zeros((1, tables.num_states, tables.num_actions, tables.num_states))
@@ -60,11 +69,13 @@ def main() -> None:
     true_reward, true_continues = np.asarray(tables.reward, float), (~np.asarray(tables.terminal)).astype(float)
     true_start = np.zeros(tables.num_states)
     np.add.at(true_start, tables.start["state"], tables.start["probability"])
+    print(f"{len(seeds)} data sets (server seeds 0-{len(seeds) - 1}), means:\n")
     print("| n per (s, a) | planner | posterior-expected return | its 10% quantile | true return | server score |\n"
           "|---|---|---|---|---|---|")
+    paired = []
     for n in SAMPLES:
         rows = {"robust PSDP": [], "certainty equivalence": []}
-        for seed in SEEDS:
+        for seed in seeds:
             for name, settings in (("robust PSDP", Settings(models=MODELS, samples_per_pair=n, seed=seed)),
                                    ("certainty equivalence", Settings(mean=True, samples_per_pair=n, seed=seed))):
                 budget = n * (tables.num_states * tables.num_actions + 1)
@@ -81,6 +92,13 @@ def main() -> None:
         for name, values in rows.items():
             mean = np.mean(values, axis=0)
             print(f"| {n} | {name} | {mean[0]:.3f} | {mean[1]:.3f} | {mean[2]:.3f} | {mean[3]:.3f} |")
+        difference = np.array(rows["robust PSDP"])[:, 2] - np.array(rows["certainty equivalence"])[:, 2]
+        paired.append((n, difference))
+    print("\nTrue return, robust PSDP minus certainty equivalence, on the same data set:\n")
+    print("| n per (s, a) | robust higher | equal | robust lower | mean difference | min | max |\n|---|---|---|---|---|---|---|")
+    for n, difference in paired:
+        print(f"| {n} | {np.sum(difference > 1e-9)} | {np.sum(np.abs(difference) <= 1e-9)} | {np.sum(difference < -1e-9)} "
+              f"| {difference.mean():+.3f} | {difference.min():+.3f} | {difference.max():+.3f} |")
 
 
 if __name__ == "__main__":
