@@ -5,6 +5,11 @@ Each run is `rlbench run ... --checkpoint-every 1` with a fixed evaluation secre
 meet the same evaluation episodes; the table gives the final score and the checkpoint scores
 (10 episodes each) of the first iterations.
 
+A checkpoint is paid from the budget: 10 episodes of a reset and 100 steps, 1010 samples. The
+server's budget is the track's 20,000 for training plus 10 checkpoints (before learning and after
+each of the 9 iterations that 20,000 pays for, 2020 samples each): 30,100, so both agents train
+as long as on the track without checkpoints.
+
     python agents/covariant-kernel-policy-search/reproduce_two_state.py      (about a minute)
 """
 
@@ -23,11 +28,15 @@ AGENTS = {
 SECRET = "ab" * 32
 SEEDS = (0, 1, 2, 3, 4)
 OPTIMUM = 17.999468772022247
+TRAINING = 20_000
+"""The two-state-reset track's budget: 9 iterations of 20 episodes (a reset and 100 steps each)."""
+CHECKPOINTS, CHECKPOINT_COST = 10, 10 * (1 + 100)
+BUDGET = TRAINING + CHECKPOINTS * CHECKPOINT_COST
 
 
 def run(agent: Path, seed: int) -> dict:
     command = [sys.executable, "-m", "rlbench_server", "run", "--problem", "kakade-two-state-v1", "--access",
-               "reset", "--budget", "20000", "--seed", str(seed), "--eval-secret", SECRET, "--json", "--",
+               "reset", "--budget", str(BUDGET), "--seed", str(seed), "--eval-secret", SECRET, "--json", "--",
                sys.executable, str(agent), "--checkpoint-every", "1"]
     return json.loads(subprocess.run(command, capture_output=True, text=True, check=True).stdout)
 

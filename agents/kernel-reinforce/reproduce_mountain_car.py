@@ -6,19 +6,27 @@ server scores the current policy on 10 episodes of the checkpoint's own seeds, p
 budget (a sample per start and per step). After the last step the server scores the final policy
 on 100 episodes. The secret is fixed, so every run is scored on the same start states.
 
+Training gets 200,000 samples whatever the checkpoints cost: the server's budget is raised by the
+most 11 checkpoints can cost (11 x 10 x 1001), and the learner's calls are refused on our side
+once its own samples would pass 200,000 (TrainingBudget), so a run that costs its checkpoints less
+does not train longer.
+
 "Near-optimal" is measured against a reference computed here: value iteration on a 401 x 401
 grid over (x, v) with the problem's dynamics, discount 0.99 and terminal rewards, interpolating
 V bilinearly at the successor; the grid's greedy policy (one-step look-ahead) is then scored by
 the server like any agent. Coarser grids show how close the grid value is to converged.
 
-    python agents/kernel-reinforce/reproduce_mountain_car.py        (about 15 minutes on 2 cores)
+    python agents/kernel-reinforce/reproduce_mountain_car.py        (about 26 minutes on 2 busy cores)
+    python agents/kernel-reinforce/reproduce_mountain_car.py --naive-seeds 1 2   (about 10 minutes a seed)
 
 writes results/case_study.json, results/learning_curves.png and results/fig4_3_policy.png, and
-prints the tables of the README.
+prints the tables of the README. With --naive-seeds it runs only the naive variant at alpha 1 on
+those seeds (the study runs it on seed 0 alone) and writes results/naive_seeds.json.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import sys
 import time
@@ -35,17 +43,22 @@ from kernel_reinforce import Agent, Settings, check, instances, learn  # noqa: E
 
 PROBLEM = "mountain-car-thesis-v1"
 SECRET = "ab" * 32
-BUDGET = 200_000
-"""Samples per run. Ten steps of a working policy take about 70,000 to 110,000 (50 episodes of about 100 steps,
-plus the filler steps of the lockstep); a policy that stops reaching the top or the wall runs 1000-step
-episodes, 50,000 samples a step, and the budget ends it after three or four: for the naive variant, whose
-every step costs time in proportion to its centres, that is what keeps its runs short."""
+TRAINING = 200_000
+"""Training samples per run, the checkpoints' apart. Ten steps of a working policy take about 70,000 to 110,000
+(50 episodes of about 100 steps, plus the filler steps of the lockstep); a policy that stops reaching the top or
+the wall runs 1000-step episodes, 50,000 samples a step, and the budget ends it after three or four: for the
+naive variant, whose every step costs time in proportion to its centres, that is what keeps its runs short."""
 SEEDS = (0, 1, 2)
 NAIVE_SEEDS = (0,)
 """The naive variant keeps every centre, so each of its steps costs time in proportion to all the centres so
 far; one seed (and fewer steps) keeps the script to about a quarter of an hour."""
 STEPS = 10
 EPISODES = 100
+CHECKPOINT_EPISODES, HORIZON = 10, 1000
+CHECKPOINT_COST = CHECKPOINT_EPISODES * (1 + HORIZON)
+"""The most one checkpoint costs (SPEC.md 7.7): each of its episodes started and run to the horizon."""
+BUDGET = TRAINING + (STEPS + 1) * CHECKPOINT_COST
+"""The server's budget: training's and the most the checkpoints after 0 to STEPS steps can cost (310,110)."""
 GRID = 401
 
 PUMP = "0,20"
@@ -63,7 +76,34 @@ RUNS = {
 
 def serve(seed: int, budget: int) -> list[str]:
     return [sys.executable, "-m", "rlbench_server", "serve", PROBLEM, "--access", "reset", "--budget", str(budget),
-            "--episodes", str(EPISODES), "--seed", str(seed), "--eval-secret", SECRET]
+            "--episodes", str(EPISODES), "--checkpoint-episodes", str(CHECKPOINT_EPISODES), "--seed", str(seed),
+            "--eval-secret", SECRET]
+
+
+class TrainingBudget:
+    """The session as the learner sees it: a call is refused on our side (BudgetExhausted, nothing sent) once
+    training's own samples would pass `training`; the checkpoints' samples are counted apart."""
+
+    def __init__(self, session: rlbench.Session, training: int):
+        self._session, self.training, self.checkpoint_samples = session, training, 0
+
+    def __getattr__(self, name: str):
+        return getattr(self._session, name)
+
+    @property
+    def training_used(self) -> int:
+        return self._session.used - self.checkpoint_samples
+
+    def afford(self, samples: int) -> None:
+        if self.training_used + samples > self.training:
+            raise rlbench.BudgetExhausted(f"{samples} more samples would pass the training's {self.training}")
+        self._session.afford(samples)
+
+    def evaluate_batch(self, policy, *, checkpoint: bool = False) -> dict:
+        before = self._session.used
+        record = self._session.evaluate_batch(policy, checkpoint=checkpoint)
+        self.checkpoint_samples += self._session.used - before
+        return record
 
 
 # ---- the reference: value iteration on a grid ----------------------------------------------------
@@ -136,8 +176,10 @@ def run(settings: Settings, seed: int) -> tuple[Agent, dict]:
     check(settings)
     started = time.time()
     with rlbench.spawn(serve(seed, BUDGET), access="reset", instances=instances(settings)) as session:
-        agent, record = learn(session, settings)
+        budget = TrainingBudget(session, TRAINING)
+        agent, record = learn(budget, settings)
     result = summary(record)
+    result["training_samples"], result["checkpoint_samples"] = budget.training_used, budget.checkpoint_samples
     result["seconds"], result["centres"], result["steps"] = round(time.time() - started, 1), len(agent.f), agent.log
     return agent, result
 
@@ -220,9 +262,34 @@ def trajectory(agent: Agent, x0: float) -> tuple[np.ndarray, np.ndarray]:
     return tuple(np.array(path).T)
 
 
+def report(name: str, seed: int, result: dict) -> None:
+    lengths = " ".join(f"{step['mean_length']:.0f}" for step in result["steps"])
+    print(f"{name}, seed {seed}: final {result['score']:.4f} after {len(result['steps'])} steps and "
+          f"{result['training_samples']:,} + {result['checkpoint_samples']:,} (checkpoints) samples, "
+          f"checkpoints {' '.join(f'{s:.3f}' for s in result['checkpoints'])}, "
+          f"episode lengths {lengths} ({result['seconds']} s)", flush=True)
+
+
+def naive_seeds(seeds: list[int], out: Path) -> None:
+    """The naive variant at alpha 1 on more seeds than the study's one."""
+    name = "naive, pumping prior, alpha 1"
+    results = {}
+    for seed in seeds:
+        _, results[seed] = run(RUNS[name], seed)
+        report(name, seed, results[seed])
+    (out / "naive_seeds.json").write_text(json.dumps({"settings": asdict(RUNS[name]), "runs": results}, indent=1))
+
+
 def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--naive-seeds", type=int, nargs="+", metavar="SEED",
+                        help="run only the naive variant at alpha 1, on these seeds")
+    options = parser.parse_args()
     out = HERE / "results"
     out.mkdir(exist_ok=True)
+    if options.naive_seeds:
+        naive_seeds(options.naive_seeds, out)
+        return
     reference = references()
     optimal = reference["scored"]["value iteration, greedy"]["score"]
     print("| reference | server score (100 episodes) | 95% interval |\n|---|---|---|")
@@ -238,13 +305,10 @@ def main() -> None:
             agent, result = run(settings, seed)
             results[name].append(result)
             agents.setdefault(name, agent)  # seed 0's policy goes in the figure
-            lengths = " ".join(f"{step['mean_length']:.0f}" for step in result["steps"])
-            print(f"{name}, seed {seed}: final {result['score']:.4f} after {len(result['steps'])} steps and "
-                  f"{result['samples_used']:,} samples, checkpoints {' '.join(f'{s:.3f}' for s in result['checkpoints'])}, "
-                  f"episode lengths {lengths} ({result['seconds']} s)", flush=True)
+            report(name, seed, result)
     shown = (0, 1, 2, 3, 5, 10)
     print("\n| run | checkpoint scores after " + " | ".join(map(str, shown)) + " steps | final score (100 episodes) "
-          "| of optimal | episode length, last step | samples |")
+          "| of optimal | episode length, last step | samples: training + checkpoints |")
     print("|---|" + "---|" * (len(shown) + 4))
     for name, runs in results.items():
         curve, seeds = mean_curve(runs)
@@ -253,7 +317,8 @@ def main() -> None:
                                           else f"{curve[k]:.3f} ({seeds[k]} of {len(runs)})" for k in shown)
               + f" | {np.mean(final):.4f} ({', '.join(f'{s:.3f}' for s in final)}) | {np.mean(final) / optimal:.0%} "
               f"| {np.mean([r['steps'][-1]['mean_length'] for r in runs]):.0f} "
-              f"| {np.mean([r['samples_used'] for r in runs]):,.0f} |")
+              f"| {np.mean([r['training_samples'] for r in runs]):,.0f} "
+              f"+ {np.mean([r['checkpoint_samples'] for r in runs]):,.0f} |")
     saved = {"reference": {k: v for k, v in reference.items() if k != "grid"},
              "settings": {name: asdict(s) for name, s in RUNS.items()}, "runs": results}
     (out / "case_study.json").write_text(json.dumps(saved, indent=1))

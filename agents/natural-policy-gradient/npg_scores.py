@@ -1,9 +1,11 @@
 """The server scores behind agents/natural-policy-gradient/README.md: the natural gradient
 against REINFORCE (agents/reinforce) and the random agent at the same budgets, seeds 0-4, 100
 evaluation episodes from a fixed secret; and the exact natural gradient on the explicit model.
+The natural gradient takes no checkpoints; REINFORCE runs with --checkpoints 0 (its default 5
+would be paid from the budget), so every agent trains on the whole budget.
 
     python agents/natural-policy-gradient/npg_scores.py [--part budgets|explicit|estimators]
-                                                            (about 9 minutes in all on 2 busy cores)
+                                                            (about 7 minutes in all on 2 busy cores)
 """
 
 from __future__ import annotations
@@ -12,7 +14,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from reinforce_scores import SEEDS, server_score, summary
+from reinforce_scores import NO_CHECKPOINTS, SEEDS, server_score, summary
 
 HERE = Path(__file__).resolve().parent
 AGENTS = HERE.parent
@@ -22,7 +24,7 @@ AGENT_COMMANDS = {
     "natural gradient": NPG,
     "natural gradient --learning-rate 1": NPG + ["--learning-rate", "1"],
     "natural gradient --step euclidean": NPG + ["--step", "euclidean"],
-    "reinforce": [sys.executable, str(AGENTS / "reinforce/reinforce.py")],
+    "reinforce": [sys.executable, str(AGENTS / "reinforce/reinforce.py"), *NO_CHECKPOINTS],
     "random": [sys.executable, str(AGENTS / "random/random_agent.py")],
 }
 CASES = [("kakade-two-state-v1", 5_000), ("kakade-two-state-v1", 10_000), ("kakade-two-state-v1", 20_000),

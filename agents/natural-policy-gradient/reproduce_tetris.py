@@ -13,8 +13,8 @@ Writes results/NAME.json (every checkpoint of every run) and results/NAME.png, N
 unless --name says otherwise, and prints a markdown table of the mean server score (lines per
 game) over the seeds, then the range.
 
-    python agents/natural-policy-gradient/reproduce_tetris_gradient.py        # 6-10 minutes on 2 busy cores
-    python agents/natural-policy-gradient/reproduce_tetris_gradient.py --step euclidean --name tetris-euclidean
+    python agents/natural-policy-gradient/reproduce_tetris.py        # 4-10 minutes on 2 busy cores
+    python agents/natural-policy-gradient/reproduce_tetris.py --step euclidean --name tetris-euclidean
 """
 
 from __future__ import annotations

@@ -9,7 +9,8 @@ scratch=$(mktemp -d)
 for problem in kakade-two-state-v1 mccallum-maze-v1; do
   echo "== $problem"
   # The sandboxed agent writes no file of ours: its curve comes through its output, to our stderr.
-  $RUN --problem "$problem" -- agents/reinforce-c/build/reinforce --curve - 2> "$scratch/$problem.log"
+  # No checkpoints: they would be paid from the budget, and the random agent, scored next, takes none.
+  $RUN --problem "$problem" -- agents/reinforce-c/build/reinforce --checkpoints 0 --curve - 2> "$scratch/$problem.log"
   grep -E '^(update,|[0-9]+,)' "$scratch/$problem.log" > "$scratch/$problem.csv"
   $RUN --problem "$problem" -- .venv/bin/python agents/random/random_agent.py 2>/dev/null
   echo "learning curve (ten rows of the CSV, evenly spaced):"

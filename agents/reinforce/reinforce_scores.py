@@ -16,6 +16,8 @@ HERE = Path(__file__).resolve().parent
 AGENTS = HERE.parent
 SECRET = "ab" * 32
 SEEDS = range(5)
+NO_CHECKPOINTS = ["--checkpoints", "0"]
+"""Both REINFORCE agents take 5 checkpoints by default, paid from the budget; a score table trains on all of it."""
 
 CASES = [  # (problem, access, budget): the tracks two-state-reset, mccallum-maze-reset, mountain-car-reset
     ("kakade-two-state-v1", "reset", 20_000),
@@ -39,10 +41,10 @@ def summary(scores: list[float]) -> str:
 
 def main() -> None:
     agents = {"random": [sys.executable, str(AGENTS / "random/random_agent.py")],
-              "reinforce": [sys.executable, str(HERE / "reinforce.py")]}
+              "reinforce": [sys.executable, str(HERE / "reinforce.py"), *NO_CHECKPOINTS]}
     c_agent = AGENTS / "reinforce-c/build/reinforce"
     if c_agent.exists():
-        agents["reinforce-c"] = [str(c_agent)]
+        agents["reinforce-c"] = [str(c_agent), *NO_CHECKPOINTS]
     print("| problem | access | budget | " + " | ".join(agents) + " |")
     print("|---|---|---|" + "---|" * len(agents))
     for problem, access, budget in CASES:
