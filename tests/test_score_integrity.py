@@ -10,6 +10,7 @@ could not fail would prove nothing.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
@@ -264,13 +265,17 @@ def test_the_runner_and_the_server_hold_the_secret_in_no_argv(tmp_path):
     process = subprocess.Popen([*RLBENCH, "run", "--problem", f"file:{TIGER}", "--access", "reset", "--seed", "77001",
                                 "--", sys.executable, str(script)], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     try:
-        deadline = time.monotonic() + 30
-        while len(started := processes_with("77001")) < 2 and time.monotonic() < deadline:
-            time.sleep(0.05)
-        assert len(started) == 2, "the server did not start"  # the runner and its server
-        arguments = [Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0") for pid in started]
-        assert sorted(b"--eval-secret-fd" in argv for argv in arguments) == [False, True]  # the server alone
-        assert not any(re.fullmatch(rb"[0-9a-f]{64}", word) for argv in arguments for word in argv)
+        def commands() -> dict[bytes, list[bytes]]:  # "run" and "serve" (a child not yet exec'd repeats "run")
+            argvs = []
+            for pid in processes_with("77001"):
+                with contextlib.suppress(OSError):
+                    argvs.append(Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0"))
+            return {argv[3]: argv for argv in argvs if len(argv) > 3}
+
+        wait_for(lambda: set(commands()) == {b"run", b"serve"}, timeout=30)
+        arguments = commands()
+        assert b"--eval-secret-fd" in arguments[b"serve"] and b"--eval-secret-fd" not in arguments[b"run"]
+        assert not any(re.fullmatch(rb"[0-9a-f]{64}", word) for argv in arguments.values() for word in argv)
     finally:
         assert process.wait(timeout=60) == 0
 
