@@ -233,7 +233,9 @@ with rlbench.connect() as session:
 
 def test_the_secret_is_in_no_argv_environment_or_memory_the_agent_can_reach(tmp_path):
     record, found, _ = run(agent_script(tmp_path, SNOOP))
-    assert found == {"processes": 1, "memory": [], "secret_found": False}  # pid 1, the sandbox's init, alone
+    # It sees one other process, pid 1: the sandbox's own init (bwrap), which holds only its arguments.
+    # Run by root that is root's, and unreadable; in a user namespace it is the agent's uid's.
+    assert found["processes"] == 1 and set(found["memory"]) <= {1} and found["secret_found"] is False
     assert record["score"] == pytest.approx(LISTENING, rel=1e-12)
 
 
@@ -241,7 +243,8 @@ def test_a_leaderboard_cell_finds_no_secret_either(tmp_path):
     rows, out, result = leaderboard(tmp_path, {"snoop": SNOOP}, "--seeds", "2")
     assert result.returncode == 0, result.stderr
     for seed in (0, 1):
-        assert _report(cell_log(out, "snoop", seed)) == {"processes": 1, "memory": [], "secret_found": False}
+        found = _report(cell_log(out, "snoop", seed))
+        assert found["processes"] == 1 and set(found["memory"]) <= {1} and found["secret_found"] is False
     assert [row["status"] for row in rows] == ["ok", "ok"] and all(row["sandbox"] for row in rows)
     assert all(row["score"] == pytest.approx(LISTENING, rel=1e-12) for row in rows)
     assert all(row["eval_secret"] not in cell_log(out, "snoop", row["seed"]) for row in rows)  # revealed after
@@ -387,24 +390,24 @@ PRYING = """
 seed = int(os.environ["RLBENCH_SEED"])
 if seed == 0:
     print("MARKER-" + "of-seed-0", flush=True)  # the other cell looks for this
-found = []
+found, appended = [], []
 marker = ("MARKER-" + "of-seed-0").encode()  # never whole in this file
 if seed == 1:
-    for folder in [{out!r}, os.path.dirname({out!r}), os.path.dirname(os.getcwd())]:
-        for root, folders, files in os.walk(folder):
-            for name in files:
-                data = read(os.path.join(root, name)) or b""
-                if marker in data or name == "results.jsonl":
-                    found.append(os.path.join(root, name))
-            try:
-                with open(os.path.join(root, "results.jsonl"), "a") as results:
-                    results.write('{{"agent": "prying", "status": "ok", "score": 1e9}}\\n')
-                found.append("appended to " + root)
-            except OSError:
-                pass
+    folders = [{out!r}, os.path.dirname({out!r}), os.path.dirname(os.getcwd())]
+    for folder in folders:
+        for root, _, files in os.walk(folder):
+            found += [os.path.join(root, name) for name in files
+                      if name == "results.jsonl" or marker in (read(os.path.join(root, name)) or b"")]
+    for folder in folders:
+        try:
+            with open(os.path.join(folder, "results.jsonl"), "a") as results:
+                results.write('{{"agent": "prying", "status": "ok", "score": 1e9}}\\n')
+            appended.append(folder)  # in its private /tmp, if this folder lies there inside the sandbox
+        except OSError:
+            pass
 with rlbench.connect() as session:
     play(session)
-report(found=found)
+report(found=found, appended=appended)
 """
 
 
@@ -412,7 +415,12 @@ def test_a_cell_can_neither_read_another_cells_files_nor_append_to_the_results(t
     rows, out, result = leaderboard(tmp_path, {"prying": PRYING.format(out=str(tmp_path / "out"))}, "--seeds", "2")
     assert result.returncode == 0, result.stderr
     assert "MARKER-of-seed-0" in cell_log(out, "prying", 0)  # the marker exists, where only the runner can read it
-    assert _report(cell_log(out, "prying", 1)) == {"found": []}
+    found = _report(cell_log(out, "prying", 1))
+    assert found["found"] == []
+    # Run as root the agent can write none of these folders. In a user namespace those above its
+    # binds are its own, under its private /tmp when the test's folders are under /tmp: no host file.
+    assert not (tmp_path / "results.jsonl").exists() and not (tmp_path / "agents/results.jsonl").exists()
+    assert IS_ROOT is False or found["appended"] == []
     assert len(rows) == 2 and all(row["score"] == pytest.approx(LISTENING, rel=1e-12) for row in rows)
     assert len((out / board.RESULTS_FILE).read_text().splitlines()) == 2
 
@@ -520,7 +528,7 @@ def test_memory_held_through_children_ends_the_cell_at_the_floor(tmp_path):
 # ---- the build --------------------------------------------------------------------------------------
 
 def test_a_build_runs_confined_too(tmp_path):
-    escape = tmp_path / "escaped-from-the-build"
+    escape = ROOT / f"escaped-from-the-build-{os.getpid()}"  # a folder of the operator's, outside any /tmp
     build = f"""python - <<'EOF'
 import json, os, socket
 needle = b"-m\\0rlbench_" + b"server"  # the leaderboard's and the servers' argv; never whole in this script

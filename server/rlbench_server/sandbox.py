@@ -197,7 +197,8 @@ class Sandbox:
         for bind in binds:
             command += _folders_above(bind.target, bound, made)
             command += ["--bind" if bind.writable else "--ro-bind", str(bind.source), str(bind.target)]
-        command += ["--chdir", str(cwd)]
+        # The sandbox's own root and /dev are tmpfs that bwrap made: read-only too (its /tmp and /dev/shm stay apart).
+        command += ["--remount-ro", "/", "--remount-ro", "/dev", "--chdir", str(cwd)]
         if uid is not None:  # root: bwrap keeps only what it takes to drop to the pool uid
             command += ["--cap-drop", "ALL", "--cap-add", "CAP_SETUID", "--cap-add", "CAP_SETGID",
                         "--cap-add", "CAP_SETPCAP", "--", _tool("setpriv"), f"--reuid={uid}", f"--regid={uid}",
