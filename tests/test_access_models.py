@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+import scipy.stats
 
 import rlbench
 from rlbench.wire import encode
@@ -176,6 +177,19 @@ def test_trace_score_is_the_average_reward_of_the_whole_life(spawn):
     assert record["criterion"] == "average_reward"
     assert record["score"] == 1.0 and record["ci95"] == [1.0, 1.0]
     assert record["returns"] == [1.0] * 10 and record["samples_used"] == 300
+
+
+def test_a_trace_score_is_the_life_average_even_when_the_blocks_differ_in_length(spawn):
+    """SPEC 10: L = 10 steps in B = 3 blocks of 4, 3 and 3 steps; the score is the 10 rewards' mean,
+    not the mean of the 3 block averages; the interval is the block averages' about that score."""
+    session = spawn("kakade-two-state-v1", "trace", "--budget", "10", "--episodes", "3")
+    rewards = [session.step(action).reward for action in [1] + [0] * 9]
+    record = session.evaluate(lambda o: 0)
+    blocks = [sum(rewards[0:4]) / 4, sum(rewards[4:7]) / 3, sum(rewards[7:10]) / 3]
+    assert record["returns"] == pytest.approx(blocks, abs=1e-15)
+    assert record["score"] == pytest.approx(sum(rewards) / 10, abs=1e-15) != pytest.approx(sum(blocks) / 3)
+    half_width = scipy.stats.t.ppf(0.975, 2) * np.std(blocks, ddof=1) / np.sqrt(3)
+    assert record["ci95"] == pytest.approx([record["score"] - half_width, record["score"] + half_width], abs=1e-12)
 
 
 def test_a_trace_life_is_a_whole_number_of_steps_of_every_instance(spawn):

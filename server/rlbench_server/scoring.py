@@ -29,10 +29,14 @@ class EvaluationSeeds:
         return np.random.default_rng(self.seed(episode))
 
 
-def mean_with_ci95(values) -> tuple[float, list[float] | None]:
-    """The mean and its two-sided 95% Student-t interval (None for fewer than 2 values)."""
+def mean_with_ci95(values, mean: float | None = None) -> tuple[float, list[float] | None]:
+    """The mean and its two-sided 95% Student-t interval (None for fewer than 2 values).
+
+    `mean`, if given, replaces the values' own mean as the centre (a trace life's average reward,
+    whose blocks may differ in length by one step); the half-width is always the values'.
+    """
     values = np.asarray(values, dtype=np.float64)
-    mean = float(values.mean())
+    mean = float(values.mean()) if mean is None else float(mean)
     if values.size < 2:
         return mean, None
     half_width = stdtrit(values.size - 1, 0.975) * values.std(ddof=1) / math.sqrt(values.size)

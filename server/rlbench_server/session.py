@@ -503,12 +503,14 @@ class Session:
         return {"type": "result", "record": checkpoint}
 
     def _life_score(self) -> dict:
+        """The life's average reward per step; the blocks' averages give the interval (batch means)."""
         length, blocks = self._life_length, len(self._life_blocks)
         edges = -(-np.arange(blocks + 1) * length // blocks)  # ceil(k * length / blocks)
-        return {"criterion": "average_reward", "returns": (self._life_blocks / np.diff(edges)).tolist()}
+        return {"criterion": "average_reward", "returns": (self._life_blocks / np.diff(edges)).tolist(),
+                "score": float(self._life_blocks.sum()) / length}
 
     def _finish(self, outcome: dict) -> dict:
-        score, ci95 = mean_with_ci95(outcome["returns"])
+        score, ci95 = mean_with_ci95(outcome["returns"], outcome.get("score"))
         problem = self.problem
         self.record = {
             "status": "complete",
