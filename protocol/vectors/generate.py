@@ -224,6 +224,8 @@ def value_vectors() -> list[dict]:
     add("nd_0d_int8", "0-d int8: 8-byte header, one data byte", nd(-5, np.int8))
     add("nd_empty_1d", "shape (0,): header only, no data; fixext 8", nd([], np.float64))
     add("nd_empty_0x3", "shape (0, 3): 12-byte header padded to 16, no data", nd(np.zeros((0, 3)), np.float32))
+    add("nd_empty_large", "float64 shape (0, 2**30, 2**29): no elements; 8 bytes times the non-zero dimensions "
+                          "is 2**62, within the bound of 2**63 - 1", nd(np.zeros((0, 2**30, 2**29)), np.float64))
     add("nd_2d_float64", "2-d float64 shape (2, 3), row-major", f64([[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]]))
     add("nd_2d_int32_padding", "2-d int32 shape (2, 1): shape ends at byte 12, 4 zero padding bytes",
         nd([[7], [-7]], np.int32))
@@ -563,6 +565,8 @@ def invalid_vectors() -> list[dict]:
                               "arithmetic; no data", _step_with(_ndarray_payload(11, [65536] * 4)))
     body("nd_bytes_overflow", "float64 shape (2**31, 2**30): 2**61 elements of 8 bytes, 2**64 bytes, which "
                               "wraps to 0; no data", _step_with(_ndarray_payload(11, [2**31, 2**30])))
+    body("nd_empty_too_large", "float64 shape (0, 2**30, 2**30): no elements, but 8 bytes times the non-zero "
+                               "dimensions is 2**63, past the bound of 2**63 - 1", _step_with(_ndarray_payload(11, [0, 2**30, 2**30])))
 
     # framing: a byte stream read frame by frame
     too_big = struct.pack(">I", wire.MAX_FRAME_BYTES + 1).hex()

@@ -105,21 +105,24 @@ rlb_error rlb_ndarray_parse(const char *payload, size_t size, rlb_array *out, co
             return RLB_ERR_MALFORMED_MESSAGE;
         }
     }
-    /* Any zero dimension makes the count 0, whatever the others; else refuse overflow. */
+    /* itemsize times the non-zero dimensions must stay below 2^63, even when a zero one
+       leaves no elements (SPEC 3.2); the data then holds count * itemsize bytes. */
     int has_zero = 0, overflow = 0;
-    size_t count = 1;
+    size_t bytes_of_nonzero = item_size;
     for (uint32_t axis = 0; axis < ndim; axis++) {
         uint32_t length;
         memcpy(&length, bytes + 4 + 4 * axis, 4);
         out->shape[axis] = length;
-        has_zero |= length == 0;
-        overflow |= __builtin_mul_overflow(count, (size_t)length, &count);
+        if (length == 0)
+            has_zero = 1;
+        else
+            overflow |= __builtin_mul_overflow(bytes_of_nonzero, (size_t)length, &bytes_of_nonzero);
     }
-    size_t data_size = 0;
-    if (!has_zero && (overflow || __builtin_mul_overflow(count, item_size, &data_size))) {
-        *why = "ndarray shape overflows";
+    if (overflow || bytes_of_nonzero > (size_t)INT64_MAX) {
+        *why = "ndarray shape is too large for any machine";
         return RLB_ERR_MALFORMED_MESSAGE;
     }
+    size_t data_size = has_zero ? 0 : bytes_of_nonzero;
     if (size - offset != data_size) {
         *why = "ndarray data length does not match its shape and dtype";
         return RLB_ERR_MALFORMED_MESSAGE;

@@ -38,6 +38,8 @@ FRAME_HEADER = struct.Struct(">I")
 
 NDARRAY_EXT = 1
 MAX_NDIM = 32
+MAX_NDARRAY_BYTES = 2**63 - 1
+"""Bound on itemsize times the product of an ndarray's non-zero dimensions, even with no elements (SPEC.md 3.2)."""
 
 DTYPE_CODES: dict[str, int] = {
     "bool": 1,
@@ -101,6 +103,8 @@ def ndarray_from_ext(payload: bytes) -> np.ndarray:
     if payload[4 + 4 * ndim:data_offset].strip(b"\0"):
         raise ValueError("ndarray header padding is not zero")
     shape = _SHAPES[ndim].unpack_from(payload, 4)
+    if dtype.itemsize * math.prod(dim for dim in shape if dim) > MAX_NDARRAY_BYTES:
+        raise ValueError(f"ndarray of shape {shape} and dtype {dtype.name} is too large for any machine")
     count = math.prod(shape)  # exact: Python integers do not overflow
     if len(payload) - data_offset != count * dtype.itemsize:
         raise ValueError(f"ndarray of shape {shape} and dtype {dtype.name} has the wrong data length")

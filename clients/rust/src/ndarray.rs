@@ -510,12 +510,25 @@ fn parse_header(payload: &[u8]) -> Result<(Dtype, Vec<usize>, usize), ArrayError
         .chunks_exact(4)
         .map(|dim| u32::from_le_bytes(dim.try_into().expect("4 bytes")) as usize)
         .collect();
-    let bytes = shape
+    // itemsize times the non-zero dimensions stays below 2^63, even with no elements (SPEC 3.2).
+    let nonzero_bytes = shape
         .iter()
-        .try_fold(dtype.itemsize() as u128, |bytes, &dim| {
-            bytes.checked_mul(dim as u128)
+        .filter(|&&dim| dim != 0)
+        .try_fold(dtype.itemsize() as u64, |bytes, &dim| {
+            bytes.checked_mul(dim as u64)
         });
-    if bytes != Some((payload.len() - offset) as u128) {
+    if !nonzero_bytes.is_some_and(|bytes| bytes <= i64::MAX as u64) {
+        return fail(&format!(
+            "shape {shape:?} of {} is too large for any machine",
+            dtype.name()
+        ));
+    }
+    let bytes = if shape.contains(&0) {
+        Some(0)
+    } else {
+        nonzero_bytes
+    };
+    if bytes != Some((payload.len() - offset) as u64) {
         return fail(&format!(
             "{} data bytes do not fill shape {shape:?} of {}",
             payload.len() - offset,

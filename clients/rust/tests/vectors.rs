@@ -223,7 +223,7 @@ fn frames_write_and_read_byte_for_byte() {
 #[test]
 fn invalid_inputs_give_the_named_errors() {
     let all = vectors("invalid.json");
-    assert_eq!(all.len(), 51);
+    assert_eq!(all.len(), 52);
     for vector in &all {
         let name = vector["name"].as_str().unwrap();
         let hex = hex_of(vector, "hex");
