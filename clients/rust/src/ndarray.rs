@@ -517,7 +517,7 @@ fn parse_header(payload: &[u8]) -> Result<(Dtype, Vec<usize>, usize), ArrayError
         .try_fold(dtype.itemsize() as u64, |bytes, &dim| {
             bytes.checked_mul(dim as u64)
         });
-    if !nonzero_bytes.is_some_and(|bytes| bytes <= i64::MAX as u64) {
+    if nonzero_bytes.is_none_or(|bytes| bytes > i64::MAX as u64) {
         return fail(&format!(
             "shape {shape:?} of {} is too large for any machine",
             dtype.name()
