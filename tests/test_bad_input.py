@@ -669,13 +669,28 @@ def test_hello_with_wrong_field_types_is_invalid_argument(raw):
         hello("reset", instances="2"),
         hello("reset", instances=1.5),
         hello("reset", instances=True),
-        hello("reset", instances=None),
         hello("reset", instances=[1]),
+        hello("reset", client=7),
+        hello("reset", client=b"rlbench-c/1"),
+        hello("reset", client=["rlbench", 1]),
     ]
     for message in bad_hellos:
         expect_nonfatal(server, message, ErrorCode.INVALID_ARGUMENT.value)
     expect_nonfatal(server, hello("reset", instances=10**6), ErrorCode.LIMIT_EXCEEDED.value)
+    expect_nonfatal(server, hello("reset", instances=10**6, client=7), ErrorCode.INVALID_ARGUMENT.value)  # fields first
     assert server.call(hello("reset", instances=2))["instances"] == 2
+    server.finish()
+
+
+def test_a_nil_optional_field_is_an_absent_one(raw):
+    """SPEC 3.1: nil stands for "not given" (serde's None, for one); a required field at nil is missing."""
+    server = open_session(raw, TWO_STATE, "explicit", instances=None, client=None)
+    assert server.call({"type": "start", "id": 1, "count": 2, "seeds": None})["type"] == "start_reply"
+    expect_nonfatal(server, {"type": "start", "count": None, "seeds": None}, ErrorCode.INVALID_ARGUMENT.value)
+    expect_nonfatal(server, {"type": "sample", "states": [0], "actions": None}, ErrorCode.INVALID_ARGUMENT.value)
+    reply = server.call({"type": "reset", "instances": None, "id": None})
+    assert reply["type"] == "reset_reply" and reply["instances"].tolist() == [0] and reply["id"] is None
+    assert server.call({"type": "ping", "id": None}) == {"type": "pong", "id": None}  # id is copied, nil too
     server.finish()
 
 

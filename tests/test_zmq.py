@@ -240,8 +240,7 @@ def test_a_reply_past_the_deadline_is_a_timeout(tmp_path):
 
 def test_the_ipc_socket_is_private_to_its_owner(listen, tmp_path):
     address = listen("kakade-two-state-v1")
-    mode = stat.S_IMODE(os.stat(address.removeprefix("ipc://")).st_mode)
-    assert mode & 0o077 == 0
+    assert stat.S_IMODE(os.stat(address.removeprefix("ipc://")).st_mode) == 0o600  # SPEC 2.3
 
 
 @pytest.mark.parametrize("address", ["tcp://0.0.0.0:*", "tcp://192.0.2.1:5555", "udp://x", "ipc://"])

@@ -160,7 +160,12 @@ class Session:
     # ---- dispatch -------------------------------------------------------------------
 
     def handle(self, message: dict) -> dict:
-        """Answer one decoded request; sets `closed` after a fatal error or `close`."""
+        """Answer one decoded request; sets `closed` after a fatal error or `close`.
+
+        A field at nil is a field not given (SPEC.md 3.1); `id` alone is copied back whatever it holds.
+        """
+        if any(value is None for value in message.values()):
+            message = {key: value for key, value in message.items() if value is not None or key == "id"}
         kind = message.get("type")
         try:
             handler = self._handlers.get(kind) if isinstance(kind, str) else None
@@ -218,6 +223,8 @@ class Session:
         instances = message.get("instances", 1)
         if type(instances) is not int or instances < 1:
             raise InvalidArgument("hello.instances must be a positive integer")
+        if not isinstance(message.get("client", ""), str):
+            raise InvalidArgument("hello.client must be a str naming the client and its version")
         if instances > self.config.max_instances:
             raise LimitExceeded(f"at most {self.config.max_instances} instances per session")
         # Under trace the life is every step the budget allows all instances to take together.

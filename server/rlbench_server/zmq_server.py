@@ -133,7 +133,7 @@ class ZmqServer:
         self.poller.register(self.monitor, zmq.POLLIN)
         self.poller.register(self.socket, zmq.POLLIN)
         if address.startswith("ipc://"):
-            previous = os.umask(0o077)  # the socket file is the client's credential: 0600
+            previous = os.umask(0o177)  # the socket file is the client's credential: 0600
             try:
                 self.socket.bind(address)
             finally:
