@@ -285,8 +285,8 @@ def expect_nonfatal(server: RawServer, message, code: str) -> dict:
     """Send `message`, expect a non-fatal `code` error, then check the session goes on (ping -> pong)."""
     reply = server.call(message)
     assert_error(reply, code, False, context=_short(message))
-    if isinstance(message, dict) and isinstance(message.get("type"), str):
-        assert reply.get("in_reply_to") == message["type"], reply
+    if isinstance(message, dict) and isinstance(message.get("type"), str):  # quoted up to 64 bytes
+        assert reply.get("in_reply_to") == message["type"].encode()[:64].decode(errors="ignore"), reply
     assert_pong(server, context=f"after {_short(message)}")
     return reply
 

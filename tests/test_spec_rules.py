@@ -86,9 +86,9 @@ def test_the_episode_state_is_checked_after_the_arguments_and_before_the_budget(
 
 
 def test_welcome_announces_every_limit():
-    welcome = in_process("kakade-two-state-v1", max_instances=4, max_batch=9, max_checkpoints=3).handle(
-        {"type": "hello", "protocol": [1], "access": "reset"})
-    assert welcome["limits"] == {"max_frame": 64 * 1024 * 1024, "max_batch": 9, "max_instances": 4,
+    welcome = in_process("kakade-two-state-v1", max_instances=4, max_batch=9, max_checkpoints=3,
+                         max_frame=5000, max_reply=6000).handle({"type": "hello", "protocol": [1], "access": "reset"})
+    assert welcome["limits"] == {"max_frame": 5000, "max_reply": 6000, "max_batch": 9, "max_instances": 4,
                                  "max_checkpoints": 3}
 
 

@@ -23,7 +23,7 @@ from rlbench_server import registry, runner, sandbox
 from rlbench_server.problem import Problem
 from rlbench_server.sandbox import Limits, make_non_dumpable
 from rlbench_server.serve import send_record, serve_stream, write_record
-from rlbench_server.session import Hosted, SessionConfig
+from rlbench_server.session import MIN_FRAME_BYTES, Hosted, SessionConfig, check_reply_limits
 
 ACCESS_CHOICE = click.Choice(ACCESS_MODELS)
 
@@ -57,8 +57,13 @@ def _session_options(function):
         click.option("--eval-secret", default=None, metavar="HEX",
                      help="Fix the evaluation secret (reproducible scores); by default it is random. Any process "
                           "of your uid can read a command line: `rlbench run` hands it to its server by a pipe."),
-        click.option("--max-frame", type=click.IntRange(min=1024, max=MAX_FRAME_BYTES), default=MAX_FRAME_BYTES,
-                     show_default=True, help="Largest message the server accepts, in bytes."),
+        click.option("--max-frame", type=click.IntRange(min=MIN_FRAME_BYTES, max=MAX_FRAME_BYTES),
+                     default=MAX_FRAME_BYTES, show_default=True,
+                     help="Largest request the server reads, in bytes; past it the connection is dropped."),
+        click.option("--max-reply", type=click.IntRange(min=MIN_FRAME_BYTES, max=MAX_FRAME_BYTES),
+                     default=MAX_FRAME_BYTES, show_default=True,
+                     help="Largest reply the server sends, in bytes; a call whose reply would be larger is "
+                          "refused with limit_exceeded and changes nothing."),
         click.option("--max-batch", type=click.IntRange(min=1), default=SessionConfig.max_batch, show_default=True,
                      help="Most items in one batched call (start, sample, reset, step); more get limit_exceeded."),
         click.option("--max-checkpoints", type=click.IntRange(min=0), default=SessionConfig.max_checkpoints,
@@ -68,10 +73,10 @@ def _session_options(function):
     ]
 
     @functools.wraps(function)
-    def with_config(*args, budget, episodes, seed, eval_secret, max_frame, max_batch, max_checkpoints,
+    def with_config(*args, budget, episodes, seed, eval_secret, max_frame, max_reply, max_batch, max_checkpoints,
                     checkpoint_episodes, **rest):
         config = SessionConfig(budget=budget, evaluation_episodes=episodes, seed=seed, max_frame=max_frame,
-                               max_batch=max_batch, max_checkpoints=max_checkpoints,
+                               max_reply=max_reply, max_batch=max_batch, max_checkpoints=max_checkpoints,
                                checkpoint_episodes=checkpoint_episodes)
         if eval_secret is not None:
             config.eval_secret = _secret(eval_secret)
@@ -228,7 +233,8 @@ def serve(problem, access, kwargs, config, max_instances, result_path, listen, a
     config.access = None if access is None else derivable_from(access)
     try:
         hosted = Hosted(instance)
-    except ValueError as error:  # invalid tables or factors: `rlbench check` says more
+        check_reply_limits(hosted, config)
+    except ValueError as error:  # invalid tables or factors (`rlbench check` says more), or too small a max_reply
         raise click.ClickException(f"{instance.name()} cannot be served: {error}") from None
     if listen is not None:
         if result_fd is not None:

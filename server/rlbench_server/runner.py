@@ -56,6 +56,7 @@ def server_command(problem: str, access: str, kwargs: dict, config: SessionConfi
     command = [sys.executable, "-m", "rlbench_server", "serve", problem, "--access", access,
                "--kwargs", json.dumps(kwargs), "--budget", str(config.budget),
                "--episodes", str(config.evaluation_episodes), "--max-frame", str(config.max_frame),
+               "--max-reply", str(config.max_reply),
                "--max-batch", str(config.max_batch), "--max-checkpoints", str(config.max_checkpoints),
                "--checkpoint-episodes", str(config.checkpoint_episodes),
                "--eval-secret-fd", str(secret_fd), "--result-fd", str(result_fd), "--die-with-parent"]

@@ -14,8 +14,8 @@ import os
 import tempfile
 from collections.abc import Callable
 
-from rlbench.errors import ConnectionClosed, FrameTooLarge, LimitExceeded, MalformedMessage, TruncatedFrame
-from rlbench.wire import Transport, decode, encode
+from rlbench.errors import ConnectionClosed, FrameTooLarge, TruncatedFrame
+from rlbench.wire import Transport, encode
 
 from rlbench_server.session import Hosted, Session, SessionConfig, error_reply
 
@@ -34,7 +34,7 @@ def serve_stream(hosted: Hosted, config: SessionConfig, transport: Transport,
         try:
             body = transport.recv()
         except FrameTooLarge as error:
-            _send(transport, error_reply(error, None))
+            _send(transport, encode(error_reply(error, None)))
             log.warning("closing session: %s", error)
             break
         except TruncatedFrame as error:
@@ -43,10 +43,7 @@ def serve_stream(hosted: Hosted, config: SessionConfig, transport: Transport,
         if body is None:
             log.info("client closed the stream")
             break
-        try:
-            reply = session.handle(decode(body))
-        except MalformedMessage as error:
-            reply = error_reply(error, None)
+        reply = session.respond(body)
         if session.record is not None and on_record is not None:
             on_record({**session.record, "eval_secret": config.eval_secret.hex()})
             on_record = None
@@ -56,13 +53,10 @@ def serve_stream(hosted: Hosted, config: SessionConfig, transport: Transport,
     return session
 
 
-def _send(transport: Transport, reply: dict) -> bool:
-    """Send a reply; a reply too large for a frame becomes `limit_exceeded`. False if the peer left."""
+def _send(transport: Transport, body: bytes) -> bool:
+    """Send an encoded reply; False if the peer left."""
     try:
-        try:
-            transport.send(encode(reply))
-        except FrameTooLarge as error:
-            transport.send(encode(error_reply(LimitExceeded(f"the reply is too large: {error}"), reply.get("type"))))
+        transport.send(body)
     except ConnectionClosed as error:
         log.warning("client went away: %s", error)
         return False

@@ -7,6 +7,7 @@ becomes `internal_error` without changing the session's hidden states or counts.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import logging
 import secrets
@@ -23,13 +24,14 @@ from rlbench.errors import (
     InternalError,
     InvalidArgument,
     LimitExceeded,
+    MalformedMessage,
     OutOfSequence,
     ProtocolMismatch,
     RlbenchError,
     UnknownMessage,
 )
 from rlbench.spaces import Discrete, batch_size
-from rlbench.wire import MAX_FRAME_BYTES, PROTOCOL_VERSIONS
+from rlbench.wire import MAX_FRAME_BYTES, PROTOCOL_VERSIONS, decode, encode
 
 from rlbench_server.derive import derive
 from rlbench_server.problem import Problem
@@ -40,6 +42,16 @@ log = logging.getLogger("rlbench.server")
 # Checkpoint k's episode j is driven by evaluation seed index OFFSET + k * STRIDE + j (SPEC.md 10).
 CHECKPOINT_SEED_OFFSET = 2**63
 CHECKPOINT_SEED_STRIDE = 2**32
+MIN_FRAME_BYTES = 1024
+"""Smallest max_frame and max_reply a server may announce: every error reply fits in it."""
+MAX_ID_BYTES = 256
+"""Largest encoded `{"id": id}` a request may carry, so that echoing it never swells a reply past max_reply."""
+MAX_MESSAGE_BYTES = 512
+"""Error messages are cut to this many bytes: they may quote what the client sent."""
+MAX_TYPE_BYTES = 64
+"""An error's `in_reply_to` quotes at most this many bytes of the request's type."""
+DRAWING_CALLS = frozenset({"hello", "start", "sample", "reset", "step"})
+"""Calls that draw from the session's training stream, which a failed call rewinds."""
 TRAINING_STREAM_LABEL = b"rlbench training"
 """Appended to secret and session id to key a session's own training stream (SPEC.md 6, "Seeds")."""
 
@@ -70,7 +82,10 @@ class SessionConfig:
     max_instances: int = 1024
     """Most parallel instances a session may ask for at `hello`."""
     max_frame: int = MAX_FRAME_BYTES
-    """Largest frame the server accepts, announced at the handshake."""
+    """Largest request body the server reads, announced at the handshake; past it the stream is dropped."""
+    max_reply: int = MAX_FRAME_BYTES
+    """Largest reply body the server sends, announced at the handshake; a call whose reply would be larger
+    gets `limit_exceeded` and changes nothing."""
     max_checkpoints: int = 20
     """Most checkpoint evaluations (`evaluate` with `checkpoint`) a session may ask for."""
     checkpoint_episodes: int = 10
@@ -81,6 +96,8 @@ class SessionConfig:
                                   self.checkpoint_episodes) < 1 or self.max_checkpoints < 0:
             raise ValueError("budget and max_checkpoints must be >= 0; evaluation_episodes, max_batch, "
                              "max_instances and checkpoint_episodes >= 1")
+        if not MIN_FRAME_BYTES <= min(self.max_frame, self.max_reply) <= max(self.max_frame, self.max_reply) <= MAX_FRAME_BYTES:
+            raise ValueError(f"max_frame and max_reply must lie in [{MIN_FRAME_BYTES}, {MAX_FRAME_BYTES}]")
 
 
 class Hosted:
@@ -141,6 +158,10 @@ class Session:
         self.budget_refusals = 0
         self._checkpoints: list[dict] = []
         self._checkpointing = False
+        self._id: Any = _NO_ID
+        """The `id` of the request being answered, copied into its reply."""
+        self._encoded: tuple[dict, bytes] | None = None
+        """The reply to the request being answered and its encoding, once a handler has checked its size."""
         self.generator = training_generator(config.eval_secret, self.id, config.seed)
         self._seeds = EvaluationSeeds(config.eval_secret, self.id)
         self._handlers = {
@@ -167,7 +188,13 @@ class Session:
         if any(value is None for value in message.values()):
             message = {key: value for key, value in message.items() if value is not None or key == "id"}
         kind = message.get("type")
+        self._id = message.get("id", _NO_ID)
+        self._encoded = None
+        rewind = self.generator.bit_generator.state if kind in DRAWING_CALLS and not self.closed else None
         try:
+            if self._id is not _NO_ID and not _id_fits(self._id):
+                self._id = _NO_ID
+                raise InvalidArgument(f"an id may take at most {MAX_ID_BYTES - 4} bytes; use an integer")
             handler = self._handlers.get(kind) if isinstance(kind, str) else None
             if handler is None:
                 raise UnknownMessage(f"unknown message type {kind!r}; see SPEC.md 'Messages'")
@@ -176,14 +203,53 @@ class Session:
             if self.phase == "finished" and kind not in ("ping", "close"):
                 raise OutOfSequence("the session has been evaluated; only 'close' and 'ping' remain")
             reply = handler(message)
-        except RlbenchError as error:
-            reply = error_reply(error, kind)
-            self.closed = self.closed or error.fatal
-        except Exception as exc:  # a bug in the problem must not take the server down
-            log.exception("problem %s raised during %r", self.problem.name(), kind)
-            reply = error_reply(InternalError(f"the problem raised {type(exc).__name__}: {exc}"), kind)
-        if "id" in message:
-            reply = {"type": reply.pop("type"), "id": message["id"], **reply}
+        except Exception as exc:
+            if rewind is not None:  # a failed call changes nothing, its draws included (SPEC.md 8)
+                self.generator.bit_generator.state = rewind
+            if not isinstance(exc, RlbenchError):  # a bug in the problem must not take the server down
+                log.exception("problem %s raised during %r", self.problem.name(), kind)
+                exc = InternalError(f"the problem raised {type(exc).__name__}: {exc}")
+            reply = error_reply(exc, kind)
+            self.closed = self.closed or exc.fatal
+            self._encoded = None
+        if self._encoded is not None and self._encoded[0] is reply:
+            return reply
+        return self._with_id(reply)
+
+    def respond(self, body: bytes) -> bytes:
+        """Decode one request body, answer it, and encode the reply (SPEC.md 2.1, 8)."""
+        try:
+            message = decode(body)
+        except MalformedMessage as error:
+            return encode(error_reply(error, None))
+        reply = self.handle(message)
+        if self._encoded is not None and self._encoded[0] is reply:
+            return self._encoded[1]
+        encoded = encode(reply)
+        if len(encoded) > self.config.max_reply:  # no handler foresaw it: say so rather than break the stream
+            log.error("a %s reply of %d bytes exceeds max_reply", reply["type"], len(encoded))
+            refusal = LimitExceeded(f"the reply would be {len(encoded)} bytes, above max_reply")
+            encoded = encode(self._with_id(error_reply(refusal, message["type"])))
+        return encoded
+
+    def _with_id(self, reply: dict) -> dict:
+        """The reply with the request's `id` copied in, directly after `type` (SPEC.md 3.1)."""
+        if self._id is _NO_ID:
+            return reply
+        return {"type": reply["type"], "id": self._id, **{k: v for k, v in reply.items() if k != "type"}}
+
+    def _checked(self, reply: dict) -> dict:
+        """The reply as it will be sent; LimitExceeded if it would be larger than max_reply.
+
+        Handlers call this before they commit anything, so a refused reply costs nothing; its
+        encoding is kept for `respond`, so no reply is encoded twice.
+        """
+        reply = self._with_id(reply)
+        encoded = encode(reply)
+        if len(encoded) > self.config.max_reply:
+            raise LimitExceeded(f"the {reply['type']} would be {len(encoded)} bytes, above this server's "
+                                f"max_reply of {self.config.max_reply}: ask for fewer items at a time")
+        self._encoded = (reply, encoded)
         return reply
 
     def _require(self, call: str, model: str) -> None:
@@ -239,7 +305,7 @@ class Session:
         self._episode_steps = np.zeros(instances, dtype=np.int64)
         self._running = np.zeros(instances, dtype=bool)
         self._started = time.monotonic()
-        welcome = self._welcome()  # under trace this starts the lives, which may fail
+        welcome = self._checked(self._welcome())  # under trace this starts the lives, which may fail
         self.phase = "open"
         return welcome
 
@@ -263,8 +329,9 @@ class Session:
             "budget": self.config.budget,
             "evaluation_episodes": self.config.evaluation_episodes,
             "instances": self.instances,
-            "limits": {"max_frame": self.config.max_frame, "max_batch": self.config.max_batch,
-                       "max_instances": self.config.max_instances, "max_checkpoints": self.config.max_checkpoints},
+            "limits": {"max_frame": self.config.max_frame, "max_reply": self.config.max_reply,
+                       "max_batch": self.config.max_batch, "max_instances": self.config.max_instances,
+                       "max_checkpoints": self.config.max_checkpoints},
             "checkpoint_episodes": self.config.checkpoint_episodes,
         }
         if self.access == "explicit":
@@ -288,13 +355,13 @@ class Session:
         if self.hosted.tables is None:
             raise LimitExceeded("this problem's explicit description is factored (its flat tables could "
                                 "have more states than fit any frame): use 'factored'")
-        return {"type": "tables_reply", **self.hosted.tables.to_wire()}
+        return self._checked({"type": "tables_reply", **self.hosted.tables.to_wire()})
 
     def _factored(self, message: dict) -> dict:
         self._require("factored", "explicit")
         if self.hosted.factored is None:
             raise InvalidArgument("this problem has no factored description: use 'tables'")
-        return {"type": "factored_reply", **self.hosted.factored.to_wire()}
+        return self._checked({"type": "factored_reply", **self.hosted.factored.to_wire()})
 
     @property
     def _state_batches(self):
@@ -317,8 +384,9 @@ class Session:
             generators = self._seeded_generators(seeds, None)
         self._charge("start", len(generators))
         states, observations = self.simulator.start_batch(generators)
+        reply = self._checked({"type": "start_reply", "states": states, "observations": observations})
         self._spend("start", len(generators))
-        return {"type": "start_reply", "states": states, "observations": observations}
+        return reply
 
     def _sample(self, message: dict) -> dict:
         seeds = message.get("seeds")
@@ -333,9 +401,10 @@ class Session:
             generators = self._seeded_generators(seeds, count)
         self._charge("sample", count)
         batch = self.simulator.sample_batch(states, actions, generators)
+        reply = self._checked({"type": "sample_reply", "states": batch.states, "observations": batch.observations,
+                               "rewards": batch.rewards, "terminal": batch.terminal})
         self._spend("sample", count)
-        return {"type": "sample_reply", "states": batch.states, "observations": batch.observations,
-                "rewards": batch.rewards, "terminal": batch.terminal}
+        return reply
 
     def _check_batch(self, count: int) -> int:
         if count > self.config.max_batch:
@@ -362,18 +431,19 @@ class Session:
     # ---- reset and trace -------------------------------------------------------------
 
     def _begin_episodes(self, instances: np.ndarray):
-        """Start new episodes on `instances`; returns their first observations, a batch.
-
-        All starts are drawn before any is committed, so a failing problem changes nothing.
-        """
+        """Start new episodes on `instances`; returns their first observations, a batch."""
         states, observations = self.simulator.start_batch([self.generator] * len(instances))
+        self._place_episodes(instances, states)
+        return observations
+
+    def _place_episodes(self, instances: np.ndarray, states) -> None:
+        """Commit freshly drawn start states to `instances` (drawn first, so a failing problem changes nothing)."""
         if len(instances):
             if self._states is None:  # idle instances hold copies of a started state
                 self._states = self._state_batches.take(states, np.zeros(self.instances, dtype=np.int64))
             self._state_batches.put(self._states, instances, states)
         self._episode_steps[instances] = 0
         self._running[instances] = True
-        return observations
 
     def _reset(self, message: dict) -> dict:
         self._require("reset", "reset")
@@ -385,9 +455,12 @@ class Session:
             if len(np.unique(instances)) != len(instances):
                 raise InvalidArgument("reset.instances must not repeat an instance")
         self._charge("reset", len(instances))
-        observations = self._begin_episodes(instances)
+        states, observations = self.simulator.start_batch([self.generator] * len(instances))
+        reply = self._checked({"type": "reset_reply", "instances": instances.astype(np.int64),
+                               "observations": observations})
+        self._place_episodes(instances, states)
         self._spend("reset", len(instances))
-        return {"type": "reset_reply", "instances": instances.astype(np.int64), "observations": observations}
+        return reply
 
     def _step(self, message: dict) -> dict:
         self._require("step", "trace")
@@ -414,6 +487,8 @@ class Session:
             states, first_observations = self.simulator.start_batch([self.generator] * len(restarted))
             observations = self.problem.observation_space.take(observations, np.arange(self.instances))  # a copy
             self.problem.observation_space.put(observations, restarted, first_observations)
+        reply = self._checked({"type": "step_reply", "observations": observations, "rewards": batch.rewards,
+                               "terminated": terminated, "truncated": truncated})
         self._states = batch.states
         self._episode_steps += 1
         self._running = ~ended
@@ -424,8 +499,7 @@ class Session:
         if self.access == "trace":
             self._record_life(batch.rewards)
         self._spend("step", self.instances)
-        return {"type": "step_reply", "observations": observations, "rewards": batch.rewards,
-                "terminated": terminated, "truncated": truncated}
+        return reply
 
     def _record_life(self, rewards: np.ndarray) -> None:
         blocks = len(self._life_blocks)
@@ -517,9 +591,15 @@ class Session:
                 "score": float(self._life_blocks.sum()) / length}
 
     def _finish(self, outcome: dict) -> dict:
+        self.record = self._record(outcome)
+        self.phase = "finished"
+        return {"type": "result", "record": self.record}
+
+    def _record(self, outcome: dict) -> dict:
+        """The result record of SPEC.md 10."""
         score, ci95 = mean_with_ci95(outcome["returns"], outcome.get("score"))
         problem = self.problem
-        self.record = {
+        return {
             "status": "complete",
             "problem": problem.name(),
             "problem_id": problem.id,
@@ -544,8 +624,57 @@ class Session:
             "session": self.id.hex(),
             "wall_time_s": time.monotonic() - self._started,
         }
-        self.phase = "finished"
-        return {"type": "result", "record": self.record}
+
+
+def check_reply_limits(hosted: Hosted, config: SessionConfig) -> None:
+    """ValueError unless the largest replies of an evaluation fit max_reply.
+
+    Once an evaluation has begun its replies cannot be refused, so the server checks before it
+    serves: an `observe` of every episode at the last step, and the records with every return and
+    every checkpoint, each counted with the largest `id` a request may carry and the widest integers.
+    """
+    problem, largest = hosted.problem, 2**64 - 1
+    episodes = max(config.evaluation_episodes, config.checkpoint_episodes)
+    worst = Session(hosted, config)
+    worst.access, worst.protocol, worst.instances = "seeded-generative", PROTOCOL_VERSIONS[-1], config.max_instances
+    worst.used = worst.budget_refusals = largest
+    worst.counts = dict.fromkeys(worst.counts, largest)
+    worst.config = dataclasses.replace(config, seed=largest)
+    worst._started = time.monotonic()
+    worst._checkpoints = [{"samples_used": largest, "score": 0.5, "ci95": [0.5, 0.5], "episodes": episodes}
+                          ] * config.max_checkpoints
+    replies = {
+        "observe": {"type": "observe", "episodes": np.arange(episodes), "step": largest,
+                    "observations": problem.observation_space.sample(np.random.default_rng(0), episodes)},
+        "result": {"type": "result", "record": worst._record({"criterion": "discounted_return",
+                                                               "returns": [0.5] * episodes})},
+    }
+    for name, reply in replies.items():
+        size = len(encode(reply)) + MAX_ID_BYTES
+        if size > config.max_reply:
+            raise ValueError(f"an evaluation's {name} reply can take {size} bytes, above max_reply "
+                             f"({config.max_reply}): raise --max-reply or lower the episodes or checkpoints")
+
+
+_NO_ID = object()
+"""The request carried no `id`, so its reply has none either."""
+
+
+def refuse(body: bytes, error: RlbenchError) -> bytes:
+    """The encoded error refusing a request no session answers (SPEC.md 7.9: its `id` and type if readable)."""
+    try:
+        message = decode(body)
+    except MalformedMessage as malformed:
+        return encode(error_reply(malformed, None))
+    reply = error_reply(error, message["type"])
+    request_id = message.get("id", _NO_ID)
+    if request_id is not _NO_ID and _id_fits(request_id):
+        reply = {"type": "error", "id": request_id, **reply}
+    return encode(reply)
+
+
+def _id_fits(request_id) -> bool:
+    return type(request_id) is int or len(encode({"id": request_id})) <= MAX_ID_BYTES
 
 
 def error_reply(error: RlbenchError, in_reply_to) -> dict:
@@ -553,10 +682,16 @@ def error_reply(error: RlbenchError, in_reply_to) -> dict:
     return {
         "type": "error",
         "code": error.code.value,
-        "message": error.message,
+        "message": _cut(error.message, MAX_MESSAGE_BYTES),
         "fatal": bool(error.fatal),
-        "in_reply_to": in_reply_to if isinstance(in_reply_to, str) else None,
+        "in_reply_to": _cut(in_reply_to, MAX_TYPE_BYTES) if isinstance(in_reply_to, str) else None,
     }
+
+
+def _cut(text: str, size: int) -> str:
+    """`text` cut to its first `size` bytes of UTF-8 (whole characters only)."""
+    encoded = text.encode()
+    return text if len(encoded) <= size else encoded[:size].decode(errors="ignore")
 
 
 def _required(message: dict, name: str):

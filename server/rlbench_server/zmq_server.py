@@ -27,10 +27,10 @@ import zmq.auth
 from zmq.auth.thread import ThreadAuthenticator
 from zmq.utils.monitor import parse_monitor_message
 
-from rlbench.errors import LimitExceeded, MalformedMessage, ServerClosing
-from rlbench.wire import decode, encode
+from rlbench.errors import InvalidArgument, LimitExceeded, MalformedMessage, ServerClosing
+from rlbench.wire import encode
 from rlbench_server.serve import write_record
-from rlbench_server.session import Hosted, Session, SessionConfig, error_reply
+from rlbench_server.session import Hosted, Session, SessionConfig, error_reply, refuse
 
 log = logging.getLogger("rlbench.server")
 
@@ -118,7 +118,7 @@ class ZmqServer:
         self.context = zmq.Context()
         self.socket = self.context.socket(zmq.ROUTER)
         self.socket.setsockopt(zmq.MAXMSGSIZE, config.max_frame)  # larger messages drop the peer
-        self.socket.setsockopt(zmq.ROUTER_HANDOVER, 1)
+        self.socket.setsockopt(zmq.ROUTER_HANDOVER, 0)  # a second connection never takes over a session
         self.socket.setsockopt(zmq.LINGER, 1000)
         self.authenticator = None
         if curve is not None:
@@ -182,21 +182,23 @@ class ZmqServer:
             self._drop(identity)
             self.socket.send_multipart([identity, encode(reply)])
             return
-        session = self._session(identity, _descriptor(frames[-1]))
-        if session is None:
-            reply = error_reply(LimitExceeded(f"this server holds at most {self.max_sessions} sessions"), None)
-        elif len(bodies) != 1:
-            reply = error_reply(MalformedMessage("a message must be exactly one ZeroMQ frame"), None)
+        if len(bodies) != 1:
+            reply = encode(error_reply(MalformedMessage("a message must be exactly one ZeroMQ frame"), None))
+        elif not _generated(identity):
+            reply = refuse(bodies[0], InvalidArgument("this server refuses routing identities set by the client "
+                                                      "(ZMQ_ROUTING_ID): leave it unset", fatal=True))
         else:
-            try:
-                reply = session.handle(decode(bodies[0]))
-            except MalformedMessage as error:
-                reply = error_reply(error, None)
-            if reply["type"] == "result" and self.result_directory:
-                write_record(session.record, os.path.join(self.result_directory, f"{session.id.hex()}.json"))
-        self.socket.send_multipart([identity, encode(reply)])
-        if session is not None and session.closed:
-            self._drop(identity)
+            session = self._session(identity, _descriptor(frames[-1]))
+            if session is None:
+                reply = refuse(bodies[0], LimitExceeded(f"this server holds at most {self.max_sessions} sessions"))
+            else:
+                evaluated = session.record is not None
+                reply = session.respond(bodies[0])
+                if session.record is not None and not evaluated and self.result_directory:
+                    write_record(session.record, os.path.join(self.result_directory, f"{session.id.hex()}.json"))
+                if session.closed:
+                    self._drop(identity)
+        self.socket.send_multipart([identity, reply])
 
     def _session(self, identity: bytes, descriptor: int | None) -> Session | None:
         now = time.monotonic()
@@ -247,6 +249,11 @@ class ZmqServer:
         if self.authenticator is not None:
             self.authenticator.stop()
         self.context.term()
+
+
+def _generated(identity: bytes) -> bool:
+    """Whether libzmq made this routing identity (5 bytes, the first 0), not the client (SPEC.md 2.3)."""
+    return len(identity) == 5 and identity[0] == 0
 
 
 def _descriptor(frame: zmq.Frame) -> int | None:
