@@ -17,9 +17,11 @@ from hypothesis import HealthCheck, given, settings, strategies as st
 import hashlib
 from pathlib import Path
 
+import msgpack
 import numpy as np
 
 import rlbench
+from rlbench import wire
 from rlbench.wire import encode, decode
 from conftest import TEST_SECRET, serve_command
 from rlbench_server import registry
@@ -327,9 +329,10 @@ def test_a_client_killed_mid_call_leaves_no_session_behind(listen):
         assert session.reset().shape == (2,)
 
 
-def resident_kibibytes(pid: int) -> int:
+def resident_kibibytes(pid: int, field: str = "VmRSS") -> int:
+    """The process's resident memory now (VmRSS), or at its peak (VmHWM)."""
     with open(f"/proc/{pid}/status") as status:
-        return next(int(line.split()[1]) for line in status if line.startswith("VmRSS:"))
+        return next(int(line.split()[1]) for line in status if line.startswith(f"{field}:"))
 
 
 MEMORY_BOUND_KIB = 2 * 1024  # 2 KiB a session; measured: about 0.2 MiB in all
@@ -415,3 +418,128 @@ def listen_once(tmp_path_factory):
     yield address, bystander
     bystander.close()
     stop(process)
+
+
+# ---- one client must not hurt the others (issue: protocol conformance) -------------------------
+
+
+def test_an_ipc_address_without_a_server_fails_at_once_and_says_so(tmp_path):
+    with pytest.raises(rlbench.errors.ConnectionClosed, match="no server listens at .* does not exist"):
+        rlbench.connect(f"ipc://{tmp_path}/nobody.sock", access="reset")
+
+
+def test_a_silent_socket_fails_the_handshake_within_the_connect_deadline(tmp_path, monkeypatch):
+    context = zmq.Context()
+    silent = context.socket(zmq.ROUTER)
+    silent.bind(f"ipc://{tmp_path}/silent.sock")
+    monkeypatch.setattr(rlbench.zmq_transport, "CONNECT_TIMEOUT", 0.5)
+    transport = rlbench.zmq_transport.ZmqTransport(f"ipc://{tmp_path}/silent.sock", None, connect_timeout=0.5)
+    transport.send(b"\x81\xa4type\xa4ping")
+    with pytest.raises(rlbench.errors.TimedOut, match="no server answered at .* within 0.5 s"):
+        transport.recv()
+    silent.close(linger=0)
+    context.term()
+
+
+def test_a_tcp_client_without_keys_is_told_the_variables_are_unset(listen, keys, monkeypatch):
+    monkeypatch.delenv("RLBENCH_SERVER_KEY", raising=False)
+    monkeypatch.delenv("RLBENCH_CLIENT_KEY", raising=False)
+    address = listen("kakade-two-state-v1", *keys["options"], address="tcp://127.0.0.1:*")
+    with pytest.raises((rlbench.errors.Unauthorized, rlbench.errors.TimedOut), match="are unset"):
+        rlbench.connect(address, access="reset", timeout=5)
+
+
+@pytest.mark.parametrize("identity", [b"mine", b"\x01\x00\x00\x00\x01"])
+def test_a_client_set_routing_identity_never_reaches_a_session(listen, identity):
+    """With ROUTER_HANDOVER off and client-set identities refused, a client cannot take over a session."""
+    address = listen("kakade-two-state-v1")
+    context = zmq.Context()
+    socket = context.socket(zmq.DEALER)
+    socket.setsockopt(zmq.ROUTING_ID, identity)
+    socket.connect(address)
+    socket.send(encode({"type": "hello", "id": 1, "protocol": [1], "access": "reset"}))
+    assert socket.poll(10_000)
+    reply = decode(socket.recv())
+    assert reply["code"] == "invalid_argument" and reply["fatal"] is True and reply["id"] == 1
+    assert "ROUTING_ID" in reply["message"]
+    socket.close(linger=0)
+    context.term()
+
+
+def test_sessions_of_clients_that_close_are_free_for_the_next_at_once(listen):
+    """SPEC 2.3: 300 hello-and-close cycles against --max-sessions 5 are never refused."""
+    address = listen("kakade-two-state-v1", "--max-sessions", "5")
+    for _ in range(300):
+        with rlbench.connect(address, access="reset", timeout=10) as session:
+            assert session.access == "reset"
+
+
+def test_a_refusal_at_max_sessions_carries_the_id_and_the_type(listen):
+    address = listen("kakade-two-state-v1", "--max-sessions", "1")
+    holder = rlbench.connect(address, access="reset", timeout=10)
+    context = zmq.Context()
+    socket = context.socket(zmq.DEALER)
+    socket.connect(address)
+    started = time.monotonic()
+    socket.send(encode({"type": "hello", "id": 1, "protocol": [1], "access": "reset"}))
+    assert socket.poll(10_000)
+    reply = decode(socket.recv())
+    assert reply["code"] == "limit_exceeded" and reply["id"] == 1 and reply["in_reply_to"] == "hello"
+    assert time.monotonic() - started >= 0.9  # it waited its second for the session to end
+    socket.close(linger=0)
+    context.term()
+    holder.close()
+
+
+def hostile_bodies() -> dict[str, bytes]:
+    """The largest and costliest messages a hostile client may send a default server."""
+    return {
+        "map of 1.5M distinct keys": msgpack.packb({"type": "ping", **{f"{i:x}": 0 for i in range(1_500_000)}}),
+        "200,000 nested lists": msgpack.packb({"type": "ping", "x": [[1]] * 200_000}),
+        "the most short strings allowed": msgpack.packb({"type": "ping",
+                                                         "x": [f"{i % 100:02d}" for i in range(wire.MAX_REQUEST_VALUES - 5)]}),
+        "64 MiB of bytes": msgpack.packb({"type": "ping", "x": b"x" * (wire.MAX_FRAME_BYTES - 100)}),
+    }
+
+
+def test_a_hostile_client_costs_bounded_memory_and_spares_a_bystander(tmp_path, capsys):
+    """Decoding is bounded (SPEC 3.1): measured, the bystander's worst ping and the server's peak memory."""
+    server, address = start_listening("mountain-car-v1", f"ipc://{tmp_path}/hostile.sock")
+    bystander = rlbench.connect(address, access="reset", timeout=30)
+    bystander.reset()
+    latencies, stop_pinging = [], threading.Event()
+
+    def ping_forever():
+        while not stop_pinging.is_set():
+            started = time.monotonic()
+            bystander.ping()
+            latencies.append(time.monotonic() - started)
+            time.sleep(0.005)
+
+    pinger = threading.Thread(target=ping_forever)
+    pinger.start()
+    context = zmq.Context()
+    hostile = context.socket(zmq.DEALER)
+    hostile.connect(address)
+    answers = {}
+    for name, body in hostile_bodies().items():
+        for _ in range(3):
+            hostile.send(body)
+            assert hostile.poll(60_000), name
+            answers[name] = decode(hostile.recv())
+    stop_pinging.set()
+    pinger.join()
+    peak_mb = resident_kibibytes(server.pid, "VmHWM") / 1024
+    with capsys.disabled():
+        print(f"\nhostile client: bystander's worst ping {max(latencies) * 1000:.0f} ms over {len(latencies)} "
+              f"pings; server peak resident {peak_mb:.0f} MB")
+    assert answers["map of 1.5M distinct keys"]["code"] == "malformed_message"
+    assert answers["200,000 nested lists"]["code"] == "malformed_message"
+    assert answers["the most short strings allowed"]["type"] == "pong"
+    assert answers["64 MiB of bytes"]["type"] == "pong"
+    assert max(latencies) < 5.0 and peak_mb < 1024  # generous: measured about 0.3 s and 280 MB
+    bystander.step(0)
+    hostile.close(linger=0)
+    context.term()
+    bystander.close()
+    stop(server)

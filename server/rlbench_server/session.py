@@ -219,7 +219,7 @@ class Session:
     def respond(self, body: bytes) -> bytes:
         """Decode one request body, answer it, and encode the reply (SPEC.md 2.1, 8)."""
         try:
-            message = decode(body)
+            message = decode(body, bounded=True)
         except MalformedMessage as error:
             return encode(error_reply(error, None))
         reply = self.handle(message)
@@ -663,7 +663,7 @@ _NO_ID = object()
 def refuse(body: bytes, error: RlbenchError) -> bytes:
     """The encoded error refusing a request no session answers (SPEC.md 7.9: its `id` and type if readable)."""
     try:
-        message = decode(body)
+        message = decode(body, bounded=True)
     except MalformedMessage as malformed:
         return encode(error_reply(malformed, None))
     reply = error_reply(error, message["type"])

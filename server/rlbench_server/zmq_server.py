@@ -20,7 +20,7 @@ import math
 import os
 import signal
 import time
-from collections import OrderedDict
+from collections import OrderedDict, deque
 
 import zmq
 import zmq.auth
@@ -37,6 +37,10 @@ log = logging.getLogger("rlbench.server")
 LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1", "[::1]")
 POLL_MILLISECONDS = 200
 REMEMBERED_CLOSED_CONNECTIONS = 4096  # identities whose late messages are ignored, not served
+SESSION_WAIT_SECONDS = 1.0
+"""How long a message that would open a session past max_sessions waits for one to end before it is refused."""
+MAX_WAITING = 64
+"""Most messages waiting for a session at once; more are refused at once."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -79,6 +83,16 @@ def create_key_pair(folder: str, name: str) -> KeyPair:
     return KeyPair(str(public_file), str(secret_file), public.decode(), secret.decode())
 
 
+@dataclasses.dataclass(frozen=True)
+class _Waiting:
+    """A message that arrived while every session was taken, and how long it may wait for one."""
+
+    deadline: float
+    identity: bytes
+    bodies: list[bytes]
+    descriptor: int | None
+
+
 @dataclasses.dataclass
 class Held:
     """A live session, when it last spoke, and the descriptor of its connection."""
@@ -111,6 +125,7 @@ class ZmqServer:
         self.sessions: dict[bytes, Held] = {}
         self._identity_on: dict[int, bytes] = {}  # descriptor -> the session's identity
         self._closed: OrderedDict[bytes, None] = OrderedDict()  # identities of closed connections
+        self._waiting: deque[_Waiting] = deque()  # messages that wait for a free session, in order
         self._opened = 0
         self._signals = 0
         self._grace = 5.0
@@ -157,8 +172,9 @@ class ZmqServer:
         try:
             swept = time.monotonic()
             while self._signals == 0 or (self._signals == 1 and self.sessions and time.monotonic() < self._deadline):
-                ready = dict(self.poller.poll(POLL_MILLISECONDS))
+                ready = dict(self.poller.poll(self._poll_milliseconds()))
                 self.forget_disconnected()  # first: a closed descriptor may already be reused
+                self.serve_waiting()
                 if self.socket in ready:
                     self.handle_one()
                 if time.monotonic() - swept > POLL_MILLISECONDS / 1000:  # not on every message
@@ -167,12 +183,17 @@ class ZmqServer:
         finally:
             self.close()
 
+    def _poll_milliseconds(self) -> int:
+        if not self._waiting:
+            return POLL_MILLISECONDS
+        return max(0, min(POLL_MILLISECONDS, math.ceil(1000 * (self._waiting[0].deadline - time.monotonic()))))
+
     def _signal(self, signum, frame) -> None:
         self._signals += 1
         self._deadline = time.monotonic() + self._grace
 
     def handle_one(self) -> None:
-        """Receive one message and answer it."""
+        """Receive one message and answer it, or set it waiting for a free session."""
         frames = self.socket.recv_multipart(copy=False)
         identity, bodies = frames[0].bytes, [frame.bytes for frame in frames[1:]]
         if identity in self._closed:  # sent just before its connection closed: nobody to answer
@@ -182,13 +203,21 @@ class ZmqServer:
             self._drop(identity)
             self.socket.send_multipart([identity, encode(reply)])
             return
+        descriptor = _descriptor(frames[-1])
+        full = identity not in self.sessions and len(self.sessions) >= self.max_sessions
+        if (full or identity in self._waiting_identities()) and len(self._waiting) < MAX_WAITING:
+            self._waiting.append(_Waiting(time.monotonic() + SESSION_WAIT_SECONDS, identity, bodies, descriptor))
+            return
+        self._answer(identity, bodies, descriptor)
+
+    def _answer(self, identity: bytes, bodies: list[bytes], descriptor: int | None) -> None:
         if len(bodies) != 1:
             reply = encode(error_reply(MalformedMessage("a message must be exactly one ZeroMQ frame"), None))
         elif not _generated(identity):
             reply = refuse(bodies[0], InvalidArgument("this server refuses routing identities set by the client "
                                                       "(ZMQ_ROUTING_ID): leave it unset", fatal=True))
         else:
-            session = self._session(identity, _descriptor(frames[-1]))
+            session = self._session(identity, descriptor)
             if session is None:
                 reply = refuse(bodies[0], LimitExceeded(f"this server holds at most {self.max_sessions} sessions"))
             else:
@@ -199,6 +228,27 @@ class ZmqServer:
                 if session.closed:
                     self._drop(identity)
         self.socket.send_multipart([identity, reply])
+
+    def _waiting_identities(self) -> set[bytes]:
+        return {waiting.identity for waiting in self._waiting}
+
+    def serve_waiting(self) -> None:
+        """Answer the messages that wait for a session, in order, as sessions end or their wait runs out.
+
+        The server learns that a client has gone from libzmq's monitor, a little after the fact: a
+        client that closes one connection and opens the next could otherwise be refused a session
+        that is in truth free (SPEC.md 2.3, "Limits").
+        """
+        while self._waiting:
+            waiting = self._waiting[0]
+            room = waiting.identity in self.sessions or len(self.sessions) < self.max_sessions
+            if waiting.identity in self._closed:
+                self._waiting.popleft()
+            elif room or time.monotonic() >= waiting.deadline:
+                self._waiting.popleft()
+                self._answer(waiting.identity, waiting.bodies, waiting.descriptor)
+            else:
+                break
 
     def _session(self, identity: bytes, descriptor: int | None) -> Session | None:
         now = time.monotonic()

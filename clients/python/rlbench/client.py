@@ -354,13 +354,14 @@ def _access(access: str | None) -> str:
     return access
 
 
-def connect(address: str | None = None, access: str | None = None, *, timeout: float | None = None,
+def connect(address: str | None = None, access: str | None = None, *, timeout: float | None = 300.0,
             server_key: str | None = None, client_key: str | None = None, **options) -> Session:
     """Open a session at `address` (default: $RLBENCH_ADDRESS) and `access` (default: $RLBENCH_ACCESS).
 
     Addresses: `fd:R,W` (pipes from a runner), `ipc:///PATH` or `tcp://HOST:PORT` (a server
     started with `rlbench serve --listen`; needs pyzmq). `timeout` is the deadline of each
-    reply over ZeroMQ (TimedOut past it). `server_key` and `client_key` (default:
+    reply over ZeroMQ (TimedOut past it; None waits for ever); the first reply, the welcome, has
+    10 s, so an address where no server listens fails quickly and says so. `server_key` and `client_key` (default:
     $RLBENCH_SERVER_KEY and $RLBENCH_CLIENT_KEY) are the CURVE keys a tcp server asks for: its
     public key and this client's secret key, as `rlbench keygen` prints them. A server that
     refuses them raises Unauthorized.

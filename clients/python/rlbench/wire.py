@@ -34,6 +34,11 @@ PROTOCOL_VERSIONS = (1,)
 MAX_FRAME_BYTES = 64 * 1024 * 1024
 """Largest frame body a v1 peer must accept (64 MiB). Larger prefixes are refused."""
 
+MAX_REQUEST_VALUES = 2**18
+"""Most msgpack values a request may hold, containers and their elements alike (SPEC.md 3.1)."""
+MAX_REQUEST_MAPS = 1024
+"""Most maps a request may hold, itself included (SPEC.md 3.1)."""
+
 FRAME_HEADER = struct.Struct(">I")
 
 NDARRAY_EXT = 1
@@ -154,15 +159,48 @@ def encode(message: dict) -> bytes:
     return msgpack.packb(message, default=_default, use_bin_type=True)
 
 
-def decode(body: bytes) -> dict:
-    """Decode one message body; raises MalformedMessage unless it is a map with a str `type`."""
+def decode(body: bytes, bounded: bool = False) -> dict:
+    """Decode one message body; raises MalformedMessage unless it is a map with a str `type`.
+
+    `bounded` applies the bounds on requests (SPEC.md 3.1): at most MAX_REQUEST_VALUES msgpack
+    values (each container and each of its elements counts one) and MAX_REQUEST_MAPS maps, so
+    that decoding a hostile body allocates, and takes, a bounded amount whatever its size.
+    """
+    bounds = _RequestBounds() if bounded else None
+    limit = MAX_REQUEST_VALUES if bounded else -1
     try:
-        message = msgpack.unpackb(body, ext_hook=_ext_hook, object_pairs_hook=_map, raw=False)
+        message = msgpack.unpackb(body, ext_hook=_ext_hook, raw=False,
+                                  object_pairs_hook=_map if bounds is None else bounds.map,
+                                  list_hook=None if bounds is None else bounds.list,
+                                  max_array_len=limit, max_map_len=limit)
     except Exception as exc:  # msgpack raises several unrelated types for bad bytes
         raise MalformedMessage(f"the frame body is not a valid message: {exc}") from None
     if not isinstance(message, dict) or not isinstance(message.get("type"), str):
         raise MalformedMessage("a message must be a msgpack map with a string 'type' field")
     return message
+
+
+class _RequestBounds:
+    """Counts a request's values and maps as msgpack finishes each container; stops past the bounds."""
+
+    __slots__ = ("values", "maps")
+
+    def __init__(self):
+        self.values, self.maps = 1, 0  # the top-level value
+
+    def list(self, items: list) -> list:
+        self.values += len(items)
+        if self.values > MAX_REQUEST_VALUES:
+            raise ValueError(f"a request may hold at most {MAX_REQUEST_VALUES} msgpack values")
+        return items
+
+    def map(self, pairs: list[tuple]) -> dict:
+        self.values += 2 * len(pairs)
+        self.maps += 1
+        if self.values > MAX_REQUEST_VALUES or self.maps > MAX_REQUEST_MAPS:
+            raise ValueError(f"a request may hold at most {MAX_REQUEST_VALUES} msgpack values and "
+                             f"{MAX_REQUEST_MAPS} maps")
+        return _map(pairs)
 
 
 def frame(body: bytes) -> bytes:
