@@ -12,7 +12,6 @@ import subprocess
 import numpy as np
 import pytest
 import zmq
-
 from conftest import in_process, serve_command
 from rlbench.wire import decode, encode
 from test_bad_input import RawServer, hello
@@ -91,7 +90,7 @@ def test_error_messages_quoting_the_client_stay_short():
 
 def test_a_server_whose_evaluation_replies_cannot_fit_refuses_to_start():
     result = subprocess.run(serve_command("mountain-car-v1", "--max-reply", "4096", "--episodes", "1000"),
-                            capture_output=True, text=True, timeout=60, stdin=subprocess.DEVNULL)
+                            check=False, capture_output=True, text=True, timeout=60, stdin=subprocess.DEVNULL)
     assert result.returncode != 0 and "max_reply" in result.stderr and "observe" in result.stderr
 
 

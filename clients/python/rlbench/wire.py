@@ -183,7 +183,7 @@ def decode(body: bytes, bounded: bool = False) -> dict:
 class _RequestBounds:
     """Counts a request's values and maps as msgpack finishes each container; stops past the bounds."""
 
-    __slots__ = ("values", "maps")
+    __slots__ = ("maps", "values")
 
     def __init__(self):
         self.values, self.maps = 1, 0  # the top-level value
