@@ -246,7 +246,8 @@ SYSADMIN_CPD = np.array([[[[1 - 0.0238, 0.0238], [0.0, 1.0]], [[1 - 0.0475, 0.04
                          [[[1 - 0.475, 0.475], [0.0, 1.0]], [[1 - 0.95, 0.95], [0.0, 1.0]]]])
 """SysAdmin's transition factor, axes (own, parent, reboot, next)."""
 
-LIMITS = {"max_frame": wire.MAX_FRAME_BYTES, "max_batch": 65536, "max_instances": 1024, "max_checkpoints": 20}
+LIMITS = {"max_frame": wire.MAX_FRAME_BYTES, "max_reply": wire.MAX_FRAME_BYTES, "max_batch": 65536, "max_instances": 1024,
+          "max_checkpoints": 20}
 MC_BOX = {"kind": "box", "low": f64([-1.2, -0.07]), "high": f64([0.5, 0.07])}
 OPTIMAL = 17.999468772022254
 STAY = 9.999734386011127

@@ -132,7 +132,11 @@ pub struct Spaces {
 /// `welcome.limits`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Limits {
+    /// Largest request the server reads, in bytes.
     pub max_frame: u64,
+    /// Largest reply the server sends, in bytes (absent from older servers' welcomes).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_reply: Option<u64>,
     pub max_batch: u64,
     pub max_instances: u64,
     /// Checkpoint evaluations a session may ask for (absent from older servers' welcomes).
