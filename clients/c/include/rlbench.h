@@ -145,6 +145,7 @@ typedef struct rlb_welcome {
     int64_t budget, evaluation_episodes, instances, horizon;
     double discount, reward_range[2];
     int64_t max_frame, max_batch, max_instances;
+    int64_t max_reply;          /* largest reply the server sends, bytes; 0 where it does not say */
     /* Checkpoint evaluations (SPEC.md 7.7): at most max_checkpoints of checkpoint_episodes
      * episodes each; 0 where the server does not say. */
     int64_t max_checkpoints, checkpoint_episodes;

@@ -531,8 +531,10 @@ static rlb_error parse_welcome(rlb_session *session, const msgpack_object *reply
     if (rlb_map_get(reply, "explicit_form") != NULL
         && field_str(session, reply, "explicit_form", memory, &welcome->explicit_form) != RLB_OK)
         return session->failure.code;
-    if ((rlb_map_get(limits, "max_checkpoints") != NULL
-         && field_int(session, limits, "max_checkpoints", &welcome->max_checkpoints) != RLB_OK)
+    if ((rlb_map_get(limits, "max_reply") != NULL
+         && field_int(session, limits, "max_reply", &welcome->max_reply) != RLB_OK)
+        || (rlb_map_get(limits, "max_checkpoints") != NULL
+            && field_int(session, limits, "max_checkpoints", &welcome->max_checkpoints) != RLB_OK)
         || (rlb_map_get(reply, "checkpoint_episodes") != NULL
             && field_int(session, reply, "checkpoint_episodes", &welcome->checkpoint_episodes) != RLB_OK))
         return session->failure.code;

@@ -151,6 +151,8 @@ static void discrete_session(void)
     CHECK(welcome != NULL && strcmp(welcome->problem, "kakade-two-state-v1") == 0);
     CHECK(welcome && welcome->action_space.kind == RLB_SPACE_DISCRETE && welcome->action_space.n == 2);
     CHECK(welcome && welcome->state_space != NULL && strcmp(welcome->explicit_form, "tables") == 0);
+    CHECK(welcome && welcome->max_frame == 67108864 && welcome->max_reply == 67108864
+          && welcome->max_checkpoints == 20 && welcome->checkpoint_episodes == 10);
 
     serve("pong");
     CHECK(rlb_ping(session) == RLB_OK && sent("ping"));
