@@ -21,6 +21,7 @@ import msgpack
 import numpy as np
 
 import rlbench
+import rlbench.zmq_transport
 from rlbench import wire
 from rlbench.wire import encode, decode
 from conftest import TEST_SECRET, serve_command
@@ -543,3 +544,8 @@ def test_a_hostile_client_costs_bounded_memory_and_spares_a_bystander(tmp_path, 
     context.term()
     bystander.close()
     stop(server)
+
+
+def test_a_malformed_curve_key_is_a_value_error_that_names_the_format(tmp_path):
+    with pytest.raises(ValueError, match="40 characters of Z85"):
+        rlbench.zmq_transport.ZmqTransport("tcp://127.0.0.1:1", server_key="short", client_key="short")

@@ -65,7 +65,11 @@ class MountainCar(GenerativeProblem):
     ## Source
     Sutton & Barto (2018), section 10.1; equations as in ShangtongZhang/
     reinforcement-learning-an-introduction, chapter10/mountain_car.py. Gymnasium's
-    MountainCar-v0 has the same dynamics in float32; this version computes in float64.
+    MountainCar-v0 differs in three details: it computes in float32 (this version in float64),
+    clips the position at 0.6 rather than 0.5 (so its last observation of an episode may lie
+    past 0.5), and zeroes the velocity at the left wall only when it is negative (here it is zero
+    there anyway, since only a non-positive velocity reaches the wall). The episodes end at the
+    same steps: both terminate when x' >= 0.5.
 
     ## Version history
     - v1: first version.

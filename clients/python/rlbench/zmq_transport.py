@@ -65,6 +65,7 @@ class ZmqTransport:
         self._zmq, self._parse = zmq, parse_monitor_message
         self._context = zmq.Context()
         self._socket = self._context.socket(zmq.DEALER)
+        self._monitor = None
         self._socket.setsockopt(zmq.LINGER, 0)
         try:
             if server_key:
@@ -111,8 +112,9 @@ class ZmqTransport:
 
     def close(self) -> None:
         if self._socket is not None:
-            self._socket.disable_monitor()
-            self._monitor.close()
+            if self._monitor is not None:
+                self._socket.disable_monitor()
+                self._monitor.close()
             self._socket.close()
             self._context.term()
             self._socket = None
