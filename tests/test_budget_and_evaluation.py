@@ -1,12 +1,16 @@
 """Budgets and accounting, and scoring by the server (SPEC.md, "Budget", "Evaluation")."""
 
 import hashlib
+import platform
+import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 import rlbench
+import rlbench_server
 from conftest import TEST_SECRET, in_process
 from rlbench_server.session import SessionConfig
 
@@ -75,6 +79,11 @@ def test_the_record_names_everything_a_leaderboard_needs(spawn):
                          "samples_used": 0, "episodes": 3, "instances": 1}.items():
         assert record[field] == value, field
     assert record["wall_time_s"] > 0
+    assert record["server_version"] == rlbench_server.__version__ and record["rlbench_version"] == rlbench.__version__
+    assert record["numpy_version"] == np.__version__ and record["python_version"] == platform.python_version()
+    head = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=False,
+                          cwd=Path(rlbench_server.__file__).parent).stdout.strip()
+    assert record["git_commit"] is None if not head else record["git_commit"].removesuffix("-dirty") == head
     material = bytes.fromhex(TEST_SECRET) + bytes.fromhex(record["session"])
     assert record["eval_seed_commitment"] == "sha256:" + hashlib.sha256(material).hexdigest()
 

@@ -248,6 +248,8 @@ SYSADMIN_CPD = np.array([[[[1 - 0.0238, 0.0238], [0.0, 1.0]], [[1 - 0.0475, 0.04
 
 LIMITS = {"max_frame": wire.MAX_FRAME_BYTES, "max_reply": wire.MAX_FRAME_BYTES, "max_batch": 65536, "max_instances": 1024,
           "max_checkpoints": 20}
+PROVENANCE = {"server_version": "0.1.0", "rlbench_version": "0.1.0", "numpy_version": "2.4.6", "python_version": "3.11.7",
+              "git_commit": "431a0fc70ec99a18edf105b82b229cf35f3d3efc"}
 MC_BOX = {"kind": "box", "low": f64([-1.2, -0.07]), "high": f64([0.5, 0.07])}
 OPTIMAL = 17.999468772022254
 STAY = 9.999734386011127
@@ -337,7 +339,7 @@ def message_vectors() -> list[dict]:
               "returns": [OPTIMAL, STAY, OPTIMAL, OPTIMAL], "episodes": 4, "samples_used": 7, "budget": 1000000,
               "counts": {"start": 2, "sample": 3, "reset": 1, "step": 1, "checkpoint": 0}, "budget_refusals": 0, "checkpoints": [], "instances": 1, "training_seed": 1,
               "eval_seed_commitment": "sha256:43b49a2c3e0ff35075185aee16824380a6c26eb6e6e0f764f8acda42b22ce28e",
-              "session": SESSION, "wall_time_s": 0.25}})
+              "session": SESSION, "wall_time_s": 0.25, **PROVENANCE}})
     request("close", "end the session", {"type": "close", "id": 11})
     reply("close_reply", "acknowledges close", {"type": "close_reply", "id": 11})
 
@@ -422,7 +424,7 @@ def message_vectors() -> list[dict]:
               "budget": 2, "counts": {"start": 0, "sample": 0, "reset": 0, "step": 2, "checkpoint": 0}, "budget_refusals": 0, "checkpoints": [], "instances": 2,
               "training_seed": None,
               "eval_seed_commitment": "sha256:43b49a2c3e0ff35075185aee16824380a6c26eb6e6e0f764f8acda42b22ce28e",
-              "session": SESSION, "wall_time_s": 0.0625}})
+              "session": SESSION, "wall_time_s": 0.0625, **PROVENANCE}})
 
     # ---- messages without an id: the id is optional and only echoed when present
     request("ping_without_id", "a request without id", {"type": "ping"})

@@ -35,6 +35,7 @@ from rlbench.wire import MAX_FRAME_BYTES, PROTOCOL_VERSIONS, decode, encode
 
 from rlbench_server.derive import derive
 from rlbench_server.problem import Problem
+from rlbench_server.provenance import provenance
 from rlbench_server.scoring import EvaluationSeeds, mean_with_ci95
 
 log = logging.getLogger("rlbench.server")
@@ -623,6 +624,7 @@ class Session:
             "eval_seed_commitment": self._seeds.commitment,
             "session": self.id.hex(),
             "wall_time_s": time.monotonic() - self._started,
+            **provenance(),
         }
 
 

@@ -4,6 +4,8 @@ It depends on msgpack and numpy only. Agents use `connect()` (inside `rlbench ru
 `spawn()` (to start a problem server themselves).
 """
 
+import importlib.metadata
+
 from rlbench.access import ACCESS_MODELS
 from rlbench.client import (
     Factored,
@@ -22,4 +24,4 @@ from rlbench.errors import ErrorCode, RlbenchError
 from rlbench.spaces import Box, Discrete, MultiBinary, MultiDiscrete
 from rlbench.wire import PROTOCOL_VERSIONS
 
-__version__ = "0.1.0"
+__version__ = importlib.metadata.version("rlbench")

@@ -333,6 +333,19 @@ pub struct Record {
     pub eval_seed_commitment: String,
     pub session: String,
     pub wall_time_s: f64,
+    /// The server's version, and below those of its protocol library, numpy and Python
+    /// (absent from older servers' records).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub server_version: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rlbench_version: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub numpy_version: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub python_version: Option<String>,
+    /// The commit of the server's source tree; `None` when it ran from no git checkout.
+    #[serde(default)]
+    pub git_commit: Option<String>,
 }
 
 /// One checkpoint evaluation, as the final record lists it.
