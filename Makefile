@@ -4,6 +4,7 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+LINTERS := ruff==0.17.8
 PACKAGES := clients/python server[dask] problems[gym] agents/random agents/value-iteration agents/psdp agents/psdp-generative agents/approximate-policy-iteration agents/monte-carlo-search agents/robust-value-iteration agents/reinforce agents/natural-policy-gradient[plots] agents/kernel-reinforce[plots] agents/derivative-propagation[plots] agents/covariant-kernel-policy-search[plots] agents/guaranteed-performance agents/bayesian-robust-policy-search[plots] agents/robust-psdp
 RUN := $(BIN)/rlbench run
 # The C and Rust clients link Debian's msgpack-c and libzmq; valgrind checks the C one;
@@ -12,7 +13,7 @@ NATIVE_PACKAGES := libmsgpack-dev libzmq3-dev pkg-config valgrind chromium bubbl
 CARGO := cargo --quiet
 RUST_PACKAGES := clients/rust agents/sparse-sampling-rust
 
-.PHONY: install native c c-agents rust demo test bench leaderboard leaderboard-ci reproduce-psdp reproduce-robust reproduce-npg reproduce-reinforce reproduce-kernel reproduce-dp reproduce-tetris reproduce-portfolio reproduce-guaranteed reproduce-helicopter reproduce-robust-psdp clean
+.PHONY: install native c c-agents rust demo lint test bench leaderboard leaderboard-ci reproduce-psdp reproduce-robust reproduce-npg reproduce-reinforce reproduce-kernel reproduce-dp reproduce-tetris reproduce-portfolio reproduce-guaranteed reproduce-helicopter reproduce-robust-psdp clean
 
 install: $(STAMP)
 
@@ -37,7 +38,7 @@ $(STAMP): $(foreach p,$(PACKAGES),$(firstword $(subst [, ,$(p)))/pyproject.toml)
 	@echo "installing into $(VENV) (log: $(VENV)/install.log)"
 	@$(PYTHON) -m venv $(VENV)
 	@{ $(BIN)/python -m pip install --upgrade pip && \
-	   $(BIN)/python -m pip install $(foreach p,$(PACKAGES),-e '$(p)') pytest pytest-xdist hypothesis; \
+	   $(BIN)/python -m pip install $(foreach p,$(PACKAGES),-e '$(p)') pytest pytest-xdist hypothesis $(LINTERS); \
 	 } > $(VENV)/install.log 2>&1 || { cat $(VENV)/install.log; exit 1; }
 	@touch $@
 
@@ -56,7 +57,12 @@ demo: $(STAMP) c-agents rust
 	@$(RUN) --problem kakade-two-state-v1 --access generative --episodes 20 -- \
 	  agents/sparse-sampling-rust/target/release/sparse-sampling --depth 3 --width 1
 
-test: $(STAMP) c c-agents rust
+# Python lint and format (ruff.toml), pinned so that a new release never turns CI red by itself.
+lint: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+
+test: $(STAMP) lint c c-agents rust
 	@$(MAKE) --no-print-directory -C clients/c test valgrind
 	@for package in $(RUST_PACKAGES); do \
 	  manifest="--manifest-path $$package/Cargo.toml"; \

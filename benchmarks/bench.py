@@ -53,6 +53,7 @@ RUST_BENCH = ROOT / "clients/rust/target/release/rlbench-bench"
 
 # ---- our server --------------------------------------------------------------------------------
 
+
 def single_step_latency(session: rlbench.Session) -> float:
     """Median seconds of one `step` round trip; ended episodes are reset outside the timing."""
     session.reset()
@@ -115,17 +116,26 @@ def ours(scratch: Path) -> dict[str, float]:
     for width in (64, 1024, 4096):
         with rlbench.spawn(SERVER, access="reset", instances=width) as session:
             figures[f"batched_steps_per_s_pipe_{width}"] = batched_throughput(session)
-    native = json.loads(subprocess.run([str(C_BENCH), "--steps", str(SINGLE_STEPS), *SERVER], capture_output=True,
-                                       text=True, check=True, timeout=600).stdout)
+    native = json.loads(
+        subprocess.run(
+            [str(C_BENCH), "--steps", str(SINGLE_STEPS), *SERVER],
+            capture_output=True,
+            text=True,
+            check=True,
+            timeout=600,
+        ).stdout
+    )
     figures["c_pipe_pingpong_us"] = native["pipe_pingpong_us_median"]
     figures["single_step_us_pipe_c"] = native["c_client_step_us_median"]
-    rust = json.loads(subprocess.run([str(RUST_BENCH), *SERVER], capture_output=True, text=True, check=True,
-                                     timeout=600).stdout)
+    rust = json.loads(
+        subprocess.run([str(RUST_BENCH), *SERVER], capture_output=True, text=True, check=True, timeout=600).stdout
+    )
     figures["single_step_us_pipe_rust"] = rust["step_latency"]["median_us"]
     return figures
 
 
 # ---- the baselines -----------------------------------------------------------------------------
+
 
 def gymnasium_step_us() -> float:
     import gymnasium
@@ -175,6 +185,7 @@ def baselines() -> dict[str, float]:
 
 # ---- memory ------------------------------------------------------------------------------------
 
+
 def memory_kib(pid: int) -> dict[str, int]:
     fields = dict(line.split(":", 1) for line in Path(f"/proc/{pid}/status").read_text().splitlines() if ":" in line)
     return {key: int(fields[key].split()[0]) for key in ("VmRSS", "VmHWM")}
@@ -195,11 +206,16 @@ def memory_run(scratch: Path) -> dict:
                 if (index + 1) * MEMORY_WIDTH // 1_000_000 > index * MEMORY_WIDTH // 1_000_000:
                     rss.append(memory_kib(pid)["VmRSS"])
             peak = memory_kib(pid)["VmHWM"]
-    return {"steps": MEMORY_STEPS // MEMORY_WIDTH * MEMORY_WIDTH, "rss_kib_per_million": rss, "peak_rss_kib": peak,
-            "growth_after_first_million_kib": rss[-1] - rss[0]}
+    return {
+        "steps": MEMORY_STEPS // MEMORY_WIDTH * MEMORY_WIDTH,
+        "rss_kib_per_million": rss,
+        "peak_rss_kib": peak,
+        "growth_after_first_million_kib": rss[-1] - rss[0],
+    }
 
 
 # ---- the report --------------------------------------------------------------------------------
+
 
 def main() -> None:
     scratch = Path(tempfile.mkdtemp(prefix="rlbench-bench-"))
@@ -211,11 +227,18 @@ def main() -> None:
     median = {name: statistics.median(values) for name, values in runs.items()}
     floor = median["c_pipe_pingpong_us"]
     ratios = {f"{name}_over_c_floor": median[name] / floor for name in median if name.startswith("single_step_us")}
-    ratios.update({f"{name}_over_envpool": median[name] / median[f"envpool_steps_per_s_{width}"]
-                   for name in median if name.startswith("batched")
-                   for width in (64, 1024) if name.endswith(f"_{width}")})
-    ratios["batched_pipe_4096_over_envpool_1024"] = median["batched_steps_per_s_pipe_4096"] / median[
-        "envpool_steps_per_s_1024"]
+    ratios.update(
+        {
+            f"{name}_over_envpool": median[name] / median[f"envpool_steps_per_s_{width}"]
+            for name in median
+            if name.startswith("batched")
+            for width in (64, 1024)
+            if name.endswith(f"_{width}")
+        }
+    )
+    ratios["batched_pipe_4096_over_envpool_1024"] = (
+        median["batched_steps_per_s_pipe_4096"] / median["envpool_steps_per_s_1024"]
+    )
     memory = memory_run(scratch)
     print(f"| measure ({PROBLEM} / {GYM_ID}; median of {REPEATS} runs) | value |\n|---|---|")
     for name, value in median.items():
@@ -226,8 +249,22 @@ def main() -> None:
     print(f"| server peak RSS over {memory['steps']:,} steps | {memory['peak_rss_kib'] / 1024:.1f} MiB |")
     print(f"| server RSS growth after the first million steps | {memory['growth_after_first_million_kib']} KiB |")
     out = Path(__file__).with_name("results.json")
-    out.write_text(json.dumps({"problem": PROBLEM, "gymnasium_id": GYM_ID, "repeats": REPEATS, "cpus": os.cpu_count(),
-                               "median": median, "ratios": ratios, "runs": runs, "memory": memory}, indent=2) + "\n")
+    out.write_text(
+        json.dumps(
+            {
+                "problem": PROBLEM,
+                "gymnasium_id": GYM_ID,
+                "repeats": REPEATS,
+                "cpus": os.cpu_count(),
+                "median": median,
+                "ratios": ratios,
+                "runs": runs,
+                "memory": memory,
+            },
+            indent=2,
+        )
+        + "\n"
+    )
     print(f"written to {out}")
 
 

@@ -63,8 +63,11 @@ def keygen(folder: Path) -> dict[str, str]:
     """A server key pair and one authorized client."""
     server = create_key_pair(str(folder / "server"), "server")
     client = create_key_pair(str(folder / "clients"), "bench")
-    return {"server_key": server.public, "client_key": client.secret,
-            "options": ["--curve-secret", server.secret_file, "--authorized-keys", str(folder / "clients")]}
+    return {
+        "server_key": server.public,
+        "client_key": client.secret,
+        "options": ["--curve-secret", server.secret_file, "--authorized-keys", str(folder / "clients")],
+    }
 
 
 @contextmanager
@@ -106,8 +109,10 @@ def main() -> None:
     scratch = Path(tempfile.mkdtemp(prefix="rlbench-bench-"))
     keys = keygen(scratch / "keys")
     latencies = {"pipe": [], "ipc": [], "tcp": []}
-    throughputs = {**{f"steps_per_s_{n}_clients": [] for n in CONCURRENT_CLIENTS},
-                   **{f"sample_per_s_batch_{b}": [] for b in BATCHES}}
+    throughputs = {
+        **{f"steps_per_s_{n}_clients": [] for n in CONCURRENT_CLIENTS},
+        **{f"sample_per_s_batch_{b}": [] for b in BATCHES},
+    }
     for _ in range(REPEATS):
         with rlbench.spawn(SERVER, access="seeded-generative") as session:
             latencies["pipe"] += step_times(session)
@@ -119,8 +124,9 @@ def main() -> None:
             for clients in CONCURRENT_CLIENTS:
                 throughputs[f"steps_per_s_{clients}_clients"].append(concurrent_throughput(bound, clients))
         with listening("tcp://127.0.0.1:*", *keys["options"]) as bound:
-            with rlbench.connect(bound, access="seeded-generative", server_key=keys["server_key"],
-                                 client_key=keys["client_key"]) as session:
+            with rlbench.connect(
+                bound, access="seeded-generative", server_key=keys["server_key"], client_key=keys["client_key"]
+            ) as session:
                 latencies["tcp"] += step_times(session)
     results = {}
     for transport, times in latencies.items():
@@ -131,8 +137,9 @@ def main() -> None:
     for name, value in results.items():
         print(f"{name:<48} {value:,.1f}")
     out = Path(__file__).with_name("round_trips.json")
-    out.write_text(json.dumps({"results": results, "throughput_runs": throughputs, "cpus": os.cpu_count()},
-                              indent=2) + "\n")
+    out.write_text(
+        json.dumps({"results": results, "throughput_runs": throughputs, "cpus": os.cpu_count()}, indent=2) + "\n"
+    )
     print(f"written to {out}")
 
 

@@ -29,12 +29,23 @@ def browser() -> str:
 def render(page: Path, screenshot: Path) -> str:
     """The DOM Chromium built from `page`; the screenshot goes to `screenshot`."""
     with tempfile.TemporaryDirectory(prefix="rlbench-chromium-") as profile:
-        flags = [browser(), "--headless", "--no-sandbox", "--disable-gpu", f"--user-data-dir={profile}",
-                 "--window-size=1200,1600"]
-        dom = subprocess.run([*flags, "--dump-dom", page.resolve().as_uri()], capture_output=True, text=True,
-                             timeout=120, check=True).stdout
-        subprocess.run([*flags, f"--screenshot={screenshot.resolve()}", page.resolve().as_uri()],
-                       capture_output=True, timeout=120, check=True)
+        flags = [
+            browser(),
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            f"--user-data-dir={profile}",
+            "--window-size=1200,1600",
+        ]
+        dom = subprocess.run(
+            [*flags, "--dump-dom", page.resolve().as_uri()], capture_output=True, text=True, timeout=120, check=True
+        ).stdout
+        subprocess.run(
+            [*flags, f"--screenshot={screenshot.resolve()}", page.resolve().as_uri()],
+            capture_output=True,
+            timeout=120,
+            check=True,
+        )
     return dom
 
 

@@ -12,16 +12,22 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from rliable import library as rly, metrics
+from rliable import library as rly
+from rliable import metrics
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "server"))
-from rlbench_server.statistics import iqm, optimality_gap, probability_of_improvement, stratified_bootstrap_ci  # noqa: E402
+from rlbench_server.statistics import iqm, optimality_gap, probability_of_improvement, stratified_bootstrap_ci
 
 rng = np.random.default_rng(0)
 x = rng.normal(0.6, 0.3, size=(7, 3))  # 7 runs x 3 tracks
 y = rng.normal(0.3, 0.3, size=(7, 3))
-print("IQM        rliable %.12f  ours %.12f" % (metrics.aggregate_iqm(x), iqm(x.ravel())))
-print("opt. gap   rliable %.12f  ours %.12f" % (metrics.aggregate_optimality_gap(x), optimality_gap(x.ravel())))
-print("P(X>Y)     rliable %.12f  ours %.12f" % (metrics.probability_of_improvement(x, y), probability_of_improvement(x.T, y.T)))
+print(f"IQM        rliable {metrics.aggregate_iqm(x):.12f}  ours {iqm(x.ravel()):.12f}")
+print(f"opt. gap   rliable {metrics.aggregate_optimality_gap(x):.12f}  ours {optimality_gap(x.ravel()):.12f}")
+print(
+    f"P(X>Y)     rliable {metrics.probability_of_improvement(x, y):.12f}  "
+    f"ours {probability_of_improvement(x.T, y.T):.12f}"
+)
 _, ci = rly.get_interval_estimates({"x": x}, lambda s: np.array([metrics.aggregate_iqm(s)]), reps=20000)
-print("IQM 95%% CI rliable [%.4f, %.4f]  ours [%.4f, %.4f]" % (*ci["x"][:, 0], *stratified_bootstrap_ci(list(x.T), iqm, repetitions=20000)))
+low, high = ci["x"][:, 0]
+ours_low, ours_high = stratified_bootstrap_ci(list(x.T), iqm, repetitions=20000)
+print(f"IQM 95% CI rliable [{low:.4f}, {high:.4f}]  ours [{ours_low:.4f}, {ours_high:.4f}]")

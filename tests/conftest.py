@@ -8,15 +8,15 @@ import sys
 import pytest
 from hypothesis import settings
 
+import rlbench
+from rlbench_server import registry
+from rlbench_server.session import Hosted, Session, SessionConfig
+
 # CI replays the same examples every run, so a red build always means a change broke something;
 # locally, hypothesis explores new examples each time.
 settings.register_profile("ci", derandomize=True, database=None)
 if os.environ.get("CI"):
     settings.load_profile("ci")
-
-import rlbench
-from rlbench_server import registry
-from rlbench_server.session import Hosted, Session, SessionConfig
 
 PROBLEMS = ["kakade-two-state-v1", "mountain-car-v1"]
 TEST_SECRET = "00" * 32
@@ -46,8 +46,7 @@ def spawn():
     sessions = []
 
     def _spawn(problem: str, access: str, *options: str, **session_options) -> rlbench.Session:
-        session = rlbench.spawn(serve_command(problem, *options),
-                                access=access, **session_options)
+        session = rlbench.spawn(serve_command(problem, *options), access=access, **session_options)
         sessions.append(session)
         return session
 

@@ -4,19 +4,21 @@
 import copy
 
 import gymnasium
-from gymnasium import spaces as gym_spaces
 import numpy as np
+from gymnasium import spaces as gym_spaces
 
 
 class DictTupleEnv(gymnasium.Env):
     """Observations and actions of every composite kind; the reward echoes the action."""
 
-    observation_space = gym_spaces.Dict({
-        "position": gym_spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32),
-        "mode": gym_spaces.Discrete(3, start=-1),
-        "flags": gym_spaces.MultiBinary(4),
-        "pair": gym_spaces.Tuple((gym_spaces.Discrete(2), gym_spaces.MultiDiscrete([3, 5]))),
-    })
+    observation_space = gym_spaces.Dict(
+        {
+            "position": gym_spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32),
+            "mode": gym_spaces.Discrete(3, start=-1),
+            "flags": gym_spaces.MultiBinary(4),
+            "pair": gym_spaces.Tuple((gym_spaces.Discrete(2), gym_spaces.MultiDiscrete([3, 5]))),
+        }
+    )
     action_space = gym_spaces.Tuple((gym_spaces.Discrete(4), gym_spaces.Box(0.0, 1.0, shape=(1,), dtype=np.float64)))
 
     def __init__(self):

@@ -3,20 +3,24 @@
 import numpy as np
 import pytest
 import scipy.stats
+from conftest import in_process
 
 import rlbench
 from rlbench.wire import encode
-from conftest import in_process
-
 
 # ---- explicit ----------------------------------------------------------------------------
+
 
 def test_explicit_tables_of_the_two_state_mdp(spawn):
     tables = spawn("kakade-two-state-v1", "explicit").tables()
     assert (tables.num_states, tables.num_actions, tables.num_observations) == (2, 2, 2)
     t = tables.transition
     assert dict(zip(zip(t["state"].tolist(), t["action"].tolist()), t["next_state"].tolist())) == {
-        (0, 0): 0, (0, 1): 1, (1, 0): 1, (1, 1): 0}
+        (0, 0): 0,
+        (0, 1): 1,
+        (1, 0): 1,
+        (1, 1): 0,
+    }
     sums = np.bincount(t["state"] * 2 + t["action"], weights=t["probability"])
     assert sums.tolist() == [1.0, 1.0, 1.0, 1.0]
     assert tables.reward.tolist() == [[1.0, 0.0], [2.0, 0.0]]
@@ -40,14 +44,20 @@ def test_an_explicit_session_may_also_sample(spawn):
 
 # ---- seeded generative --------------------------------------------------------------------
 
-@pytest.mark.parametrize("problem,state,action", [("kakade-two-state-v1", 1, 0),
-                                                  ("mountain-car-v1", np.array([-0.5, 0.01]), 2)])
+
+@pytest.mark.parametrize(
+    "problem,state,action", [("kakade-two-state-v1", 1, 0), ("mountain-car-v1", np.array([-0.5, 0.01]), 2)]
+)
 def test_a_repeated_seeded_call_gives_identical_bytes(problem, state, action):
     session = in_process(problem)
     session.handle({"type": "hello", "protocol": [1], "access": "seeded-generative"})
     space = session.problem.state_space
-    request = {"type": "sample", "states": space.stack([state]), "actions": np.array([action]),
-               "seeds": np.array([12345], dtype=np.uint64)}
+    request = {
+        "type": "sample",
+        "states": space.stack([state]),
+        "actions": np.array([action]),
+        "seeds": np.array([12345], dtype=np.uint64),
+    }
     first, second = encode(session.handle(request)), encode(session.handle(request))
     assert first == second
     start = {"type": "start", "seeds": np.array([7, 7, 8], dtype=np.uint64)}
@@ -91,6 +101,7 @@ def test_seeds_need_the_seeded_model(spawn):
 
 # ---- reset ---------------------------------------------------------------------------------
 
+
 def test_reset_model_runs_episodes_to_the_horizon(spawn):
     session = spawn("kakade-two-state-v1", "reset")
     assert session.reset() == 0
@@ -114,9 +125,11 @@ def test_step_before_reset_is_out_of_sequence(spawn):
 @pytest.mark.parametrize("call", ["sample", "start", "tables"])
 def test_a_reset_session_cannot_set_or_see_a_state(spawn, call):
     session = spawn("mountain-car-v1", "reset")
-    request = {"sample": {"type": "sample", "states": np.zeros((1, 2)), "actions": np.zeros(1, dtype=np.int64)},
-               "start": {"type": "start", "count": 1},
-               "tables": {"type": "tables"}}[call]
+    request = {
+        "sample": {"type": "sample", "states": np.zeros((1, 2)), "actions": np.zeros(1, dtype=np.int64)},
+        "start": {"type": "start", "count": 1},
+        "tables": {"type": "tables"},
+    }[call]
     with pytest.raises(rlbench.AccessDenied):
         session._call(request, call + "_reply")
     session.reset()  # still usable
@@ -125,7 +138,7 @@ def test_a_reset_session_cannot_set_or_see_a_state(spawn, call):
 def test_mountain_car_episode_terminates_at_the_goal(spawn):
     session = spawn("mountain-car-v1", "reset")
     observation = session.reset()
-    for t in range(200):  # a bang-bang policy on the velocity sign climbs out within 200 steps
+    for t in range(200):  # noqa: B007 - a bang-bang policy on the velocity sign climbs out within 200 steps
         step = session.step(2 if observation[1] >= 0 else 0)
         observation = step.observation
         if step.terminated:
@@ -147,6 +160,7 @@ def test_several_instances_step_together(spawn):
 
 
 # ---- trace -----------------------------------------------------------------------------------
+
 
 def test_a_trace_session_cannot_reset(spawn):
     session = spawn("kakade-two-state-v1", "trace")
@@ -209,6 +223,7 @@ def test_a_trace_session_needs_a_budget_for_one_step(spawn):
 
 # ---- every model on both problems, end to end -------------------------------------------------
 
+
 def exercise(session: rlbench.Session) -> None:
     """Make the calls that characterise the session's model; each must answer in kind."""
     access = session.access
@@ -226,8 +241,11 @@ def exercise(session: rlbench.Session) -> None:
         assert isinstance(session.step(1).reward, float)
 
 
-@pytest.mark.parametrize("problem,access", [("kakade-two-state-v1", access) for access in rlbench.ACCESS_MODELS]
-                         + [("mountain-car-v1", access) for access in rlbench.ACCESS_MODELS[1:]])
+@pytest.mark.parametrize(
+    "problem,access",
+    [("kakade-two-state-v1", access) for access in rlbench.ACCESS_MODELS]
+    + [("mountain-car-v1", access) for access in rlbench.ACCESS_MODELS[1:]],
+)
 def test_every_model_on_both_problems(spawn, problem, access):
     budget = "3" if access == "trace" else "100"
     session = spawn(problem, access, "--budget", budget, "--episodes", "3")

@@ -6,24 +6,42 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from approximate_policy_iteration import Samples, collect, fit_linear_q, improve_table, tabular_q
+from conftest import TEST_SECRET, serve_command
 
 import rlbench
-from conftest import TEST_SECRET, serve_command
 
 ROOT = Path(__file__).resolve().parents[1]
 AGENT = ROOT / "agents/approximate-policy-iteration/approximate_policy_iteration.py"
-sys.path.insert(0, str(AGENT.parent))
-from approximate_policy_iteration import Samples, collect, fit_linear_q, improve_table, tabular_q  # noqa: E402
 
 RANDOM_TWO_STATE = 7.23596  # leaderboard/tracks.toml: the random agent over 1000 episodes
 RANDOM_MAZE = -79.586
 
 
 def run(problem: str, budget: int, *options: str, seed: int = 0, episodes: int = 100) -> dict:
-    command = [sys.executable, "-m", "rlbench_server", "run", "--problem", problem, "--access", "reset",
-               "--budget", str(budget), "--episodes", str(episodes), "--seed", str(seed), "--eval-secret", TEST_SECRET,
-               "--json", "--",
-               sys.executable, str(AGENT), *options]
+    command = [
+        sys.executable,
+        "-m",
+        "rlbench_server",
+        "run",
+        "--problem",
+        problem,
+        "--access",
+        "reset",
+        "--budget",
+        str(budget),
+        "--episodes",
+        str(episodes),
+        "--seed",
+        str(seed),
+        "--eval-secret",
+        TEST_SECRET,
+        "--json",
+        "--",
+        sys.executable,
+        str(AGENT),
+        *options,
+    ]
     return json.loads(subprocess.run(command, capture_output=True, text=True, timeout=120, check=True).stdout)
 
 
@@ -51,8 +69,11 @@ def exact_q(tables: rlbench.Tables, policy: np.ndarray, discount: float, horizon
     """E[Q_tau(s_tau, a) | o_tau = o], tau uniform over the horizon: what the sample averages estimate."""
     S, A = tables.num_states, tables.num_actions
     P = np.zeros((S, A, S))
-    np.add.at(P, (tables.transition["state"], tables.transition["action"], tables.transition["next_state"]),
-              tables.transition["probability"])
+    np.add.at(
+        P,
+        (tables.transition["state"], tables.transition["action"], tables.transition["next_state"]),
+        tables.transition["probability"],
+    )
     p = np.zeros((S, tables.num_observations))
     np.add.at(p, (tables.observation["state"], tables.observation["observation"]), tables.observation["probability"])
     start = np.zeros(S)
@@ -75,10 +96,16 @@ def test_the_sample_averages_estimate_the_exact_q():
         tables, discount, horizon = session.tables(), session.discount, session.horizon
     stay = np.array([0, 0])
     exact = exact_q(tables, stay, discount, horizon)[0]
-    assert np.allclose(exact, [(1 - discount ** np.arange(100, 0, -1)).mean() / (1 - discount),
-                               2 * discount * (1 - discount ** np.arange(99, -1, -1)).mean() / (1 - discount)])
-    with rlbench.spawn(serve_command("kakade-two-state-v1", "--budget", "101000", "--seed", "0"),
-                       access="reset", instances=100) as session:
+    assert np.allclose(
+        exact,
+        [
+            (1 - discount ** np.arange(100, 0, -1)).mean() / (1 - discount),
+            2 * discount * (1 - discount ** np.arange(99, -1, -1)).mean() / (1 - discount),
+        ],
+    )
+    with rlbench.spawn(
+        serve_command("kakade-two-state-v1", "--budget", "101000", "--seed", "0"), access="reset", instances=100
+    ) as session:
         samples = collect(session, lambda o: stay[o], 1000, False, np.random.default_rng(0))
     q, counts = tabular_q(samples, 2, 2)
     assert counts.sum() == 1000 and counts[1].sum() == 0  # one sample per episode; state 1 is never seen

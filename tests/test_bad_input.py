@@ -23,11 +23,11 @@ from pathlib import Path
 import msgpack
 import numpy as np
 import pytest
+from conftest import serve_command
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from conftest import serve_command
 from rlbench import wire
 from rlbench.access import ACCESS_MODELS
 from rlbench.errors import FATAL_CODES, ErrorCode, MalformedMessage
@@ -74,8 +74,9 @@ class RawServer:
         self.problem = problem
         self.command = serve_command(problem, *options)
         self._stderr = tempfile.TemporaryFile()
-        self.proc = subprocess.Popen(self.command, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                     stderr=self._stderr, bufsize=0)
+        self.proc = subprocess.Popen(
+            self.command, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self._stderr, bufsize=0
+        )
         os.set_blocking(self.proc.stdin.fileno(), False)
         self._buffer = bytearray()
         self.checked = False
@@ -94,7 +95,7 @@ class RawServer:
             except BlockingIOError:
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
-                    raise ServerHung(f"the server stopped reading its stdin ({len(view)} bytes unsent)")
+                    raise ServerHung(f"the server stopped reading its stdin ({len(view)} bytes unsent)") from None
                 select.select([], [fd], [], min(remaining, 0.5))
                 continue
             view = view[written:]
@@ -143,8 +144,8 @@ class RawServer:
         assert length <= wire.MAX_FRAME_BYTES, f"the server sent a frame of {length} bytes"
         if not self._fill(4 + length, deadline):
             raise AssertionError("the server closed its stdout inside a frame body")
-        body = bytes(self._buffer[4:4 + length])
-        del self._buffer[:4 + length]
+        body = bytes(self._buffer[4 : 4 + length])
+        del self._buffer[: 4 + length]
         return body
 
     def recv_message(self, timeout: float = REPLY_TIMEOUT) -> dict | None:
@@ -302,8 +303,9 @@ def expect_fatal(server: RawServer, message, code: str) -> dict:
     return reply
 
 
-def ndarray_ext(code: int, ndim: int, shape=(), data: bytes = b"", reserved: bytes = b"\0\0",
-                pad: bool = True) -> msgpack.ExtType:
+def ndarray_ext(
+    code: int, ndim: int, shape=(), data: bytes = b"", reserved: bytes = b"\0\0", pad: bool = True
+) -> msgpack.ExtType:
     """A hand-built ndarray extension payload (possibly inconsistent, on purpose)."""
     header = bytes([code, ndim]) + reserved + b"".join(int(n).to_bytes(4, "little") for n in shape)
     if pad:
@@ -318,8 +320,9 @@ def packb(value) -> bytes:
 # ---- framing ------------------------------------------------------------------------------------
 
 
-INVALID_VECTORS = json.loads((Path(__file__).resolve().parents[1] / "protocol" / "vectors" / "invalid.json")
-                             .read_text())["vectors"]
+INVALID_VECTORS = json.loads(
+    (Path(__file__).resolve().parents[1] / "protocol" / "vectors" / "invalid.json").read_text()
+)["vectors"]
 INVALID_BODIES = [v for v in INVALID_VECTORS if v["input"] == "body"]
 INVALID_STREAMS = [v for v in INVALID_VECTORS if v["input"] == "stream"]
 
@@ -355,13 +358,16 @@ TRUNCATED = {
 }
 
 
-@pytest.mark.parametrize("after_hello, data", [
-    (False, TRUNCATED["empty"]),
-    (False, TRUNCATED["100-announced-10-sent"]),
-    (True, TRUNCATED["5-announced-2-sent"]),
-    (True, TRUNCATED["3-byte-header"]),
-], ids=["fresh-empty", "fresh-100-announced-10-sent", "mid-session-5-announced-2-sent",
-        "mid-session-3-byte-header"])
+@pytest.mark.parametrize(
+    "after_hello, data",
+    [
+        (False, TRUNCATED["empty"]),
+        (False, TRUNCATED["100-announced-10-sent"]),
+        (True, TRUNCATED["5-announced-2-sent"]),
+        (True, TRUNCATED["3-byte-header"]),
+    ],
+    ids=["fresh-empty", "fresh-100-announced-10-sent", "mid-session-5-announced-2-sent", "mid-session-3-byte-header"],
+)
 def test_truncated_frame_then_eof_exits_cleanly(raw, data, after_hello):
     server = open_session(raw, TWO_STATE, "reset") if after_hello else raw(TWO_STATE)
     server.send_bytes(data)
@@ -395,7 +401,7 @@ def test_length_prefix_at_the_limit_is_accepted(raw):
 
 
 def test_ascii_garbage_header_gets_frame_too_large(raw):
-    """"hell" read as a big-endian length is 1.75e9 bytes: a typed fatal error, then a clean close."""
+    """ "hell" read as a big-endian length is 1.75e9 bytes: a typed fatal error, then a clean close."""
     server = raw(TWO_STATE)
     server.send_bytes(b"hello world\n")
     reply = server.recv_message()
@@ -405,16 +411,20 @@ def test_ascii_garbage_header_gets_frame_too_large(raw):
     server.assert_no_traceback()
 
 
-@pytest.mark.parametrize("garbage", [
-    b"GET / HTTP/1.1\r\nHost: localhost\r\n\r\n",
-    b'{"type": "hello", "protocol": [1], "access": "reset"}\n',
-    b"\n",
-    b"\x00\x00\x00\n0123456789",
-    b"\x00\x00\x00\x05hello\x00\x00\x00\x02hi",
-    b"\xff" * 64,
-    b"\x00" * 64,
-    bytes(range(256)),
-], ids=["http", "json", "newline", "ascii-body", "ascii-bodies", "ff", "zeros", "all-bytes"])
+@pytest.mark.parametrize(
+    "garbage",
+    [
+        b"GET / HTTP/1.1\r\nHost: localhost\r\n\r\n",
+        b'{"type": "hello", "protocol": [1], "access": "reset"}\n',
+        b"\n",
+        b"\x00\x00\x00\n0123456789",
+        b"\x00\x00\x00\x05hello\x00\x00\x00\x02hi",
+        b"\xff" * 64,
+        b"\x00" * 64,
+        bytes(range(256)),
+    ],
+    ids=["http", "json", "newline", "ascii-body", "ascii-bodies", "ff", "zeros", "all-bytes"],
+)
 def test_garbage_stream_gets_typed_errors_or_a_clean_close(raw, garbage):
     server = raw(TWO_STATE)
     server.send_bytes(garbage)
@@ -471,13 +481,18 @@ MALFORMED_BODIES = {
     "ext-unpadded-shape": packb({"type": "ping", "x": ndarray_ext(8, 2, (1, 1), b"\0" * 8, pad=False)}),
     "ext-huge-shape": packb({"type": "ping", "x": ndarray_ext(3, 2, (2**32 - 1, 2**32 - 1), b"")}),
     "ext-shape-wraps-to-zero": packb({"type": "ping", "x": ndarray_ext(3, 3, (2**31, 2**31, 4), b"")}),
-    "ext-as-states": packb({"type": "sample", "states": ndarray_ext(11, 2, (1, 2), b"\0" * 8),
-                            "actions": [0]}),
+    "ext-as-states": packb({"type": "sample", "states": ndarray_ext(11, 2, (1, 2), b"\0" * 8), "actions": [0]}),
     "duplicate-type-key": b"\x82\xa4type\xa4ping\xa4type\xa4ping",
     "duplicate-nested-key": packb({"type": "ping", "x": None})[:-1] + b"\x82\xa1a\x01\xa1a\x02",
     "bin-key": packb({"type": "ping", b"x": 1}),
-    "ext-padding-2d-nonzero": packb({"type": "ping", "x": msgpack.ExtType(
-        1, bytes([3, 2, 0, 0]) + (1).to_bytes(4, "little") * 2 + b"\x00\x00\x00\x01" + b"\x05")}),
+    "ext-padding-2d-nonzero": packb(
+        {
+            "type": "ping",
+            "x": msgpack.ExtType(
+                1, bytes([3, 2, 0, 0]) + (1).to_bytes(4, "little") * 2 + b"\x00\x00\x00\x01" + b"\x05"
+            ),
+        }
+    ),
     "ext-bool-byte-2": packb({"type": "ping", "x": ndarray_ext(1, 1, (2,), b"\x01\x02")}),
     "malformed-with-id": packb({"type": "ping", "id": 5, "x": ndarray_ext(99, 1, (1,), b"\0" * 8)}),
     "trailing-bytes-with-id": packb({"type": "ping", "id": 6}) + b"\xc0",
@@ -532,16 +547,18 @@ def test_other_extension_types_are_opaque(raw):
     """Ext types other than 1 are accepted as opaque values; in an ndarray field they are invalid_argument."""
     server = open_session(raw, MOUNTAIN_CAR, "seeded-generative")
     for code in (-128, -100, -2):  # msgpack.ExtType cannot build negative codes: ext 8 by hand
-        server.send_frame(b"\x83\xa4type\xa4ping\xa2id\x01\xa1x\xc7\x03" + code.to_bytes(1, "big", signed=True)
-                          + b"abc")
+        server.send_frame(
+            b"\x83\xa4type\xa4ping\xa2id\x01\xa1x\xc7\x03" + code.to_bytes(1, "big", signed=True) + b"abc"
+        )
         assert server.recv_message() == {"type": "pong", "id": 1}, code
     for code in (0, 2, 5, 127):
         ext = msgpack.ExtType(code, b"abc")
         reply = server.call({"type": "ping", "id": 1, "x": ext, "y": [ext, {"z": ext}]})
         assert reply == {"type": "pong", "id": 1}, (code, reply)
         expect_nonfatal(server, {"type": "sample", "states": ext, "actions": [0]}, ErrorCode.INVALID_ARGUMENT.value)
-        expect_nonfatal(server, {"type": "sample", "states": [[-0.5, 0.0]], "actions": ext},
-                        ErrorCode.INVALID_ARGUMENT.value)
+        expect_nonfatal(
+            server, {"type": "sample", "states": [[-0.5, 0.0]], "actions": ext}, ErrorCode.INVALID_ARGUMENT.value
+        )
         expect_nonfatal(server, {"type": "start", "seeds": ext}, ErrorCode.INVALID_ARGUMENT.value)
         expect_nonfatal(server, {"type": "sample", "states": [ext], "actions": [0]}, ErrorCode.INVALID_ARGUMENT.value)
     server.finish()
@@ -549,8 +566,22 @@ def test_other_extension_types_are_opaque(raw):
 
 def test_unknown_message_types(raw):
     server = raw(TWO_STATE)
-    unknown = ["frobnicate", "", "HELLO", "Ping", "hello ", "welcome", "pong", "error", "sample_reply",
-               "result", "observe", "\x00", "h\u00e9llo", "x" * 10_000]
+    unknown = [
+        "frobnicate",
+        "",
+        "HELLO",
+        "Ping",
+        "hello ",
+        "welcome",
+        "pong",
+        "error",
+        "sample_reply",
+        "result",
+        "observe",
+        "\x00",
+        "h\u00e9llo",
+        "x" * 10_000,
+    ]
     for kind in unknown:  # before hello
         expect_nonfatal(server, {"type": kind}, ErrorCode.UNKNOWN_MESSAGE.value)
     assert server.call(hello("explicit"))["type"] == "welcome"
@@ -584,8 +615,13 @@ def test_calls_before_hello_are_out_of_sequence(raw):
 
 def test_second_hello_is_out_of_sequence(raw):
     server = open_session(raw, TWO_STATE, "reset")
-    for second in [hello("reset"), hello("explicit"), hello("trace", instances=4), {"type": "hello"},
-                   {"type": "hello", "protocol": "garbage"}]:
+    for second in [
+        hello("reset"),
+        hello("explicit"),
+        hello("trace", instances=4),
+        {"type": "hello"},
+        {"type": "hello", "protocol": "garbage"},
+    ]:
         expect_nonfatal(server, second, ErrorCode.OUT_OF_SEQUENCE.value)
     # The session keeps its first access model: reset works, tables (explicit) is still denied.
     assert server.call({"type": "reset"})["type"] == "reset_reply"
@@ -596,20 +632,30 @@ def test_second_hello_is_out_of_sequence(raw):
 @pytest.mark.parametrize("protocol", [[2], [], [0, 2, 99], [2**63]], ids=["2", "none", "0-2-99", "2**63"])
 def test_no_common_protocol_version_is_fatal(raw, protocol):
     server = raw(TWO_STATE)
-    expect_fatal(server, {"type": "hello", "protocol": protocol, "access": "reset"},
-                 ErrorCode.PROTOCOL_MISMATCH.value)
+    expect_fatal(server, {"type": "hello", "protocol": protocol, "access": "reset"}, ErrorCode.PROTOCOL_MISMATCH.value)
 
 
-@pytest.mark.parametrize("problem, options, access", [
-    (MOUNTAIN_CAR, (), "explicit"),
-    (MOUNTAIN_CAR, (), "bogus"),
-    (TWO_STATE, (), "Explicit"),
-    (TWO_STATE, (), ""),
-    (TWO_STATE, ("--access", "reset"), "generative"),
-    (TWO_STATE, ("--access", "trace"), "explicit"),
-    (MOUNTAIN_CAR, ("--access", "generative"), "seeded-generative"),
-], ids=["mc-explicit", "mc-bogus", "wrong-case", "empty", "reset-server-generative",
-        "trace-server-explicit", "generative-server-seeded"])
+@pytest.mark.parametrize(
+    "problem, options, access",
+    [
+        (MOUNTAIN_CAR, (), "explicit"),
+        (MOUNTAIN_CAR, (), "bogus"),
+        (TWO_STATE, (), "Explicit"),
+        (TWO_STATE, (), ""),
+        (TWO_STATE, ("--access", "reset"), "generative"),
+        (TWO_STATE, ("--access", "trace"), "explicit"),
+        (MOUNTAIN_CAR, ("--access", "generative"), "seeded-generative"),
+    ],
+    ids=[
+        "mc-explicit",
+        "mc-bogus",
+        "wrong-case",
+        "empty",
+        "reset-server-generative",
+        "trace-server-explicit",
+        "generative-server-seeded",
+    ],
+)
 def test_unofferable_access_model_is_fatal(raw, problem, options, access):
     server = raw(problem, *options)
     expect_fatal(server, hello(access), ErrorCode.ACCESS_UNAVAILABLE.value)
@@ -622,9 +668,18 @@ def _check_hello_access_refused(raw, access):
     server.finish()
 
 
-@pytest.mark.parametrize("access", [
-    None, 3, b"reset", ["reset"], {"access": "reset"}, np.array([3]),
-], ids=["nil", "int", "bin", "list", "map", "ndarray-1"])
+@pytest.mark.parametrize(
+    "access",
+    [
+        None,
+        3,
+        b"reset",
+        ["reset"],
+        {"access": "reset"},
+        np.array([3]),
+    ],
+    ids=["nil", "int", "bin", "list", "map", "ndarray-1"],
+)
 def test_hello_access_of_the_wrong_type_is_refused(raw, access):
     """Not a string: refused as invalid_argument, never internal_error."""
     _check_hello_access_refused(raw, access)
@@ -794,11 +849,25 @@ def test_mountain_car_invalid_arguments(raw):
 def test_non_integer_seeds_are_invalid_argument(raw):
     """SPEC.md 4: seeds are integers in [0, 2**64); a list is not converted leniently."""
     server = open_session(raw, MOUNTAIN_CAR, "seeded-generative")
-    for seeds in ([1.5], [2.0], [True], [False], ["7"], [1, 2.0], [1, "2"], [b"\x01"], [float("nan")],
-                  np.array([True]), np.array([1.0])):
+    for seeds in (
+        [1.5],
+        [2.0],
+        [True],
+        [False],
+        ["7"],
+        [1, 2.0],
+        [1, "2"],
+        [b"\x01"],
+        [float("nan")],
+        np.array([True]),
+        np.array([1.0]),
+    ):
         expect_nonfatal(server, {"type": "start", "seeds": seeds}, ErrorCode.INVALID_ARGUMENT.value)
-        expect_nonfatal(server, {"type": "sample", "states": [[-0.5, 0.0]] * len(seeds), "actions": [1] * len(seeds),
-                                 "seeds": seeds}, ErrorCode.INVALID_ARGUMENT.value)
+        expect_nonfatal(
+            server,
+            {"type": "sample", "states": [[-0.5, 0.0]] * len(seeds), "actions": [1] * len(seeds), "seeds": seeds},
+            ErrorCode.INVALID_ARGUMENT.value,
+        )
     reply = server.call({"type": "start", "seeds": [0, 2**64 - 1]})
     assert reply["type"] == "start_reply", reply
     server.finish()
@@ -854,19 +923,38 @@ def test_two_state_out_of_range(raw):
 def test_mountain_car_out_of_range(raw):
     server = open_session(raw, MOUNTAIN_CAR, "seeded-generative")
     nan, inf = math.nan, math.inf
-    states = [[2.0, 0.0], [-1.3, 0.0], [0.0, 1.0], [0.0, -0.08], [nan, 0.0], [0.0, nan], [inf, 0.0],
-              [0.0, -inf], [0.5000001, 0.0]]
+    states = [
+        [2.0, 0.0],
+        [-1.3, 0.0],
+        [0.0, 1.0],
+        [0.0, -0.08],
+        [nan, 0.0],
+        [0.0, nan],
+        [inf, 0.0],
+        [0.0, -inf],
+        [0.5000001, 0.0],
+    ]
     for state in states:
         expect_nonfatal(server, {"type": "sample", "states": [state], "actions": [1]}, ErrorCode.OUT_OF_RANGE.value)
-        expect_nonfatal(server, {"type": "sample", "states": np.array([[-0.5, 0.0], state]), "actions": [1, 1]},
-                        ErrorCode.OUT_OF_RANGE.value)
-    expect_nonfatal(server, {"type": "sample", "states": np.array([[2, 0]], dtype=np.int64), "actions": [0]},
-                    ErrorCode.OUT_OF_RANGE.value)
-    expect_nonfatal(server, {"type": "sample", "states": np.array([[nan, 0.0]], dtype=np.float32), "actions": [0]},
-                    ErrorCode.OUT_OF_RANGE.value)
+        expect_nonfatal(
+            server,
+            {"type": "sample", "states": np.array([[-0.5, 0.0], state]), "actions": [1, 1]},
+            ErrorCode.OUT_OF_RANGE.value,
+        )
+    expect_nonfatal(
+        server,
+        {"type": "sample", "states": np.array([[2, 0]], dtype=np.int64), "actions": [0]},
+        ErrorCode.OUT_OF_RANGE.value,
+    )
+    expect_nonfatal(
+        server,
+        {"type": "sample", "states": np.array([[nan, 0.0]], dtype=np.float32), "actions": [0]},
+        ErrorCode.OUT_OF_RANGE.value,
+    )
     for action in (3, -1, 2**40):
-        expect_nonfatal(server, {"type": "sample", "states": [[-0.5, 0.0]], "actions": [action]},
-                        ErrorCode.OUT_OF_RANGE.value)
+        expect_nonfatal(
+            server, {"type": "sample", "states": [[-0.5, 0.0]], "actions": [action]}, ErrorCode.OUT_OF_RANGE.value
+        )
     # The bounds themselves are inside the space.
     reply = server.call({"type": "sample", "states": [[-1.2, -0.07], [0.5, 0.07]], "actions": [0, 2]})
     assert reply["type"] == "sample_reply", reply
@@ -893,37 +981,65 @@ def test_out_of_range_actions_in_step_and_act(raw):
 # ---- access models ----------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("problem, access, denied, allowed", [
-    (TWO_STATE, "reset", [
-        {"type": "sample", "states": [0], "actions": [0]},
-        {"type": "sample", "states": [0], "actions": [0], "seeds": [1]},
-        {"type": "start", "count": 1},
-        {"type": "start", "seeds": [1]},
-        {"type": "tables"},
-    ], {"type": "reset"}),
-    (MOUNTAIN_CAR, "reset", [
-        {"type": "sample", "states": [[-0.5, 0.0]], "actions": [0]},
-        {"type": "start", "count": 1},
-        {"type": "start", "seeds": [1]},
-        {"type": "tables"},
-    ], {"type": "reset"}),
-    (TWO_STATE, "trace", [
-        {"type": "reset"},
-        {"type": "reset", "instances": [0]},
-        {"type": "sample", "states": [0], "actions": [0]},
-        {"type": "start", "count": 1},
-        {"type": "tables"},
-    ], {"type": "step", "actions": [0]}),
-    (MOUNTAIN_CAR, "generative", [
-        {"type": "start", "seeds": [1]},
-        {"type": "sample", "states": [[-0.5, 0.0]], "actions": [0], "seeds": [1]},
-        {"type": "tables"},
-    ], {"type": "start", "count": 2}),
-    (TWO_STATE, "seeded-generative", [
-        {"type": "tables"},
-    ], {"type": "start", "seeds": [1]}),
-], ids=["two-state-reset", "mountain-car-reset", "two-state-trace", "mountain-car-generative",
-        "two-state-seeded"])
+@pytest.mark.parametrize(
+    "problem, access, denied, allowed",
+    [
+        (
+            TWO_STATE,
+            "reset",
+            [
+                {"type": "sample", "states": [0], "actions": [0]},
+                {"type": "sample", "states": [0], "actions": [0], "seeds": [1]},
+                {"type": "start", "count": 1},
+                {"type": "start", "seeds": [1]},
+                {"type": "tables"},
+            ],
+            {"type": "reset"},
+        ),
+        (
+            MOUNTAIN_CAR,
+            "reset",
+            [
+                {"type": "sample", "states": [[-0.5, 0.0]], "actions": [0]},
+                {"type": "start", "count": 1},
+                {"type": "start", "seeds": [1]},
+                {"type": "tables"},
+            ],
+            {"type": "reset"},
+        ),
+        (
+            TWO_STATE,
+            "trace",
+            [
+                {"type": "reset"},
+                {"type": "reset", "instances": [0]},
+                {"type": "sample", "states": [0], "actions": [0]},
+                {"type": "start", "count": 1},
+                {"type": "tables"},
+            ],
+            {"type": "step", "actions": [0]},
+        ),
+        (
+            MOUNTAIN_CAR,
+            "generative",
+            [
+                {"type": "start", "seeds": [1]},
+                {"type": "sample", "states": [[-0.5, 0.0]], "actions": [0], "seeds": [1]},
+                {"type": "tables"},
+            ],
+            {"type": "start", "count": 2},
+        ),
+        (
+            TWO_STATE,
+            "seeded-generative",
+            [
+                {"type": "tables"},
+            ],
+            {"type": "start", "seeds": [1]},
+        ),
+    ],
+    ids=["two-state-reset", "mountain-car-reset", "two-state-trace", "mountain-car-generative", "two-state-seeded"],
+)
 def test_calls_outside_the_access_model_are_denied(raw, problem, access, denied, allowed):
     server = open_session(raw, problem, access)
     for message in denied:
@@ -994,11 +1110,13 @@ def test_client_killed_mid_frame(tmp_path):
     stdout_read, stdout_write = os.pipe()
     stderr_path = tmp_path / "server.stderr"
     with open(stderr_path, "wb") as stderr:
-        server = subprocess.Popen(serve_command(TWO_STATE),
-                                  stdin=stdin_read, stdout=stdout_write, stderr=stderr)
-    client = subprocess.Popen([sys.executable, "-c", _CLIENT, str(stdin_write), str(stdout_read)],
-                              pass_fds=(stdin_write, stdout_read), stdin=subprocess.PIPE,
-                              stdout=subprocess.PIPE)
+        server = subprocess.Popen(serve_command(TWO_STATE), stdin=stdin_read, stdout=stdout_write, stderr=stderr)
+    client = subprocess.Popen(
+        [sys.executable, "-c", _CLIENT, str(stdin_write), str(stdout_read)],
+        pass_fds=(stdin_write, stdout_read),
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+    )
     for fd in (stdin_read, stdin_write, stdout_read, stdout_write):
         os.close(fd)  # only the client holds the client's ends now
     try:
@@ -1025,8 +1143,12 @@ def test_client_killed_mid_frame(tmp_path):
 
 # ---- fuzzing -------------------------------------------------------------------------------------
 
-FUZZ_SETTINGS = settings(max_examples=250, deadline=None, database=None,
-                         suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+FUZZ_SETTINGS = settings(
+    max_examples=250,
+    deadline=None,
+    database=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+)
 
 FUZZ_TARGETS = {
     "handshake": (TWO_STATE, None),
@@ -1085,8 +1207,9 @@ class FuzzPool:
         else:
             self.replies[kind] = self.replies.get(kind, 0) + 1
             malformed = False
-            assert isinstance(request_type, str) and kind in NORMAL_REPLIES.get(request_type, ()), \
+            assert isinstance(request_type, str) and kind in NORMAL_REPLIES.get(request_type, ()), (
                 f"{_short(request)} -> unexpected {_short(reply)}"
+            )
             ends = kind == "close_reply"
         if isinstance(request_type, str) and "id" in request and not malformed:
             assert "id" in reply, f"the reply to {_short(request)} lost its id: {_short(reply)}"
@@ -1105,15 +1228,18 @@ class FuzzPool:
             server.finish()
 
 
-VALID_BODIES = [wire.encode(message) for message in (
-    hello("explicit"),
-    {"type": "ping", "id": 7},
-    {"type": "tables"},
-    {"type": "start", "seeds": np.array([1, 2], dtype=np.uint64)},
-    {"type": "sample", "states": np.array([0, 1]), "actions": np.array([1, 0]), "id": 3},
-    {"type": "sample", "states": [0], "actions": [1], "seeds": [5]},
-    {"type": "reset", "instances": [0]},
-)]
+VALID_BODIES = [
+    wire.encode(message)
+    for message in (
+        hello("explicit"),
+        {"type": "ping", "id": 7},
+        {"type": "tables"},
+        {"type": "start", "seeds": np.array([1, 2], dtype=np.uint64)},
+        {"type": "sample", "states": np.array([0, 1]), "actions": np.array([1, 0]), "id": 3},
+        {"type": "sample", "states": [0], "actions": [1], "seeds": [5]},
+        {"type": "reset", "instances": [0]},
+    )
+]
 
 
 def _mutate(body: bytes, edits: list[tuple[int, int, int]]) -> bytes:
@@ -1160,19 +1286,31 @@ def test_fuzz_random_frame_bodies(raw):
 
 MSGPACK_INTS = st.integers(min_value=-(2**63), max_value=2**64 - 1)
 SMALL_INTS = st.integers(min_value=-3, max_value=5)
-LEAVES = (st.none() | st.booleans() | MSGPACK_INTS | SMALL_INTS | st.floats() | st.text(max_size=12)
-          | st.binary(max_size=12) | st.builds(wire.Extension, st.integers(0, 127), st.binary(max_size=8)))
+LEAVES = (
+    st.none()
+    | st.booleans()
+    | MSGPACK_INTS
+    | SMALL_INTS
+    | st.floats()
+    | st.text(max_size=12)
+    | st.binary(max_size=12)
+    | st.builds(wire.Extension, st.integers(0, 127), st.binary(max_size=8))
+)
 PLAIN_VALUES = st.recursive(
     LEAVES,
     lambda children: st.lists(children, max_size=4) | st.dictionaries(st.text(max_size=8), children, max_size=4),
     max_leaves=12,
 )
-NDARRAYS = hnp.arrays(dtype=st.sampled_from([np.dtype(name) for name in sorted(wire.DTYPE_CODES)]),
-                      shape=hnp.array_shapes(min_dims=0, max_dims=3, min_side=0, max_side=3))
-FIELD_VALUES = (PLAIN_VALUES | NDARRAYS
-                | st.lists(SMALL_INTS, min_size=0, max_size=3)
-                | st.lists(st.lists(st.floats(-1.5, 1.5) | st.just(math.nan), min_size=1, max_size=3),
-                           min_size=1, max_size=2))
+NDARRAYS = hnp.arrays(
+    dtype=st.sampled_from([np.dtype(name) for name in sorted(wire.DTYPE_CODES)]),
+    shape=hnp.array_shapes(min_dims=0, max_dims=3, min_side=0, max_side=3),
+)
+FIELD_VALUES = (
+    PLAIN_VALUES
+    | NDARRAYS
+    | st.lists(SMALL_INTS, min_size=0, max_size=3)
+    | st.lists(st.lists(st.floats(-1.5, 1.5) | st.just(math.nan), min_size=1, max_size=3), min_size=1, max_size=2)
+)
 FIELD_NAMES = ("protocol", "access", "instances", "states", "actions", "seeds", "count", "id", "client")
 
 
@@ -1183,15 +1321,21 @@ def _fields():
     access = st.one_of(st.sampled_from(ACCESS_MODELS), PLAIN_VALUES)
     random = st.dictionaries(st.text(max_size=8).filter(lambda k: k not in FIELD_NAMES), PLAIN_VALUES, max_size=3)
     return st.tuples(known, st.none() | access, random).map(
-        lambda t: {**t[2], **t[0], **({} if t[1] is None else {"access": t[1]})})
+        lambda t: {**t[2], **t[0], **({} if t[1] is None else {"access": t[1]})}
+    )
 
 
-REAL_TYPED = st.builds(lambda kind, fields: {**fields, "type": kind},
-                       st.sampled_from(REQUEST_TYPES + ("sample", "step", "start", "reset")), _fields())
+REAL_TYPED = st.builds(
+    lambda kind, fields: {**fields, "type": kind},
+    st.sampled_from(REQUEST_TYPES + ("sample", "step", "start", "reset")),
+    _fields(),
+)
 MESSAGES = st.one_of(
     PLAIN_VALUES,  # anything at all: mostly malformed
     st.builds(lambda kind, fields: {**fields, "type": kind}, st.text(max_size=10) | MSGPACK_INTS, _fields()),
-    REAL_TYPED, REAL_TYPED, REAL_TYPED,  # weighted towards the calls the server really handles
+    REAL_TYPED,
+    REAL_TYPED,
+    REAL_TYPED,  # weighted towards the calls the server really handles
 )
 
 

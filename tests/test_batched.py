@@ -8,8 +8,6 @@ generator (the session's own stream) or each has its own (seeded calls, evaluati
 import numpy as np
 import pytest
 
-import rlbench
-from conftest import serve_command
 from rlbench_server import registry
 from rlbench_server.problem import GenerativeProblem
 from rlbench_server.session import Hosted
@@ -74,8 +72,9 @@ def test_a_seeded_batch_over_the_wire_equals_the_same_calls_one_by_one(name, spa
     actions = session.action_space.sample(rng, len(seeds))
     batch = session.sample_batch(states, actions, seeds=seeds)
     for k, seed in enumerate(seeds.tolist()):
-        one = session.sample_batch(session.state_space.take(states, [k]), session.action_space.take(actions, [k]),
-                                   seeds=[seed])
+        one = session.sample_batch(
+            session.state_space.take(states, [k]), session.action_space.take(actions, [k]), seeds=[seed]
+        )
         for field in ("states", "observations", "rewards", "terminal"):
             whole, single = getattr(batch, field), getattr(one, field)
             assert np.asarray(whole)[k].tobytes() == np.asarray(single)[0].tobytes(), (field, k)

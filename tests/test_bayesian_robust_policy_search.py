@@ -8,16 +8,23 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from bayesian_robust_policy_search import (
+    HOVER_COLLECTIVE,
+    HOVER_TRIM,
+    Scenarios,
+    Settings,
+    bayes_performance,
+    controller,
+    optimise,
+    pegasus_returns,
+    robust_performance,
+)
+from conftest import TEST_SECRET, serve_command
 
 import rlbench
-from conftest import TEST_SECRET, serve_command
 
 ROOT = Path(__file__).resolve().parents[1]
 AGENT = ROOT / "agents/bayesian-robust-policy-search/bayesian_robust_policy_search.py"
-sys.path.insert(0, str(AGENT.parent))
-from bayesian_robust_policy_search import (  # noqa: E402
-    HOVER_COLLECTIVE, HOVER_TRIM, Scenarios, Settings, bayes_performance, controller, optimise, pegasus_returns,
-    robust_performance)
 
 PROBLEM = "helicopter-hover-v1"
 
@@ -76,12 +83,44 @@ def test_a_budget_that_cannot_pay_for_the_simplex_is_refused():
 
 def test_a_tiny_budget_run_returns_a_record():
     budget = 40_000
-    result = subprocess.run([sys.executable, "-m", "rlbench_server", "run", "--problem", PROBLEM,
-                             "--access", "seeded-generative", "--budget", str(budget), "--episodes", "2",
-                             "--seed", "1", "--eval-secret", TEST_SECRET, "--json", "--", sys.executable, str(AGENT),
-                             "--models", "2", "--noise-draws", "1", "--horizon", "10", "--restarts", "2",
-                             "--criterion", "robust"],
-                            capture_output=True, text=True, timeout=120, check=True)
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "rlbench_server",
+            "run",
+            "--problem",
+            PROBLEM,
+            "--access",
+            "seeded-generative",
+            "--budget",
+            str(budget),
+            "--episodes",
+            "2",
+            "--seed",
+            "1",
+            "--eval-secret",
+            TEST_SECRET,
+            "--json",
+            "--",
+            sys.executable,
+            str(AGENT),
+            "--models",
+            "2",
+            "--noise-draws",
+            "1",
+            "--horizon",
+            "10",
+            "--restarts",
+            "2",
+            "--criterion",
+            "robust",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=True,
+    )
     record = json.loads(result.stdout)
     assert record["status"] == "complete" and record["episodes"] == 2 and len(record["returns"]) == 2
     assert 0 < record["samples_used"] <= budget and record["budget_refusals"] == 0

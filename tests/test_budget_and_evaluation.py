@@ -8,10 +8,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import TEST_SECRET, in_process
 
 import rlbench
 import rlbench_server
-from conftest import TEST_SECRET, in_process
 from rlbench_server.session import SessionConfig
 
 GAMMA, HORIZON = 0.9, 100
@@ -74,15 +74,29 @@ def test_the_record_names_everything_a_leaderboard_needs(spawn):
     session = spawn("kakade-two-state-v1", "reset", "--budget", "10", "--episodes", "3")
     record = session.evaluate(lambda o: 0)
     assert record["returns"] == pytest.approx([ALWAYS_STAY_TWO_STATE] * 3)
-    for field, value in {"status": "complete", "problem": "kakade-two-state-v1", "problem_id": "kakade-two-state",
-                         "problem_version": 1, "access": "reset", "protocol_version": 1, "budget": 10,
-                         "samples_used": 0, "episodes": 3, "instances": 1}.items():
+    for field, value in {
+        "status": "complete",
+        "problem": "kakade-two-state-v1",
+        "problem_id": "kakade-two-state",
+        "problem_version": 1,
+        "access": "reset",
+        "protocol_version": 1,
+        "budget": 10,
+        "samples_used": 0,
+        "episodes": 3,
+        "instances": 1,
+    }.items():
         assert record[field] == value, field
     assert record["wall_time_s"] > 0
     assert record["server_version"] == rlbench_server.__version__ and record["rlbench_version"] == rlbench.__version__
     assert record["numpy_version"] == np.__version__ and record["python_version"] == platform.python_version()
-    head = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=False,
-                          cwd=Path(rlbench_server.__file__).parent).stdout.strip()
+    head = subprocess.run(
+        ["git", "rev-parse", "HEAD"],
+        capture_output=True,
+        text=True,
+        check=False,
+        cwd=Path(rlbench_server.__file__).parent,
+    ).stdout.strip()
     assert record["git_commit"] is None if not head else record["git_commit"].removesuffix("-dirty") == head
     material = bytes.fromhex(TEST_SECRET) + bytes.fromhex(record["session"])
     assert record["eval_seed_commitment"] == "sha256:" + hashlib.sha256(material).hexdigest()
@@ -97,7 +111,8 @@ def test_the_result_file_reveals_the_secret_behind_the_commitment(tmp_path):
     record = outcome.record
     secret = bytes.fromhex(record["eval_secret"])
     assert len(secret) == 32 and record["eval_seed_commitment"] == (
-        "sha256:" + hashlib.sha256(secret + bytes.fromhex(record["session"])).hexdigest())
+        "sha256:" + hashlib.sha256(secret + bytes.fromhex(record["session"])).hexdigest()
+    )
 
 
 def test_the_agent_never_sees_the_secret(spawn):
@@ -163,8 +178,10 @@ def test_a_planner_may_sample_during_evaluation(spawn):
 
     def planner(observations, episodes, step):
         # one-step lookahead through the model: pick the action with the larger sampled reward + next state value
-        values = [[session.sample(int(o), a, seed=0).reward + 10 * session.sample(int(o), a, seed=0).state
-                   for a in (0, 1)] for o in observations]
+        values = [
+            [session.sample(int(o), a, seed=0).reward + 10 * session.sample(int(o), a, seed=0).state for a in (0, 1)]
+            for o in observations
+        ]
         return np.argmax(values, axis=1)
 
     record = session.evaluate_batch(planner)
@@ -194,7 +211,9 @@ def test_a_checkpoint_is_paid_for_and_the_session_goes_on(spawn):
     assert record["samples_used"] == 3 + 2 * CHECKPOINT_COST and record["episodes"] == 3
     assert record["counts"] == {"start": 0, "sample": 0, "reset": 1, "step": 2, "checkpoint": 2 * CHECKPOINT_COST}
     assert [(c["samples_used"], c["episodes"]) for c in record["checkpoints"]] == [
-        (2 + CHECKPOINT_COST, 10), (3 + 2 * CHECKPOINT_COST, 10)]
+        (2 + CHECKPOINT_COST, 10),
+        (3 + 2 * CHECKPOINT_COST, 10),
+    ]
 
 
 def test_a_checkpoint_costs_the_steps_its_episodes_took_and_holds_back_the_horizon_while_it_runs():

@@ -24,10 +24,12 @@ def test_every_step_matches_gymnasium_along_random_trajectories():
     steps = terminations = 0
     for _ in range(200):
         state, observation = problem.start(rng)
-        env.reset(seed=int(rng.integers(2 ** 31)))
+        env.reset(seed=int(rng.integers(2**31)))
         for _ in range(problem.horizon):
             action = int(rng.integers(2))
-            expected_state, expected_observation, expected_reward, expected_terminated = gymnasium_step(env, state, action)
+            expected_state, expected_observation, expected_reward, expected_terminated = gymnasium_step(
+                env, state, action
+            )
             transition = problem.sample(state, action, rng)
             np.testing.assert_allclose(transition.state, expected_state, rtol=1e-13, atol=1e-15)
             assert transition.observation.dtype == expected_observation.dtype == np.float32
@@ -56,7 +58,7 @@ def test_a_batched_step_equals_single_steps():
     states = rng.uniform(-0.3, 0.3, size=(64, 4))
     actions = rng.integers(2, size=64)
     batched, terminated = step(states, actions)
-    singles = [step(states[i:i + 1], actions[i:i + 1]) for i in range(64)]
+    singles = [step(states[i : i + 1], actions[i : i + 1]) for i in range(64)]
     np.testing.assert_array_equal(batched, np.concatenate([s for s, _ in singles]))
     np.testing.assert_array_equal(terminated, np.concatenate([t for _, t in singles]))
 

@@ -61,7 +61,7 @@ def augmented_by_hand(T, Obs, R, start):
     for s in range(S):
         Z[A * S + s, O] = 1.0
     b = np.zeros(S * (A + 1))
-    b[A * S:] = start
+    b[A * S :] = start
     return P, Z, np.vstack([R] * (A + 1)), b
 
 
@@ -149,16 +149,20 @@ def test_corridor_model():
     assert model.actions == ("stay", "move-right") and model.observations == ("dark", "bright")
     assert model.discount == 0.9
     close(model.start, [0.5, 0.5, 0.0])  # start include: left 1
-    T = np.array([
-        # stay: identity, then row left = 0.1 0.9 0 (T: * : left), then '*' end state 0.5, then right = 0.
-        [[0.5, 0.5, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
-        # move-right: the matrix, row left from T: * : left, row right from the single entries.
-        [[0.1, 0.9, 0.0], [0.0, 0.0, 1.0], [0.25, 0.0, 0.75]],
-    ])
-    O = np.array([
-        [[0.8, 0.2], [1.0, 0.0], [0.0, 1.0]],  # stay: matrix, then O: * : left 0.8 0.2
-        [[0.8, 0.2], [0.5, 0.5], [0.1, 0.9]],  # move-right: uniform, the right row from single entries
-    ])
+    T = np.array(
+        [
+            # stay: identity, then row left = 0.1 0.9 0 (T: * : left), then '*' end state 0.5, then right = 0.
+            [[0.5, 0.5, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+            # move-right: the matrix, row left from T: * : left, row right from the single entries.
+            [[0.1, 0.9, 0.0], [0.0, 0.0, 1.0], [0.25, 0.0, 0.75]],
+        ]
+    )
+    O = np.array(
+        [
+            [[0.8, 0.2], [1.0, 0.0], [0.0, 1.0]],  # stay: matrix, then O: * : left 0.8 0.2
+            [[0.8, 0.2], [0.5, 0.5], [0.1, 0.9]],  # move-right: uniform, the right row from single entries
+        ]
+    )
     close(model.transition, T)
     close(model.observation, O)
     # r defaults to -1; R(s, a) = sum_{s', o} T O r:
@@ -238,16 +242,23 @@ def test_examples_validate_and_pass_the_checks(name):
 
 def test_spec_sheet():
     doc = inspect.getdoc(CassandraPomdp)
-    for section in ("## Format support", "## Spaces and observations", "## Source", "## Version history",
-                    "## Not supported or different"):
+    for section in (
+        "## Format support",
+        "## Spaces and observations",
+        "## Source",
+        "## Version history",
+        "## Not supported or different",
+    ):
         assert section in doc
     per_file = inspect.getdoc(type(load_pomdp(FILES / "tiger.pomdp")))
-    assert per_file.splitlines()[0] == ("Cassandra POMDP tiger.pomdp: 2 states, 3 actions, 2 observations, "
-                                        "discount 0.95.")
+    assert per_file.splitlines()[0] == (
+        "Cassandra POMDP tiger.pomdp: 2 states, 3 actions, 2 observations, discount 0.95."
+    )
     assert "## Version history" in per_file
 
 
 # ---- episodes --------------------------------------------------------------------------------
+
 
 def test_tiger_evaluation_always_listening():
     """Scored as the discounted return truncated at the horizon: listening 5 times earns -sum 0.95^t."""
@@ -264,7 +275,7 @@ def test_tiger_evaluation_always_listening():
         reply = session.handle({"type": "act", "actions": np.zeros(len(reply["episodes"]), dtype=np.int64)})
         steps += 1
     assert steps == 5
-    expected = -sum(0.95 ** t for t in range(5))
+    expected = -sum(0.95**t for t in range(5))
     assert reply["record"]["returns"] == pytest.approx([expected] * 3, abs=1e-12)
 
 
@@ -298,14 +309,17 @@ def test_bad_horizon(horizon):
         load_pomdp(FILES / "tiger.pomdp", horizon=horizon)
 
 
-@pytest.mark.parametrize("file_name, expected", [
-    ("tiger.pomdp", "file-tiger"),
-    ("Tiger.POMDP", "file-tiger"),
-    ("4x3.95.POMDP", "file-4x3-95"),
-    ("my_model.pomdp", "file-my-model"),
-    ("hallway", "file-hallway"),
-    ("--.pomdp", "file-pomdp"),
-])
+@pytest.mark.parametrize(
+    "file_name, expected",
+    [
+        ("tiger.pomdp", "file-tiger"),
+        ("Tiger.POMDP", "file-tiger"),
+        ("4x3.95.POMDP", "file-4x3-95"),
+        ("my_model.pomdp", "file-my-model"),
+        ("hallway", "file-hallway"),
+        ("--.pomdp", "file-pomdp"),
+    ],
+)
 def test_problem_ids(tmp_path, file_name, expected):
     assert problem_id_for(file_name) == expected
     tiger = (FILES / "tiger.pomdp").read_text()
@@ -328,19 +342,22 @@ def model_of(body: str, preamble: str = PREAMBLE, fill: str = FILL):
     return parse_pomdp(preamble + fill + body)
 
 
-@pytest.mark.parametrize("start, expected", [
-    ("start: 0.2 0.3 0.5", [0.2, 0.3, 0.5]),
-    ("start: 0 0 1", [0, 0, 1]),
-    ("start: uniform", [1 / 3, 1 / 3, 1 / 3]),
-    ("start: s2", [0, 0, 1]),
-    ("start: 1", [0, 1, 0]),
-    ("start include: s0 2", [0.5, 0, 0.5]),
-    ("start include: s1 s1", [0, 1, 0]),
-    ("start include: *", [1 / 3, 1 / 3, 1 / 3]),
-    ("start exclude: s1", [0.5, 0, 0.5]),
-    ("start exclude: 0 s1", [0, 0, 1]),
-    ("", [1 / 3, 1 / 3, 1 / 3]),
-])
+@pytest.mark.parametrize(
+    "start, expected",
+    [
+        ("start: 0.2 0.3 0.5", [0.2, 0.3, 0.5]),
+        ("start: 0 0 1", [0, 0, 1]),
+        ("start: uniform", [1 / 3, 1 / 3, 1 / 3]),
+        ("start: s2", [0, 0, 1]),
+        ("start: 1", [0, 1, 0]),
+        ("start include: s0 2", [0.5, 0, 0.5]),
+        ("start include: s1 s1", [0, 1, 0]),
+        ("start include: *", [1 / 3, 1 / 3, 1 / 3]),
+        ("start exclude: s1", [0.5, 0, 0.5]),
+        ("start exclude: 0 s1", [0, 0, 1]),
+        ("", [1 / 3, 1 / 3, 1 / 3]),
+    ],
+)
 def test_start_forms(start, expected):
     close(parse_pomdp(PREAMBLE + start + "\n" + FILL).start, expected)
 
@@ -352,41 +369,52 @@ def test_start_with_one_state(start):
 
 
 def test_transition_single_entries_with_wildcards():
-    model = model_of("T: x : * : * 0.0\nT: x : * : s0 0.5\nT: x : * : 1 0.25\nT: 0 : * : s2 0.25\n"
-                     "T: * : s2 : * 0.0\nT: * : s2 : s2 1.0\n")
+    model = model_of(
+        "T: x : * : * 0.0\nT: x : * : s0 0.5\nT: x : * : 1 0.25\nT: 0 : * : s2 0.25\n"
+        "T: * : s2 : * 0.0\nT: * : s2 : s2 1.0\n"
+    )
     close(model.transition[0], [[0.5, 0.25, 0.25], [0.5, 0.25, 0.25], [0.0, 0.0, 1.0]])
     close(model.transition[1], np.eye(3))
 
 
 def test_transition_rows_and_matrices():
-    model = model_of("T: x\n0.0 1.0 0.0\n0.0 0.0 1.0\n1.0 0.0 0.0\n"
-                     "T: y uniform\n"
-                     "T: y : s1 0.1 0.2 0.7\n"
-                     "T: x : 2 reset\n"            # the start distribution
-                     "T: * : s0 uniform\n", preamble=PREAMBLE + "start: 0.2 0.3 0.5\n", fill="O: * uniform\n")
+    model = model_of(
+        "T: x\n0.0 1.0 0.0\n0.0 0.0 1.0\n1.0 0.0 0.0\n"
+        "T: y uniform\n"
+        "T: y : s1 0.1 0.2 0.7\n"
+        "T: x : 2 reset\n"  # the start distribution
+        "T: * : s0 uniform\n",
+        preamble=PREAMBLE + "start: 0.2 0.3 0.5\n",
+        fill="O: * uniform\n",
+    )
     third = 1 / 3
     close(model.transition[0], [[third] * 3, [0, 0, 1], [0.2, 0.3, 0.5]])
     close(model.transition[1], [[third] * 3, [0.1, 0.2, 0.7], [third] * 3])
 
 
 def test_later_entries_override_earlier_ones():
-    model = model_of("T: x : s0 0.0 1.0 0.0\n"      # row
-                     "T: x : s0 : s1 0.25\n"         # single entry into the row
-                     "T: x : s0 : s2 0.75\n"
-                     "T: y : s1 : s0 1.0\n"          # a single entry, then a matrix wipes it
-                     "T: y : s1 : s1 0.0\n"
-                     "T: y uniform\n"
-                     "T: y : s2 0 0 1\n")
+    model = model_of(
+        "T: x : s0 0.0 1.0 0.0\n"  # row
+        "T: x : s0 : s1 0.25\n"  # single entry into the row
+        "T: x : s0 : s2 0.75\n"
+        "T: y : s1 : s0 1.0\n"  # a single entry, then a matrix wipes it
+        "T: y : s1 : s1 0.0\n"
+        "T: y uniform\n"
+        "T: y : s2 0 0 1\n"
+    )
     close(model.transition[0], [[0, 0.25, 0.75], [0, 1, 0], [0, 0, 1]])
     close(model.transition[1], [[1 / 3] * 3, [1 / 3] * 3, [0, 0, 1]])
 
 
 def test_observation_forms():
-    model = model_of("O: x\n1.0 0.0\n0.0 1.0\n0.5 0.5\n"
-                     "O: y : s1 0.3 0.7\n"
-                     "O: y : s2 : o1 0.4\nO: y : s2 : 0 0.6\n"
-                     "O: * : s0 : * 0.5\n"
-                     "O: x : s1 uniform\n", fill="T: * identity\nO: * uniform\n")
+    model = model_of(
+        "O: x\n1.0 0.0\n0.0 1.0\n0.5 0.5\n"
+        "O: y : s1 0.3 0.7\n"
+        "O: y : s2 : o1 0.4\nO: y : s2 : 0 0.6\n"
+        "O: * : s0 : * 0.5\n"
+        "O: x : s1 uniform\n",
+        fill="T: * identity\nO: * uniform\n",
+    )
     close(model.observation[0], [[0.5, 0.5], [0.5, 0.5], [0.5, 0.5]])
     close(model.observation[1], [[0.5, 0.5], [0.3, 0.7], [0.6, 0.4]])
     assert model.observation_depends_on_action
@@ -394,26 +422,28 @@ def test_observation_forms():
 
 def test_reward_single_forms_and_wildcards():
     # T identity and O uniform: R(s, a) = 0.5 * (r(a, s, s, o0) + r(a, s, s, o1)).
-    model = model_of("R: * : * : * : * 1\n"
-                     "R: x : s0 : * : * 4\n"
-                     "R: * : s1 : s1 : o0 10\n"
-                     "R: y : * : s2 : 1 -6\n"
-                     "R: 1 : 2 : * : o0 2\n")
+    model = model_of(
+        "R: * : * : * : * 1\nR: x : s0 : * : * 4\nR: * : s1 : s1 : o0 10\nR: y : * : s2 : 1 -6\nR: 1 : 2 : * : o0 2\n"
+    )
     close(model.reward, [[4, 1], [5.5, 5.5], [1, -2]])
 
 
 def test_reward_row_and_matrix_forms():
-    model = model_of("T: x uniform\n"
-                     "R: x : s0 : s1\n2 4\n"                  # row over observations
-                     "R: y : s2\n1 1\n2 2\n3 5\n"            # matrix end state x observation
-                     "R: x : * : s2 : * 6\n")
+    model = model_of(
+        "T: x uniform\n"
+        "R: x : s0 : s1\n2 4\n"  # row over observations
+        "R: y : s2\n1 1\n2 2\n3 5\n"  # matrix end state x observation
+        "R: x : * : s2 : * 6\n"
+    )
     # x from s0: 1/3 * (0 + 3 + 6); y from s2 stays in s2: (3 + 5) / 2.
     close(model.reward, [[3, 0], [2, 0], [2, 4]])
 
 
 def test_reward_row_and_matrix_forms_with_wildcards():
-    model = model_of("R: * : s1\n1 2\n3 4\n5 6\n"        # s1 stays in s1: (3 + 4) / 2
-                     "R: y : * : *\n10 20\n")             # every y reward, whatever s and s'
+    model = model_of(
+        "R: * : s1\n1 2\n3 4\n5 6\n"  # s1 stays in s1: (3 + 4) / 2
+        "R: y : * : *\n10 20\n"
+    )  # every y reward, whatever s and s'
     close(model.reward, [[0, 15], [3.5, 15], [0, 15]])
 
 
@@ -438,13 +468,15 @@ def test_cost_negates():
 
 
 def test_comments_whitespace_and_numbers():
-    text = ("# a comment first\n\n  discount:1   states:2 actions:1\tobservations:1 # trailing\n"
-            "T:*:*:* 0.5#glued comment\n"
-            "O\n:\n*\n  uniform\n"
-            "R: * : * : * : * - 2\n"
-            "R: 0 : 1 : * : *  +3\n"
-            "R: 0 : 0 : 0 : 0 1e1\n"
-            "R: 0 : 0 : 1 : * .5\r\n")
+    text = (
+        "# a comment first\n\n  discount:1   states:2 actions:1\tobservations:1 # trailing\n"
+        "T:*:*:* 0.5#glued comment\n"
+        "O\n:\n*\n  uniform\n"
+        "R: * : * : * : * - 2\n"
+        "R: 0 : 1 : * : *  +3\n"
+        "R: 0 : 0 : 0 : 0 1e1\n"
+        "R: 0 : 0 : 1 : * .5\r\n"
+    )
     model = parse_pomdp(text)
     assert model.discount == 1.0 and model.values == "reward"
     close(model.transition, np.full((1, 2, 2), 0.5))
@@ -476,8 +508,13 @@ BAD = [
     ("unknown action", HEAD + "T: jump identity\n", 5, 4, "unknown action 'jump'"),
     ("action range", HEAD + "T: 2 identity\n", 5, 4, "action number 2 is out of range"),
     ("unknown observation", HEAD + "T: * identity\nO: x : s0 : o7 1.0\n", 6, 13, "unknown observation 'o7'"),
-    ("name of a counted state", "discount: 0.9\nstates: 2\nactions: 1\nobservations: 1\nT: 0 : s0 : 0 1.0\n",
-     5, 8, "declared by number"),
+    (
+        "name of a counted state",
+        "discount: 0.9\nstates: 2\nactions: 1\nobservations: 1\nT: 0 : s0 : 0 1.0\n",
+        5,
+        8,
+        "declared by number",
+    ),
     ("float element", HEAD + "T: 1.0 identity\n", 5, 4, "expected an action (a name, a number or *)"),
     ("keyword element", HEAD + "T: * : uniform\n", 5, 8, "expected a state"),
     ("too few in a row", HEAD + "T: x : s0 0.5\nO: * uniform\n", 6, 1, "takes 2 numbers, found only 1"),
@@ -509,8 +546,13 @@ BAD = [
     ("preamble twice", HEAD + "states: a b\n", 5, 1, "states: is given twice (first on line 2)"),
     ("preamble after entries", HEAD + OK + "discount: 0.5\n", 7, 1, "discount: belongs to the preamble"),
     ("preamble after start", HEAD + "start: uniform\nvalues: cost\n", 6, 1, "values: belongs to the preamble"),
-    ("missing discount", "states: 2\nactions: 2\nobservations: 2\n\nT: * identity\n", 5, 1,
-     "the preamble lacks discount:"),
+    (
+        "missing discount",
+        "states: 2\nactions: 2\nobservations: 2\n\nT: * identity\n",
+        5,
+        1,
+        "the preamble lacks discount:",
+    ),
     ("missing observations", "discount: 0.9\nstates: 2\nactions: 2\n", 4, 1, "lacks observations:"),
     ("empty file", "", 1, 1, "lacks discount:, states:, actions:, observations:"),
     ("stray number", "discount: 0.9\nstates: 2\n0.5\n", 3, 1, "expected a preamble entry"),
@@ -541,12 +583,15 @@ def test_bad_files(text, line, column, message):
     assert str(error).startswith(f"bad.pomdp, line {line}, column {column}: ")
 
 
-@pytest.mark.parametrize("body, line, column, message", [
-    ("T: x : s0 0.5 0.4\n", 7, 1, "the T: row of action 'x' from state 's0' sums to 0.9, not 1"),
-    ("T: y : s1 : s0 0.5\n", 7, 1, "the T: row of action 'y' from state 's1' sums to 1.5, not 1"),
-    ("O: y : s1 : o0 0.3\n", 7, 1, "the O: row of action 'y' into state 's1' sums to 0.8, not 1"),
-    ("T: * : s1 0.2 0.2\n", 7, 1, "the T: row of action 'x' from state 's1' sums to 0.4, not 1"),
-])
+@pytest.mark.parametrize(
+    "body, line, column, message",
+    [
+        ("T: x : s0 0.5 0.4\n", 7, 1, "the T: row of action 'x' from state 's0' sums to 0.9, not 1"),
+        ("T: y : s1 : s0 0.5\n", 7, 1, "the T: row of action 'y' from state 's1' sums to 1.5, not 1"),
+        ("O: y : s1 : o0 0.3\n", 7, 1, "the O: row of action 'y' into state 's1' sums to 0.8, not 1"),
+        ("T: * : s1 0.2 0.2\n", 7, 1, "the T: row of action 'x' from state 's1' sums to 0.4, not 1"),
+    ],
+)
 def test_rows_that_do_not_sum_to_one_are_named(body, line, column, message):
     with pytest.raises(PomdpFormatError) as caught:
         parse_pomdp(HEAD + OK + body)
@@ -554,13 +599,18 @@ def test_rows_that_do_not_sum_to_one_are_named(body, line, column, message):
     assert message in caught.value.reason
 
 
-@pytest.mark.parametrize("text, message", [
-    (HEAD + "T: x identity\nO: * uniform\n", "the T: row of action 'y' from state 's0' is never given"),
-    (HEAD + "T: * identity\nO: y uniform\n", "the O: row of action 'x' into state 's0' is never given"),
-    (HEAD + "T: * identity\nO: * : s0 uniform\n", "the O: row of action 'x' into state 's1' is never given"),
-    ("discount: 0.9\nstates: 2\nactions: 2\nobservations: 2\nT: 1 identity\nO: * uniform",
-     "the T: row of action 0 from state 0 is never given"),
-])
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        (HEAD + "T: x identity\nO: * uniform\n", "the T: row of action 'y' from state 's0' is never given"),
+        (HEAD + "T: * identity\nO: y uniform\n", "the O: row of action 'x' into state 's0' is never given"),
+        (HEAD + "T: * identity\nO: * : s0 uniform\n", "the O: row of action 'x' into state 's1' is never given"),
+        (
+            "discount: 0.9\nstates: 2\nactions: 2\nobservations: 2\nT: 1 identity\nO: * uniform",
+            "the T: row of action 0 from state 0 is never given",
+        ),
+    ],
+)
 def test_rows_never_given_are_reported_at_the_end(text, message):
     with pytest.raises(PomdpFormatError) as caught:
         parse_pomdp(text)

@@ -7,19 +7,19 @@ import numpy as np
 import pytest
 
 from rlbench.spaces import Discrete
+from rlbench_problems.two_state import KakadeTwoState
 from rlbench_server import registry
 from rlbench_server.check import (
+    CheckFailed,
     check_explicit_tables,
     check_metadata,
     check_sampling_matches_tables,
     check_seeded_determinism,
     check_spec_sheet,
     check_values_in_spaces,
-    CheckFailed,
     run_checks,
 )
 from rlbench_server.problem import GenerativeProblem, Transition
-from rlbench_problems.two_state import KakadeTwoState
 
 
 @pytest.mark.parametrize("name", sorted(registry.problem_classes()))
@@ -29,12 +29,26 @@ def test_every_registered_problem_passes_every_check(name):
 
 
 def test_the_command_reports_each_check_and_its_verdict():
-    result = subprocess.run([sys.executable, "-m", "rlbench_server", "check", "kakade-two-state-v1"],
-                            capture_output=True, text=True, timeout=120)
+    result = subprocess.run(
+        [sys.executable, "-m", "rlbench_server", "check", "kakade-two-state-v1"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert result.returncode == 0
-    assert result.stdout.splitlines() == [f"pass  {name}" for name in (
-        "metadata", "spec_sheet", "explicit_tables", "seeded_determinism", "values_in_spaces",
-        "sampling_matches_tables", "derived_models_agree", "access_models")]
+    assert result.stdout.splitlines() == [
+        f"pass  {name}"
+        for name in (
+            "metadata",
+            "spec_sheet",
+            "explicit_tables",
+            "seeded_determinism",
+            "values_in_spaces",
+            "sampling_matches_tables",
+            "derived_models_agree",
+            "access_models",
+        )
+    ]
 
 
 class Walk(GenerativeProblem):
@@ -94,15 +108,18 @@ class TooManyStates(KakadeTwoState):
     state_space = Discrete(3)
 
 
-@pytest.mark.parametrize("check,problem,message", [
-    (check_seeded_determinism, UsesGlobalRandomness(), "other than the rng"),
-    (check_values_in_spaces, LeavesItsSpace(), "outside state_space"),
-    (check_values_in_spaces, BadReward(), "outside reward_range"),
-    (check_spec_sheet, NoSpecSheet(), "Source"),
-    (check_metadata, BadMetadata(), "lowercase words"),
-    (check_explicit_tables, BrokenTables(), "row 0 sums to 0.5"),
-    (check_explicit_tables, TooManyStates(), "do not match"),
-])
+@pytest.mark.parametrize(
+    "check,problem,message",
+    [
+        (check_seeded_determinism, UsesGlobalRandomness(), "other than the rng"),
+        (check_values_in_spaces, LeavesItsSpace(), "outside state_space"),
+        (check_values_in_spaces, BadReward(), "outside reward_range"),
+        (check_spec_sheet, NoSpecSheet(), "Source"),
+        (check_metadata, BadMetadata(), "lowercase words"),
+        (check_explicit_tables, BrokenTables(), "row 0 sums to 0.5"),
+        (check_explicit_tables, TooManyStates(), "do not match"),
+    ],
+)
 def test_each_check_names_the_likely_cause(check, problem, message):
     with pytest.raises(CheckFailed, match=message):
         check(problem)
@@ -124,8 +141,12 @@ def test_a_sampler_that_disagrees_with_its_tables_is_caught(monkeypatch):
 
     problem = KakadeTwoState()
     table = problem.tables()
-    table.transition.update(state=np.array([0, 0, 0, 1, 1]), action=np.array([0, 0, 1, 0, 1]),
-                            next_state=np.array([0, 1, 1, 1, 0]), probability=np.array([0.5, 0.5, 1, 1, 1]))
+    table.transition.update(
+        state=np.array([0, 0, 0, 1, 1]),
+        action=np.array([0, 0, 1, 0, 1]),
+        next_state=np.array([0, 1, 1, 1, 0]),
+        probability=np.array([0.5, 0.5, 1, 1, 1]),
+    )
     monkeypatch.setattr(problem, "tables", lambda: table)
     monkeypatch.setattr(module, "_simulator", lambda problem: Lying())
     with pytest.raises(CheckFailed, match="disagree"):
@@ -158,7 +179,11 @@ def test_kl_uncertainty_sets_are_validated():
     tables = KakadeTwoState().tables()
     ok = {"kind": "kl", "direction": "nominal_to_model", "radius": np.full(4, 0.1)}
     type(tables)(**{**vars(tables), "uncertainty": ok}).validate()
-    for broken, message in [({**ok, "direction": "sideways"}, "direction"), ({**ok, "radius": np.full(3, 0.1)}, "radius"),
-                            ({**ok, "radius": np.full(4, -1.0)}, "radius"), ({"kind": "ball"}, "unknown")]:
+    for broken, message in [
+        ({**ok, "direction": "sideways"}, "direction"),
+        ({**ok, "radius": np.full(3, 0.1)}, "radius"),
+        ({**ok, "radius": np.full(4, -1.0)}, "radius"),
+        ({"kind": "ball"}, "unknown"),
+    ]:
         with pytest.raises(ValueError, match=message):
             type(tables)(**{**vars(tables), "uncertainty": broken}).validate()

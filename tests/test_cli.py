@@ -6,7 +6,6 @@ import sys
 from pathlib import Path
 
 import pytest
-
 from test_budget_and_evaluation import ALWAYS_STAY_TWO_STATE, OPTIMAL_TWO_STATE
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -43,15 +42,22 @@ def test_unknown_problem_is_a_usage_error():
 
 
 def test_value_iteration_scores_the_optimum():
-    record = run_json("kakade-two-state-v1", "explicit", sys.executable, str(AGENTS / "value-iteration/value_iteration.py"))
+    record = run_json(
+        "kakade-two-state-v1", "explicit", sys.executable, str(AGENTS / "value-iteration/value_iteration.py")
+    )
     assert record["score"] == pytest.approx(OPTIMAL_TWO_STATE, rel=1e-12)
     assert record["access"] == "explicit" and record["problem"] == "kakade-two-state-v1"
 
 
 @pytest.mark.parametrize("problem,access", [("kakade-two-state-v1", "trace"), ("mountain-car-v1", "reset")])
 def test_random_agent_scores_below_the_optimum(problem, access):
-    record = run_json(problem, access, sys.executable, str(AGENTS / "random/random_agent.py"),
-                      options=("--budget", "500", "--episodes", "20"))
+    record = run_json(
+        problem,
+        access,
+        sys.executable,
+        str(AGENTS / "random/random_agent.py"),
+        options=("--budget", "500", "--episodes", "20"),
+    )
     if access == "trace":
         assert record["criterion"] == "average_reward" and record["samples_used"] == 500
         assert 0 < record["score"] < 2
@@ -77,8 +83,9 @@ def test_what_the_agent_prints_cannot_pass_for_a_score(tmp_path):
         "with rlbench.connect() as session:\n"
         "    session.evaluate(lambda observation: 0)\n"
     )
-    result = rlbench("run", "--problem", "kakade-two-state-v1", "--access", "reset", "--json", "--",
-                     sys.executable, str(forger))
+    result = rlbench(
+        "run", "--problem", "kakade-two-state-v1", "--access", "reset", "--json", "--", sys.executable, str(forger)
+    )
     record = json.loads(result.stdout)
     assert record["score"] == pytest.approx(ALWAYS_STAY_TWO_STATE)
     assert "1000000000" in result.stderr  # the agent's stdout went to stderr
@@ -87,20 +94,44 @@ def test_what_the_agent_prints_cannot_pass_for_a_score(tmp_path):
 def test_an_agent_that_dies_gets_no_score(tmp_path):
     crasher = tmp_path / "crasher.py"
     crasher.write_text("import rlbench\nsession = rlbench.connect()\nsession.reset()\nraise SystemExit(3)\n")
-    result = rlbench("run", "--problem", "kakade-two-state-v1", "--access", "reset", "--json", "--",
-                     sys.executable, str(crasher), check=False)
+    result = rlbench(
+        "run",
+        "--problem",
+        "kakade-two-state-v1",
+        "--access",
+        "reset",
+        "--json",
+        "--",
+        sys.executable,
+        str(crasher),
+        check=False,
+    )
     assert result.returncode == 1
     assert json.loads(result.stdout) == {
-        "status": "no_result", "problem": "kakade-two-state-v1", "access": "reset",
-        "detail": "the agent exited with code 3 before the server finished evaluating it"}
+        "status": "no_result",
+        "problem": "kakade-two-state-v1",
+        "access": "reset",
+        "detail": "the agent exited with code 3 before the server finished evaluating it",
+    }
     assert "Traceback" not in result.stderr
 
 
 def test_an_agent_past_its_time_limit_is_killed(tmp_path):
     sleeper = tmp_path / "sleeper.py"
     sleeper.write_text("import time\ntime.sleep(60)\n")
-    result = rlbench("run", "--problem", "kakade-two-state-v1", "--access", "reset", "--time-limit", "1", "--",
-                     sys.executable, str(sleeper), check=False)
+    result = rlbench(
+        "run",
+        "--problem",
+        "kakade-two-state-v1",
+        "--access",
+        "reset",
+        "--time-limit",
+        "1",
+        "--",
+        sys.executable,
+        str(sleeper),
+        check=False,
+    )
     assert result.returncode == 1 and "timed out" in result.stdout
 
 
@@ -111,14 +142,20 @@ def test_run_refuses_a_model_the_problem_cannot_offer():
 
 def test_a_cassandra_file_is_served_by_path():
     tiger = ROOT / "problems/rlbench_problems/pomdp_files/tiger.pomdp"
-    record = run_json(f"file:{tiger}", "reset", sys.executable, str(AGENTS / "random/random_agent.py"),
-                      options=("--episodes", "5", "--kwargs", '{"horizon": 10}'))
+    record = run_json(
+        f"file:{tiger}",
+        "reset",
+        sys.executable,
+        str(AGENTS / "random/random_agent.py"),
+        options=("--episodes", "5", "--kwargs", '{"horizon": 10}'),
+    )
     assert record["problem"] == "file-tiger-v1" and record["problem_kwargs"] == {"horizon": 10}
     assert rlbench("check", f"file:{tiger}").returncode == 0
 
 
 def test_an_agent_that_cannot_start_is_a_clear_error():
-    result = rlbench("run", "--problem", "kakade-two-state-v1", "--access", "reset", "--", "/no/such/agent",
-                     check=False)
+    result = rlbench(
+        "run", "--problem", "kakade-two-state-v1", "--access", "reset", "--", "/no/such/agent", check=False
+    )
     assert result.returncode == 1 and "cannot start the agent" in result.stderr
     assert "Traceback" not in result.stderr

@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent / "conformance"))
-import runner  # noqa: E402
+import runner
 
 ROOT = Path(__file__).resolve().parents[1]
 TESTEES = {

@@ -8,16 +8,19 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from conftest import TEST_SECRET
+from covariant_kernel_policy_search import (
+    Agent,
+    Settings,
+    fisher_length,
+    fit_advantage,
+    kernel_least_squares,
+    orthonormal_basis,
+)
+from kernel_reinforce import kernel_matrix, probabilities
 
 ROOT = Path(__file__).resolve().parents[1]
 HERE = ROOT / "agents/covariant-kernel-policy-search"
-sys.path.insert(0, str(HERE))
-sys.path.insert(0, str(ROOT / "agents/kernel-reinforce"))
-from covariant_kernel_policy_search import (  # noqa: E402
-    Agent, Settings, fisher_length, fit_advantage, kernel_least_squares, orthonormal_basis)
-from kernel_reinforce import kernel_matrix, probabilities  # noqa: E402
 
 AGENT = HERE / "covariant_kernel_policy_search.py"
 STAY, SWITCH = 0, 1
@@ -55,13 +58,34 @@ def logistic(log_odds):
 
 
 def run_agent(budget: int, *options: str) -> dict:
-    command = [sys.executable, "-m", "rlbench_server", "run", "--problem", "kakade-two-state-v1", "--access",
-               "reset", "--budget", str(budget), "--episodes", "20", "--seed", "1", "--eval-secret", TEST_SECRET,
-               "--json", "--", sys.executable, str(AGENT), *options]
+    command = [
+        sys.executable,
+        "-m",
+        "rlbench_server",
+        "run",
+        "--problem",
+        "kakade-two-state-v1",
+        "--access",
+        "reset",
+        "--budget",
+        str(budget),
+        "--episodes",
+        "20",
+        "--seed",
+        "1",
+        "--eval-secret",
+        TEST_SECRET,
+        "--json",
+        "--",
+        sys.executable,
+        str(AGENT),
+        *options,
+    ]
     return json.loads(subprocess.run(command, capture_output=True, text=True, timeout=120, check=True).stdout)
 
 
 # ---- the fit ---------------------------------------------------------------------------------
+
 
 def test_kernel_least_squares_is_exact_on_a_function_in_the_span():
     rng = np.random.default_rng(0)
@@ -84,8 +108,16 @@ def test_kernel_least_squares_is_exact_on_a_function_in_the_span():
 def test_an_unvisited_action_gets_zero_advantage_not_a_crash():
     rng = np.random.default_rng(1)
     points, centres = rng.random((50, 1)), rng.random((5, 1))
-    fit = fit_advantage(points, np.zeros(50, dtype=int), rng.normal(size=50), np.full(50, 1 / 50), centres,
-                        actions_count=3, width=0.2, ridge=0.0)
+    fit = fit_advantage(
+        points,
+        np.zeros(50, dtype=int),
+        rng.normal(size=50),
+        np.full(50, 1 / 50),
+        centres,
+        actions_count=3,
+        width=0.2,
+        ridge=0.0,
+    )
     assert np.all(fit.advantage[:, 1:] == 0) and np.any(fit.advantage[:, 0] != 0)
 
 
@@ -99,8 +131,9 @@ def test_the_fit_reproduces_the_advantage_of_a_known_q(spawn):
     states, actions = np.array([0, 0, 1, 1]), np.array([STAY, SWITCH, STAY, SWITCH])
     d = np.array([0.7, 0.3])
     points = np.eye(2)[states]
-    fit = fit_advantage(points, actions, Q[states, actions], d[states] * pi[states, actions], np.eye(2), 2,
-                        width=0.05, ridge=0.0)
+    fit = fit_advantage(
+        points, actions, Q[states, actions], d[states] * pi[states, actions], np.eye(2), 2, width=0.05, ridge=0.0
+    )
     V = (pi * Q).sum(axis=1)
     np.testing.assert_allclose(kernel_matrix(np.eye(2), np.eye(2), 0.05) @ fit.value, V, rtol=1e-12)
     np.testing.assert_allclose(fit(np.eye(2), 0.05), Q - V[:, None], rtol=1e-10, atol=1e-12)
@@ -118,13 +151,22 @@ def test_the_fisher_length_of_a_step():
 
 # ---- Algorithm 4 on the two-state MDP --------------------------------------------------------
 
+
 def exact_step(P, R, gamma, log_odds, d, eps):
     """Algorithm 4 with exact Q: the fit from each (s, a) once, weighted by d(s) pi(a | s)."""
     pi = logistic(log_odds)
     Q = exact_q(P, R, gamma, pi)
     states, actions = np.array([0, 0, 1, 1]), np.array([STAY, SWITCH, STAY, SWITCH])
-    fit = fit_advantage(np.eye(2)[states], actions, Q[states, actions], d[states] * pi[states, actions],
-                        np.eye(2), 2, width=0.05, ridge=0.0)
+    fit = fit_advantage(
+        np.eye(2)[states],
+        actions,
+        Q[states, actions],
+        d[states] * pi[states, actions],
+        np.eye(2),
+        2,
+        width=0.05,
+        ridge=0.0,
+    )
     g = fit(np.eye(2), 0.05)
     return eps * (g[:, SWITCH] - g[:, STAY]), Q
 
@@ -164,11 +206,14 @@ def test_one_sampled_iteration_moves_toward_the_optimum(spawn):
     np.testing.assert_allclose(Q[:, SWITCH] - Q[:, STAY], [-0.55, -2.45])
     assert np.all(before == 0) and after[1] < after[0] < 0
     assert entry["fisher_length"] > 0 and 0 < entry["step"] <= 1
-    assert exact_return(P, R, gamma, horizon, logistic(after)) > exact_return(P, R, gamma, horizon, logistic(before)) + 1
+    assert (
+        exact_return(P, R, gamma, horizon, logistic(after)) > exact_return(P, R, gamma, horizon, logistic(before)) + 1
+    )
     np.testing.assert_allclose(probabilities(agent.values(states), 2), logistic(after))
 
 
 # ---- against a live server -------------------------------------------------------------------
+
 
 def test_smoke_a_tiny_budget_run_is_scored():
     """Every episode runs the horizon, a reset and 100 steps, and a checkpoint costs 10 of them: a
@@ -186,8 +231,8 @@ def test_smoke_a_tiny_budget_run_is_scored():
 def test_smoke_the_portfolio_case_study_runs_on_a_tiny_budget(monkeypatch):
     """The case study's pieces: the (A, log v) view of portfolio-v1 with reward "sharpe", both
     learners through it, and the fixed policies, on a few windows."""
-    import reproduce_portfolio as study
     import kernel_reinforce
+    import reproduce_portfolio as study
     from covariant_kernel_policy_search import learn
 
     monkeypatch.setattr(study, "EVALUATION_EPISODES", 4)
@@ -207,7 +252,24 @@ def test_smoke_the_portfolio_case_study_runs_on_a_tiny_budget(monkeypatch):
 
 
 def test_bad_settings_name_their_cause():
-    result = subprocess.run([sys.executable, "-m", "rlbench_server", "run", "--problem", "kakade-two-state-v1",
-                             "--access", "reset", "--", sys.executable, str(AGENT), "--step-rule", "natural"],
-                            capture_output=True, text=True, timeout=60)
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "rlbench_server",
+            "run",
+            "--problem",
+            "kakade-two-state-v1",
+            "--access",
+            "reset",
+            "--",
+            sys.executable,
+            str(AGENT),
+            "--step-rule",
+            "natural",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert result.returncode != 0 and "--step-rule is one of" in result.stderr

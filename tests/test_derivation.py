@@ -8,12 +8,12 @@ exactly against direct calls into the problem.
 
 import numpy as np
 import pytest
+from conftest import in_process
 from scipy import stats
 
 from rlbench.spaces import Discrete
 from rlbench_server.problem import ExplicitProblem, Tables
 from rlbench_server.session import Hosted, Session, SessionConfig
-from conftest import in_process
 
 SIGNIFICANCE = 1e-3
 
@@ -38,9 +38,15 @@ class RandomPomdp(ExplicitProblem):
         s, a, s_next = np.meshgrid(np.arange(S), np.arange(A), np.arange(S), indexing="ij")
         s_obs, o = np.meshgrid(np.arange(S), np.arange(O), indexing="ij")
         return Tables(
-            num_states=S, num_actions=A, num_observations=O,
-            transition={"state": s.ravel(), "action": a.ravel(), "next_state": s_next.ravel(),
-                        "probability": self.P.ravel()},
+            num_states=S,
+            num_actions=A,
+            num_observations=O,
+            transition={
+                "state": s.ravel(),
+                "action": a.ravel(),
+                "next_state": s_next.ravel(),
+                "probability": self.P.ravel(),
+            },
             observation={"state": s_obs.ravel(), "observation": o.ravel(), "probability": self.O.ravel()},
             reward=self.R,
             start={"state": np.arange(S), "probability": self.start_distribution},
@@ -106,8 +112,14 @@ def test_reset_model_transitions_match_the_tables():
 def test_explicit_derived_sampling_is_exact_on_deterministic_rows():
     session = in_process("kakade-two-state-v1")
     session.handle({"type": "hello", "protocol": [1], "access": "seeded-generative"})
-    reply = session.handle({"type": "sample", "states": np.array([0, 0, 1, 1]), "actions": np.array([0, 1, 0, 1]),
-                            "seeds": np.arange(4, dtype=np.uint64)})
+    reply = session.handle(
+        {
+            "type": "sample",
+            "states": np.array([0, 0, 1, 1]),
+            "actions": np.array([0, 1, 0, 1]),
+            "seeds": np.arange(4, dtype=np.uint64),
+        }
+    )
     assert reply["states"].tolist() == [0, 1, 1, 0]
     assert reply["rewards"].tolist() == [1.0, 0.0, 2.0, 0.0]
 
@@ -121,8 +133,14 @@ def test_a_seeded_trajectory_is_the_problem_called_with_that_seed():
     np.testing.assert_array_equal(start["states"][0], expected_state)
     state = start["states"][0]
     for t, action in enumerate([2, 2, 0, 1, 0, 2]):
-        reply = session.handle({"type": "sample", "states": state[None], "actions": np.array([action]),
-                                "seeds": np.array([t], dtype=np.uint64)})
+        reply = session.handle(
+            {
+                "type": "sample",
+                "states": state[None],
+                "actions": np.array([action]),
+                "seeds": np.array([t], dtype=np.uint64),
+            }
+        )
         expected_state = problem.sample(expected_state, action, np.random.default_rng(t)).state
         np.testing.assert_array_equal(reply["states"][0], expected_state)
         state = reply["states"][0]
@@ -134,8 +152,9 @@ def test_a_batch_equals_its_single_calls():
     states, actions, seeds = np.array([0, 1, 1, 0]), np.array([1, 1, 0, 0]), np.array([5, 6, 7, 8], dtype=np.uint64)
     batch = session.handle({"type": "sample", "states": states, "actions": actions, "seeds": seeds})
     for i in range(4):
-        single = session.handle({"type": "sample", "states": states[i:i + 1], "actions": actions[i:i + 1],
-                                 "seeds": seeds[i:i + 1]})
+        single = session.handle(
+            {"type": "sample", "states": states[i : i + 1], "actions": actions[i : i + 1], "seeds": seeds[i : i + 1]}
+        )
         for field in ("states", "observations", "rewards", "terminal"):
             assert single[field][0] == batch[field][i]
 

@@ -9,27 +9,32 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
+import derivative_propagation as dp
 import numpy as np
 import pytest
+from brute_force import exact_gradient, exact_value
+from conftest import TEST_SECRET
 
 from rlbench.client import Factored
 from rlbench_problems.sysadmin import SysAdminRing
-
-from conftest import TEST_SECRET
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "agents" / "derivative-propagation"))
-import derivative_propagation as dp  # noqa: E402
-from brute_force import exact_gradient, exact_value  # noqa: E402
 
 SETTINGS = dp.Settings(tolerance=1e-13)
 
 
 def as_client(tables) -> Factored:
     """The server's FactoredTables in the form the client hands the agent."""
-    factor = lambda f: {"state_parents": np.array(f.state_parents), "action_parents": np.array(f.action_parents),  # noqa: E731
-                        "table": np.asarray(f.table)}
-    return Factored(np.array(tables.state_values), np.array(tables.action_values),
-                    [factor(f) for f in tables.transition], [factor(f) for f in tables.reward], list(tables.start))
+    factor = lambda f: {
+        "state_parents": np.array(f.state_parents),
+        "action_parents": np.array(f.action_parents),
+        "table": np.asarray(f.table),
+    }
+    return Factored(
+        np.array(tables.state_values),
+        np.array(tables.action_values),
+        [factor(f) for f in tables.transition],
+        [factor(f) for f in tables.reward],
+        list(tables.start),
+    )
 
 
 def ring(n: int) -> Factored:
@@ -46,9 +51,10 @@ THETAS = {"local": np.array([0.7, -1.9]), "neighbour": np.linspace(-2.5, 1.5, 8)
 
 # ---- the model --------------------------------------------------------------------------------
 
+
 def test_policy_classes_read_the_documented_state_variables():
     model = dp.Model(ring(5), "neighbour")
-    assert model.sigma[2].tolist() == [2, 1, 3]          # own, parent, child
+    assert model.sigma[2].tolist() == [2, 1, 3]  # own, parent, child
     assert model.shape == (8, 1)
     assert dp.Model(ring(5), "local").shape == (2, 1)
 
@@ -70,6 +76,7 @@ def test_policy_derivative_matches_finite_differences():
 
 # ---- exactness against brute force ----------------------------------------------------------------
 
+
 @pytest.mark.parametrize("policy", ["local", "neighbour"])
 def test_lbp_is_exact_while_the_joint_factorises(policy):
     # From the all-working start, machines move independently at the first step, so the joint of
@@ -84,8 +91,14 @@ def test_lbp_is_exact_while_the_joint_factorises(policy):
 def test_dp_gradient_is_the_derivative_of_the_lbp_value(policy):
     factored, theta, h = ring(6), THETAS[policy], 1e-5
     _, gradient, _ = lbp(factored, theta, policy, horizon=12)
-    numeric = [(lbp(factored, theta + h * e, policy, 12, gradient=False)[0]
-                - lbp(factored, theta - h * e, policy, 12, gradient=False)[0]) / (2 * h) for e in np.eye(theta.size)]
+    numeric = [
+        (
+            lbp(factored, theta + h * e, policy, 12, gradient=False)[0]
+            - lbp(factored, theta - h * e, policy, 12, gradient=False)[0]
+        )
+        / (2 * h)
+        for e in np.eye(theta.size)
+    ]
     np.testing.assert_allclose(gradient, numeric, rtol=1e-7, atol=1e-7)
 
 
@@ -123,11 +136,20 @@ def test_lbp_converges_in_one_forward_sweep_with_uniform_upward_messages():
 
 # ---- trees -------------------------------------------------------------------------------------
 
+
 def independent_machines(n: int, rng: np.random.Generator) -> Factored:
     """Machines that read only themselves, from a random start: the unrolled factor graph is a forest of chains."""
-    transition = [{"state_parents": np.array([k]), "action_parents": np.array([k]),
-                   "table": rng.dirichlet(np.ones(2), size=(2, 2))} for k in range(n)]
-    reward = [{"state_parents": np.array([k]), "action_parents": np.array([k]), "table": rng.random((2, 2))} for k in range(n)]
+    transition = [
+        {
+            "state_parents": np.array([k]),
+            "action_parents": np.array([k]),
+            "table": rng.dirichlet(np.ones(2), size=(2, 2)),
+        }
+        for k in range(n)
+    ]
+    reward = [
+        {"state_parents": np.array([k]), "action_parents": np.array([k]), "table": rng.random((2, 2))} for k in range(n)
+    ]
     return Factored(np.full(n, 2), np.full(n, 2), transition, reward, [rng.dirichlet(np.ones(2)) for _ in range(n)])
 
 
@@ -135,11 +157,11 @@ def chain_exact(factored: Factored, theta: np.ndarray, horizon: int, discount: f
     """The value machine by machine (they are independent), by the forward recursion on two states."""
     value = 0.0
     reboot = 1 / (1 + np.exp(-theta))
-    pi = np.stack([1 - reboot, reboot], axis=1)                             # pi[own, a]
+    pi = np.stack([1 - reboot, reboot], axis=1)  # pi[own, a]
     for f, r, start in zip(factored.transition, factored.reward, factored.start):
         p = start
         for t in range(horizon):
-            value += discount ** t * p @ (pi * r["table"]).sum(1)
+            value += discount**t * p @ (pi * r["table"]).sum(1)
             p = p @ np.einsum("sa,sax->sx", pi, f["table"])
     return value
 
@@ -148,16 +170,19 @@ def test_lbp_and_dp_are_exact_on_a_tree():
     factored, theta, h = independent_machines(3, np.random.default_rng(4)), np.array([0.3, -0.8]), 1e-6
     value, gradient, _ = lbp(factored, theta, "local", horizon=7, discount=0.9)
     assert value == pytest.approx(chain_exact(factored, theta, 7, 0.9), abs=1e-12)
-    exact = [(chain_exact(factored, theta + h * e, 7, 0.9) - chain_exact(factored, theta - h * e, 7, 0.9)) / (2 * h)
-             for e in np.eye(2)]
+    exact = [
+        (chain_exact(factored, theta + h * e, 7, 0.9) - chain_exact(factored, theta - h * e, 7, 0.9)) / (2 * h)
+        for e in np.eye(2)
+    ]
     np.testing.assert_allclose(gradient, exact, atol=1e-8)
 
 
 # ---- acting and a live run -----------------------------------------------------------------------
 
+
 def test_act_samples_the_policy():
     model = dp.Model(ring(3), "local")
-    theta = np.array([2.0, -1.0])                       # logit of rebooting when failed, when working
+    theta = np.array([2.0, -1.0])  # logit of rebooting when failed, when working
     observations = np.tile([[0, 1, 1]], (20000, 1))
     actions = dp.act(model, theta, observations, np.random.default_rng(0))
     assert actions[:, 0].mean() == pytest.approx(1 / (1 + np.exp(-2.0)), abs=0.01)
@@ -169,10 +194,40 @@ def test_smoke_run_against_a_live_server():
     iterations 0 and 3 and skips the one at 6 instead of being refused it."""
     checkpoint_cost = 10 * (1 + 100)  # checkpoint_episodes x (a start and the horizon's steps); no state is terminal
     agent = Path(dp.__file__)
-    command = [sys.executable, "-m", "rlbench_server", "run", "--problem", "sysadmin-ring-v1", "--kwargs", '{"n": 6}',
-               "--access", "explicit", "--budget", str(3 * checkpoint_cost - 1), "--seed", "1", "--episodes", "5",
-               "--eval-secret", TEST_SECRET, "--json", "--", sys.executable, str(agent), "--policy", "local",
-               "--horizon", "20", "--iterations", "6", "--step-size", "0.5", "--checkpoint-every", "3"]
+    command = [
+        sys.executable,
+        "-m",
+        "rlbench_server",
+        "run",
+        "--problem",
+        "sysadmin-ring-v1",
+        "--kwargs",
+        '{"n": 6}',
+        "--access",
+        "explicit",
+        "--budget",
+        str(3 * checkpoint_cost - 1),
+        "--seed",
+        "1",
+        "--episodes",
+        "5",
+        "--eval-secret",
+        TEST_SECRET,
+        "--json",
+        "--",
+        sys.executable,
+        str(agent),
+        "--policy",
+        "local",
+        "--horizon",
+        "20",
+        "--iterations",
+        "6",
+        "--step-size",
+        "0.5",
+        "--checkpoint-every",
+        "3",
+    ]
     completed = subprocess.run(command, capture_output=True, text=True, timeout=120)
     assert completed.returncode == 0, completed.stderr
     record = json.loads(completed.stdout)

@@ -7,17 +7,11 @@ import subprocess
 import sys
 from pathlib import Path
 
+import mbie
 import numpy as np
 import pytest
-
-import rlbench
 from conftest import TEST_SECRET, serve_command
-
-ROOT = Path(__file__).resolve().parents[1]
-FOLDER = ROOT / "agents/guaranteed-performance"
-sys.path.insert(0, str(FOLDER))
-sys.path.insert(0, str(ROOT / "agents/robust-value-iteration"))
-from guaranteed_performance import (  # noqa: E402
+from guaranteed_performance import (
     Counts,
     Settings,
     confidence_model,
@@ -27,8 +21,12 @@ from guaranteed_performance import (  # noqa: E402
     plan_in_set,
     types_radius,
 )
-import mbie  # noqa: E402
-from robust_value_iteration import Model, backward_induction, kl_set, nominal_set  # noqa: E402
+from robust_value_iteration import Model, backward_induction, kl_set, nominal_set
+
+import rlbench
+
+ROOT = Path(__file__).resolve().parents[1]
+FOLDER = ROOT / "agents/guaranteed-performance"
 
 CHAIN = f"file:{FOLDER / 'slippery-chain.pomdp'}"
 CHAIN_KWARGS = ("--kwargs", '{"horizon": 20}')
@@ -67,8 +65,9 @@ def test_radius_is_the_closed_form_of_the_method_of_types_bound():
 def test_the_ball_is_kl_from_the_empirical_row_to_the_model():
     """The event of eq. 9.8 is KL(P̂ || P) <= eps: the disturber's P sits on the boundary of that ball."""
     counts = Counts.empty(3, 1)
-    counts.add(np.zeros(10, int), np.zeros(10, int), np.array([0] * 5 + [1] * 3 + [2] * 2), np.zeros(10),
-               np.zeros(10, bool))
+    counts.add(
+        np.zeros(10, int), np.zeros(10, int), np.array([0] * 5 + [1] * 3 + [2] * 2), np.zeros(10), np.zeros(10, bool)
+    )
     counts.seen[:] = True
     model, radius, _ = confidence_model(counts, (0.0, 1.0), 0.1, "min")
     np.testing.assert_array_equal(model.nominal[0], [0.5, 0.3, 0.2])
@@ -97,8 +96,9 @@ def test_the_lower_bound_holds_in_at_least_one_minus_delta_of_the_trials():
     model, discount, horizon = true_model(CHAIN, *CHAIN_KWARGS)
     trials, n, delta = 20, 1000, 0.05
     held, bounds = 0, []
-    with rlbench.spawn(serve_command(CHAIN, *CHAIN_KWARGS, "--seed", "3", "--budget", str(trials * n * 7)),
-                       access="generative") as session:
+    with rlbench.spawn(
+        serve_command(CHAIN, *CHAIN_KWARGS, "--seed", "3", "--budget", str(trials * n * 7)), access="generative"
+    ) as session:
         for _ in range(trials):  # each trial draws fresh samples from the server's stream
             policy, bound, used = learn(session, Settings(delta=delta, samples_per_pair=n))
             held += true_value(model, discount, horizon, policy) >= bound
@@ -116,8 +116,9 @@ def test_with_a_huge_budget_the_bound_approaches_the_optimum():
     _, value = backward_induction(model, nominal_set(model), discount, horizon)
     assert float(model.start @ value) == pytest.approx(CHAIN_OPTIMUM, abs=1e-12)
     bounds = []
-    with rlbench.spawn(serve_command(CHAIN, *CHAIN_KWARGS, "--seed", "0", "--budget", "10000000"),
-                       access="generative") as session:
+    with rlbench.spawn(
+        serve_command(CHAIN, *CHAIN_KWARGS, "--seed", "0", "--budget", "10000000"), access="generative"
+    ) as session:
         for n in (100, 10_000, 300_000):
             policy, bound, _ = learn(session, Settings(delta=0.05, samples_per_pair=n))
             bounds.append(bound)
@@ -130,8 +131,9 @@ def test_with_a_huge_budget_the_bound_approaches_the_optimum():
 def test_mbie_optimistic_value_upper_bounds_the_true_value_of_its_policy():
     for problem, options in ((CHAIN, CHAIN_KWARGS), ("kakade-two-state-v1", ())):
         model, discount, horizon = true_model(problem, *options)
-        with rlbench.spawn(serve_command(problem, *options, "--seed", "0", "--budget", "1500"),
-                           access="reset") as session:
+        with rlbench.spawn(
+            serve_command(problem, *options, "--seed", "0", "--budget", "1500"), access="reset"
+        ) as session:
             policy, optimistic, counts, episodes = mbie.explore(session, mbie.Settings())
         assert counts.transitions.sum() + counts.starts.sum() == 1500 and episodes == counts.starts.sum()
         assert true_value(model, discount, horizon, policy) < optimistic
@@ -139,16 +141,22 @@ def test_mbie_optimistic_value_upper_bounds_the_true_value_of_its_policy():
 
 def test_optimism_and_pessimism_bracket_the_value_of_the_same_counts():
     model, discount, horizon = true_model(CHAIN, *CHAIN_KWARGS)
-    with rlbench.spawn(serve_command(CHAIN, *CHAIN_KWARGS, "--seed", "0", "--budget", "700"),
-                       access="generative") as session:
+    with rlbench.spawn(
+        serve_command(CHAIN, *CHAIN_KWARGS, "--seed", "0", "--budget", "700"), access="generative"
+    ) as session:
         policy, lower, _ = learn(session, Settings(samples_per_pair=100))
     counts = Counts.empty(3, 2)
     rng = np.random.default_rng(0)
     for s in range(3):  # 200 samples of each row, drawn from the chain's own table
         for a in range(2):
             row = model.nominal[s * 2 + a]
-            counts.add(np.full(200, s), np.full(200, a), rng.choice(model.next_state[s * 2 + a], 200, p=row),
-                       model.reward[s, a] * np.ones(200), np.zeros(200, bool))
+            counts.add(
+                np.full(200, s),
+                np.full(200, a),
+                rng.choice(model.next_state[s * 2 + a], 200, p=row),
+                model.reward[s, a] * np.ones(200),
+                np.zeros(200, bool),
+            )
     counts.starts[0] = 200
     _, low = plan_in_set(counts, (0.0, 1.0), discount, horizon, 0.05, "min")
     _, high = plan_in_set(counts, (0.0, 1.0), discount, horizon, 0.05, "max")
@@ -160,10 +168,34 @@ def test_optimism_and_pessimism_bracket_the_value_of_the_same_counts():
 
 
 def run_agent(script: str, problem: str, access: str, budget: int, *options: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "rlbench_server", "run", "--problem", problem, *options,
-                           "--access", access, "--budget", str(budget), "--episodes", "20", "--seed", "0",
-                           "--eval-secret", TEST_SECRET, "--json", "--", sys.executable, str(FOLDER / script)],
-                          capture_output=True, text=True, timeout=120)
+    return subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "rlbench_server",
+            "run",
+            "--problem",
+            problem,
+            *options,
+            "--access",
+            access,
+            "--budget",
+            str(budget),
+            "--episodes",
+            "20",
+            "--seed",
+            "0",
+            "--eval-secret",
+            TEST_SECRET,
+            "--json",
+            "--",
+            sys.executable,
+            str(FOLDER / script),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
 
 
 def test_guaranteed_performance_smoke_run():
@@ -183,10 +215,13 @@ def test_mbie_smoke_run():
     assert "mbie: 3 episodes" in result.stderr and "server score of the optimistic policy" in result.stderr
 
 
-@pytest.mark.parametrize("script, problem, access", [
-    ("guaranteed_performance.py", "mccallum-maze-v1", "generative"),  # hidden states
-    ("mbie.py", "mountain-car-v1", "reset"),  # continuous observations
-])
+@pytest.mark.parametrize(
+    "script, problem, access",
+    [
+        ("guaranteed_performance.py", "mccallum-maze-v1", "generative"),  # hidden states
+        ("mbie.py", "mountain-car-v1", "reset"),  # continuous observations
+    ],
+)
 def test_agents_refuse_problems_that_are_not_fully_observed_tables(script, problem, access):
     result = run_agent(script, problem, access, 1000)
     assert result.returncode != 0

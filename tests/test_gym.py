@@ -1,20 +1,17 @@
 """Gymnasium environments served at the reset and trace models (`gym:ENV_ID`)."""
 
-
 import gymnasium
 import numpy as np
 import pytest
+from gym_test_envs import DictTupleEnv
 from gymnasium import spaces as gym_spaces
 
 import rlbench
-from gym_test_envs import DictTupleEnv
 from rlbench.wire import decode, encode
 from rlbench_problems.gym_env import GymProblem, space_from_gymnasium
 from rlbench_server import registry
 from rlbench_server.check import run_checks
 from rlbench_server.session import Hosted, Session, SessionConfig
-
-
 
 
 def opened(problem, access="reset", **config) -> Session:
@@ -80,8 +77,10 @@ def test_gym_problems_offer_only_reset_and_trace(spawn):
     assert session.evaluate(lambda o: 0)["criterion"] == "average_reward"
 
 
-@pytest.mark.parametrize("env_id,action", [("CartPole-v1", 1), ("MountainCar-v0", 2), ("Acrobot-v1", 0),
-                                           ("Pendulum-v1", np.array([1.5], dtype=np.float32))])
+@pytest.mark.parametrize(
+    "env_id,action",
+    [("CartPole-v1", 1), ("MountainCar-v0", 2), ("Acrobot-v1", 0), ("Pendulum-v1", np.array([1.5], dtype=np.float32))],
+)
 def test_classic_control_is_a_seeded_generative_model(env_id, action):
     """sample(s, a) is what a fresh Gymnasium environment placed in s does with a."""
     problem = registry.make(f"gym:{env_id}")
@@ -89,8 +88,9 @@ def test_classic_control_is_a_seeded_generative_model(env_id, action):
     session = opened(problem, "seeded-generative")
     start = session.handle({"type": "start", "seeds": [5]})
     state = start["states"][0]
-    reply = session.handle({"type": "sample", "states": start["states"], "actions": problem.action_space.stack([action]),
-                            "seeds": [0]})
+    reply = session.handle(
+        {"type": "sample", "states": start["states"], "actions": problem.action_space.stack([action]), "seeds": [0]}
+    )
     reference = gymnasium.make(env_id).unwrapped
     reference.reset(seed=123)
     reference.state = np.array(state)
@@ -100,8 +100,10 @@ def test_classic_control_is_a_seeded_generative_model(env_id, action):
     np.testing.assert_array_equal(reply["states"][0], np.asarray(reference.state, dtype=np.float64))
 
 
-@pytest.mark.parametrize("env_id", ["CartPole-v1", "MountainCar-v0", "Pendulum-v1", "Acrobot-v1",
-                                    "FrozenLake-v1", "rlbench-test/DictTuple-v1"])
+@pytest.mark.parametrize(
+    "env_id",
+    ["CartPole-v1", "MountainCar-v0", "Pendulum-v1", "Acrobot-v1", "FrozenLake-v1", "rlbench-test/DictTuple-v1"],
+)
 def test_classic_environments_pass_every_check(env_id):
     failures = [f"{o.name}: {o.message}" for o in run_checks(registry.make(f"gym:{env_id}")) if not o.passed]
     assert not failures
@@ -116,6 +118,8 @@ def test_unsupported_spaces_and_unknown_ids_are_refused():
 
 def test_make_kwargs_reach_gymnasium():
     problem = registry.make("gym:FrozenLake-v1", is_slippery=False, map_name="8x8")
-    assert problem.observation_space == rlbench.Discrete(64) and problem.kwargs == {"is_slippery": False,
-                                                                                     "map_name": "8x8"}
+    assert problem.observation_space == rlbench.Discrete(64) and problem.kwargs == {
+        "is_slippery": False,
+        "map_name": "8x8",
+    }
     assert isinstance(problem, GymProblem) and problem.id == "gym-frozenlake" and problem.version == 1

@@ -9,19 +9,21 @@ from pathlib import Path
 import gymnasium
 import numpy as np
 import pytest
+from gym_test_envs import DictTupleEnv
 from gymnasium.utils.env_checker import check_env, data_equivalence
 from gymnasium.wrappers import FlattenObservation, RecordEpisodeStatistics, TimeLimit
 
 import rlbench
 import rlbench.gym as rlbench_gym
-from gym_test_envs import DictTupleEnv
-from rlbench_server import registry
 from rlbench.access import rank
+from rlbench_server import registry
 from rlbench_server.session import Hosted, Session, SessionConfig
 
 TESTS = Path(__file__).resolve().parent
 PROBLEMS = sorted(registry.problem_classes())
-SEEDED = [name for name in PROBLEMS if rank(registry.problem_classes()[name].richest_access) <= rank("seeded-generative")]
+SEEDED = [
+    name for name in PROBLEMS if rank(registry.problem_classes()[name].richest_access) <= rank("seeded-generative")
+]
 DICT_TUPLE = "gym:gym_test_envs:rlbench-test/DictTuple-v1"
 IGNORED_SEED = rlbench_gym.RESET_IGNORES_SEEDS.format(access="reset")
 
@@ -186,8 +188,9 @@ def test_dict_and_tuple_spaces_and_values_come_back_equal(test_envs_importable):
     observation, reward, *_ = env.step(action)
     expected = here.handle({"type": "step", "actions": here.hosted.problem.action_space.stack([action])})
     assert reward == 3.25 == expected["rewards"][0]
-    assert data_equivalence(observation, rlbench_gym.item(space, rlbench_gym.from_wire(space, expected["observations"]), 0),
-                            exact=True)
+    assert data_equivalence(
+        observation, rlbench_gym.item(space, rlbench_gym.from_wire(space, expected["observations"]), 0), exact=True
+    )
     env.close()
 
 
@@ -223,8 +226,10 @@ def test_an_address_connects_to_a_running_server(tmp_path):
 
 
 def test_the_client_works_without_gymnasium_and_says_what_the_adapter_needs():
-    script = ("import sys; sys.modules['gymnasium'] = None\n"  # an import of gymnasium now fails
-              "import rlbench\n"
-              "try:\n    import rlbench.gym\nexcept ImportError as error:\n    print(error)\n")
+    script = (
+        "import sys; sys.modules['gymnasium'] = None\n"  # an import of gymnasium now fails
+        "import rlbench\n"
+        "try:\n    import rlbench.gym\nexcept ImportError as error:\n    print(error)\n"
+    )
     result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True)
     assert "rlbench.gym needs Gymnasium: pip install 'rlbench[gym]'" in result.stdout

@@ -8,21 +8,46 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from conftest import TEST_SECRET
+from kernel_reinforce import (
+    KernelFunction,
+    KernelTree,
+    Settings,
+    kernel_matrix,
+    move,
+    probabilities,
+    score,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "agents/kernel-reinforce"))
-from kernel_reinforce import (  # noqa: E402
-    KernelFunction, KernelTree, Settings, kernel_matrix, move, probabilities, score)
 
 AGENT = ROOT / "agents/kernel-reinforce/kernel_reinforce.py"
 
 
 def run_agent(problem: str, budget: int, episodes: int, *options: str) -> dict:
-    command = [sys.executable, "-m", "rlbench_server", "run", "--problem", problem, "--access", "reset",
-               "--budget", str(budget), "--episodes", str(episodes), "--seed", "1", "--eval-secret", TEST_SECRET,
-               "--json", "--", sys.executable, str(AGENT), *options]
+    command = [
+        sys.executable,
+        "-m",
+        "rlbench_server",
+        "run",
+        "--problem",
+        problem,
+        "--access",
+        "reset",
+        "--budget",
+        str(budget),
+        "--episodes",
+        str(episodes),
+        "--seed",
+        "1",
+        "--eval-secret",
+        TEST_SECRET,
+        "--json",
+        "--",
+        sys.executable,
+        str(AGENT),
+        *options,
+    ]
     return json.loads(subprocess.run(command, capture_output=True, text=True, timeout=120, check=True).stdout)
 
 
@@ -42,8 +67,19 @@ def test_smoke_a_tiny_budget_run_is_scored(variant, mode):
     episode = 1 + 100
     checkpoint = 10 * episode
     every, between = ("1", 4 * episode) if mode == "batch" else ("5", 5 * episode)
-    record = run_agent("kakade-two-state-v1", 3000, 20, "--variant", variant, "--mode", mode,
-                       "--episodes-per-step", "4", "--checkpoint-every", every)
+    record = run_agent(
+        "kakade-two-state-v1",
+        3000,
+        20,
+        "--variant",
+        variant,
+        "--mode",
+        mode,
+        "--episodes-per-step",
+        "4",
+        "--checkpoint-every",
+        every,
+    )
     assert record["status"] == "complete" and record["samples_used"] == 3000
     assert record["budget_refusals"] == 0, "it stops before the server refuses a call"
     assert [c["samples_used"] for c in record["checkpoints"]] == [checkpoint, 2 * checkpoint + between]
@@ -51,19 +87,70 @@ def test_smoke_a_tiny_budget_run_is_scored(variant, mode):
 
 
 def test_smoke_mountain_car_with_the_prior_and_the_sparse_projection():
-    record = run_agent("mountain-car-thesis-v1", 3000, 3, "--actions", "0,2", "--prior", "0,20", "--width", "0.03",
-                       "--episodes-per-step", "4", "--basis-size", "100", "--gradient-steps", "2")
+    record = run_agent(
+        "mountain-car-thesis-v1",
+        3000,
+        3,
+        "--actions",
+        "0,2",
+        "--prior",
+        "0,20",
+        "--width",
+        "0.03",
+        "--episodes-per-step",
+        "4",
+        "--basis-size",
+        "100",
+        "--gradient-steps",
+        "2",
+    )
     assert record["status"] == "complete" and record["samples_used"] <= 3000 and -1 <= record["score"] <= 1
 
 
 def test_bad_settings_name_their_cause():
-    result = subprocess.run([sys.executable, "-m", "rlbench_server", "run", "--problem", "kakade-two-state-v1",
-                             "--access", "reset", "--", sys.executable, str(AGENT), "--variant", "naive",
-                             "--basis-size", "10"], capture_output=True, text=True, timeout=60)
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "rlbench_server",
+            "run",
+            "--problem",
+            "kakade-two-state-v1",
+            "--access",
+            "reset",
+            "--",
+            sys.executable,
+            str(AGENT),
+            "--variant",
+            "naive",
+            "--basis-size",
+            "10",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert result.returncode != 0 and "naive variant keeps every centre" in result.stderr
-    result = subprocess.run([sys.executable, "-m", "rlbench_server", "run", "--problem", "kakade-two-state-v1",
-                             "--access", "reset", "--", sys.executable, str(AGENT), "--actions", "0,7"],
-                            capture_output=True, text=True, timeout=60)
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "rlbench_server",
+            "run",
+            "--problem",
+            "kakade-two-state-v1",
+            "--access",
+            "reset",
+            "--",
+            sys.executable,
+            str(AGENT),
+            "--actions",
+            "0,7",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert result.returncode != 0 and "--actions needs at least two distinct ids" in result.stderr
 
 
@@ -150,7 +237,9 @@ def test_the_naive_step_is_the_functional_step_multiplied_by_the_kernel_matrix()
     indices = f.add(points, np.zeros_like(gradient))
     move(f, Settings(variant="naive", step_size=0.5), indices, gradient)
     everything = np.vstack([centres, points])
-    expected = np.vstack([before, np.zeros_like(gradient)]) + 0.5 * kernel_matrix(everything, points, f.width) @ gradient
+    expected = (
+        np.vstack([before, np.zeros_like(gradient)]) + 0.5 * kernel_matrix(everything, points, f.width) @ gradient
+    )
     np.testing.assert_allclose(f.coefficients * f.scale, expected, atol=1e-12)
 
 
@@ -174,7 +263,7 @@ def test_the_sparse_projection_is_exact_when_the_centres_are_in_the_basis():
     assert np.abs(g(basis[:1]) - left_out).max() > 1e-3
 
 
-STAY_IN_STATE_0 = (1 - 0.9 ** 100) / (1 - 0.9)  # 9.99973: never switching to the better state
+STAY_IN_STATE_0 = (1 - 0.9**100) / (1 - 0.9)  # 9.99973: never switching to the better state
 
 
 @pytest.mark.parametrize("variant", ["functional", "naive"])
@@ -184,8 +273,9 @@ def test_on_the_two_state_mdp_the_functional_variant_beats_the_naive_one(variant
     is the functional one times K, whose row sums count the centres at a state: it grows with
     every episode, and the policy locks into its first habit, staying in state 0 (seeds 1-3 all
     did; the functional variant scored 17.58, 17.46 and 17.19)."""
-    record = run_agent("kakade-two-state-v1", 20000, 100, "--episodes-per-step", "10", "--width", "0.5",
-                       "--variant", variant)
+    record = run_agent(
+        "kakade-two-state-v1", 20000, 100, "--episodes-per-step", "10", "--width", "0.5", "--variant", variant
+    )
     if variant == "functional":
         assert record["score"] > 17 and record["ci95"][0] > STAY_IN_STATE_0 + 5
     else:

@@ -17,8 +17,13 @@ from rlbench_server import leaderboard as board
 from rlbench_server import report, runner
 from rlbench_server.manifest import load_agent, load_agents, load_tracks
 from rlbench_server.session import SessionConfig
-from rlbench_server.statistics import (iqm, optimality_gap, probability_of_improvement, stratified_bootstrap_ci,
-                                       tie_groups)
+from rlbench_server.statistics import (
+    iqm,
+    optimality_gap,
+    probability_of_improvement,
+    stratified_bootstrap_ci,
+    tie_groups,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 GAMMA, HORIZON = 0.9, 100
@@ -53,25 +58,45 @@ def make_agent(folder: Path, name: str, script: str, build: str = "") -> Path:
     home = folder / name
     home.mkdir(parents=True)
     (home / "agent.py").write_text(textwrap.dedent(script))
-    (home / "agent.toml").write_text(f'name = "{name}"\nversion = "1.2"\nlanguage = "python"\nbuild = "{build}"\n'
-                                     f'run = "python agent.py"\naccess = ["reset"]\ntracks = ["tiny"]\n')
+    (home / "agent.toml").write_text(
+        f'name = "{name}"\nversion = "1.2"\nlanguage = "python"\nbuild = "{build}"\n'
+        f'run = "python agent.py"\naccess = ["reset"]\ntracks = ["tiny"]\n'
+    )
     return home
 
 
 @pytest.fixture
 def arena(tmp_path):
     """arena(budget=..., time_limit=...) -> (agents folder, tracks file, out folder)."""
+
     def _arena(budget: int = 50, time_limit: float = 60):
         tracks = tmp_path / "tracks.toml"
         tracks.write_text(TRACK.format(budget=budget, time_limit=time_limit))
         return tmp_path / "agents", tracks, tmp_path / "out"
+
     return _arena
 
 
 def run_board(agents: Path, tracks: Path, out: Path, *options: str, **popen) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "rlbench_server", "leaderboard", "--agents-dir", str(agents),
-                             "--tracks-file", str(tracks), "--out", str(out), *options],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **popen)
+    return subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "rlbench_server",
+            "leaderboard",
+            "--agents-dir",
+            str(agents),
+            "--tracks-file",
+            str(tracks),
+            "--out",
+            str(out),
+            *options,
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        **popen,
+    )
 
 
 def rows_of(agents, tracks, out, *options) -> list[dict]:
@@ -82,6 +107,7 @@ def rows_of(agents, tracks, out, *options) -> list[dict]:
 
 
 # ---- manifests and tracks ----------------------------------------------------------------
+
 
 def test_every_agent_in_the_repository_has_a_valid_manifest():
     agents = load_agents(ROOT / "agents")
@@ -118,6 +144,7 @@ def test_the_grid_holds_each_entered_track_for_each_seed(arena):
 
 # ---- one cell, in isolation --------------------------------------------------------------
 
+
 def test_a_clean_run_is_an_ok_row_with_everything_a_record_needs(arena):
     agents, tracks, out = arena()
     make_agent(agents, "stay", STAY)
@@ -126,9 +153,20 @@ def test_a_clean_run_is_an_ok_row_with_everything_a_record_needs(arena):
     row = rows[0]
     assert row["status"] == "ok" and row["score"] == pytest.approx(ALWAYS_STAY_TWO_STATE, rel=1e-12)
     assert row["normalised_score"] == pytest.approx((ALWAYS_STAY_TWO_STATE - 7) / 11, rel=1e-12)
-    for field, value in {"agent": "stay", "agent_version": "1.2", "language": "python", "track": "tiny",
-                         "track_version": 3, "seed": 0, "problem_id": "kakade-two-state", "problem_version": 1,
-                         "access": "reset", "protocol_version": 1, "budget": 50, "samples_used": 0}.items():
+    for field, value in {
+        "agent": "stay",
+        "agent_version": "1.2",
+        "language": "python",
+        "track": "tiny",
+        "track_version": 3,
+        "seed": 0,
+        "problem_id": "kakade-two-state",
+        "problem_version": 1,
+        "access": "reset",
+        "protocol_version": 1,
+        "budget": 50,
+        "samples_used": 0,
+    }.items():
         assert row[field] == value, field
     assert len(row["returns"]) == 3 and row["hostname"] and row["wall_time_s"] > 0
     assert row["eval_seed_commitment"].startswith("sha256:") and len(row["eval_secret"]) == 64
@@ -136,19 +174,35 @@ def test_a_clean_run_is_an_ok_row_with_everything_a_record_needs(arena):
 
 def test_the_agent_environment_holds_no_secret(arena):
     agents, tracks, out = arena()
-    make_agent(agents, "snoop", """
+    make_agent(
+        agents,
+        "snoop",
+        """
         import json, os, rlbench
         print("ENVIRONMENT", json.dumps(dict(os.environ)))
         with rlbench.connect() as session:
             session.evaluate(lambda observation: 0)
-    """)
+    """,
+    )
     row = rows_of(agents, tracks, out, "--seeds", "1")[0]
     log = next((out / "cells").glob("snoop-*/agent.log")).read_text()
     environment = json.loads(log.split("ENVIRONMENT ", 1)[1].splitlines()[0])
     assert row["eval_secret"] not in log
-    assert set(environment) <= {"PATH", "HOME", "LANG", "LC_ALL", "LC_CTYPE", "TMPDIR", "PWD", "RLBENCH_ADDRESS",
-                                "RLBENCH_ACCESS", "RLBENCH_SEED"}
-    command = runner.server_command("p", "reset", {}, SessionConfig(eval_secret=bytes.fromhex(row["eval_secret"])), 5, 6)
+    assert set(environment) <= {
+        "PATH",
+        "HOME",
+        "LANG",
+        "LC_ALL",
+        "LC_CTYPE",
+        "TMPDIR",
+        "PWD",
+        "RLBENCH_ADDRESS",
+        "RLBENCH_ACCESS",
+        "RLBENCH_SEED",
+    }
+    command = runner.server_command(
+        "p", "reset", {}, SessionConfig(eval_secret=bytes.fromhex(row["eval_secret"])), 5, 6
+    )
     assert row["eval_secret"] not in " ".join(command) and "--eval-secret-fd" in command
 
 
@@ -171,7 +225,10 @@ def test_an_agent_that_does_not_build_is_a_row_too(arena):
 
 def test_an_agent_past_its_budget_is_refused_and_recorded_so(arena):
     agents, tracks, out = arena(budget=5)
-    make_agent(agents, "greedy", """
+    make_agent(
+        agents,
+        "greedy",
+        """
         import rlbench
         with rlbench.connect() as session:
             session.reset()
@@ -181,7 +238,8 @@ def test_an_agent_past_its_budget_is_refused_and_recorded_so(arena):
                 except rlbench.BudgetExhausted:
                     pass
             session.evaluate(lambda observation: 0)
-    """)
+    """,
+    )
     row = rows_of(agents, tracks, out, "--seeds", "1")[0]
     assert row["status"] == "over_budget" and row["budget_refusals"] == 6 and row["samples_used"] == 5
 
@@ -196,29 +254,38 @@ def test_an_agent_past_its_time_limit_is_a_timeout_row(arena):
 
 def test_a_forged_score_changes_nothing(arena):
     agents, tracks, out = arena()
-    make_agent(agents, "forger", """
+    make_agent(
+        agents,
+        "forger",
+        """
         import json, sys, rlbench
         fake = {"status": "complete", "score": 1e9, "returns": [1e9] * 3}
         print(json.dumps(fake)); print(json.dumps(fake), file=sys.stderr)
         with rlbench.connect() as session:
             session.evaluate(lambda observation: 0)
         print(json.dumps(fake))
-    """)
+    """,
+    )
     row = rows_of(agents, tracks, out, "--seeds", "1")[0]
     assert row["status"] == "ok" and row["score"] == pytest.approx(ALWAYS_STAY_TWO_STATE, rel=1e-12)
 
 
 # ---- resumption and parallelism --------------------------------------------------------------
 
+
 def test_a_killed_leaderboard_resumes_without_running_a_recorded_cell_twice(arena):
     agents, tracks, out = arena()
-    make_agent(agents, "counted", """
+    make_agent(
+        agents,
+        "counted",
+        """
         import time, rlbench
         print("ran at", time.time())
         time.sleep(0.5)
         with rlbench.connect() as session:
             session.evaluate(lambda observation: 0)
-    """)
+    """,
+    )
     process = run_board(agents, tracks, out, "--workers", "1", start_new_session=True)
     deadline = time.monotonic() + 120
     while len(board.read_rows(out)) < 2 and time.monotonic() < deadline:
@@ -232,7 +299,7 @@ def test_a_killed_leaderboard_resumes_without_running_a_recorded_cell_twice(aren
     logs = {row["seed"]: next((out / "cells").glob(f"*_seed{row['seed']}/agent.log")).read_text() for row in before}
     after = rows_of(agents, tracks, out, "--workers", "1")
     assert len(after) == 5 and len({board.row_key(row) for row in after}) == 5
-    assert after[:len(before)] == before
+    assert after[: len(before)] == before
     for seed, log in logs.items():  # recorded cells never ran again
         assert next((out / "cells").glob(f"*_seed{seed}/agent.log")).read_text() == log
     rerun = rows_of(agents, tracks, out)
@@ -245,8 +312,7 @@ def test_dask_gives_the_records_local_workers_give(arena, tmp_path):
     make_agent(agents, "random", (ROOT / "agents/random/random_agent.py").read_text())
     cells = board.grid(load_agents(agents), load_tracks(tracks))
     local = board.run_grid(cells, board.Arena(tmp_path / "local"), workers=2)
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                  dashboard_address=None) as cluster:
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
         remote = board.run_grid(cells, board.Arena(tmp_path / "dask"), dask_address=cluster.scheduler_address)
 
     def essence(rows):  # the deterministic part: two-state's dynamics are deterministic
@@ -257,6 +323,7 @@ def test_dask_gives_the_records_local_workers_give(arena, tmp_path):
 
 
 # ---- statistics, by hand ----------------------------------------------------------------------
+
 
 def test_iqm_is_the_mean_of_the_middle_half():
     assert iqm([1, 2, 3, 4, 5, 6, 7, 8]) == 4.5  # mean of 3, 4, 5, 6
@@ -273,8 +340,9 @@ def test_optimality_gap_and_probability_of_improvement_by_hand():
 def test_the_stratified_bootstrap_interval_matches_the_exact_bootstrap_distribution():
     strata = [[0.0, 1.0, 3.0], [10.0, 20.0]]
     # Every resample: 3^3 choices in the first stratum times 2^2 in the second, all equally likely.
-    exact = np.array([np.mean(a + b) for a in itertools.product(strata[0], repeat=3)
-                      for b in itertools.product(strata[1], repeat=2)])
+    exact = np.array(
+        [np.mean(a + b) for a in itertools.product(strata[0], repeat=3) for b in itertools.product(strata[1], repeat=2)]
+    )
     low, high = stratified_bootstrap_ci(strata, np.mean, repetitions=20000)
     assert low == pytest.approx(np.percentile(exact, 2.5), abs=0.3)
     assert high == pytest.approx(np.percentile(exact, 97.5), abs=0.3)
@@ -282,12 +350,14 @@ def test_the_stratified_bootstrap_interval_matches_the_exact_bootstrap_distribut
 
 
 def test_overlapping_intervals_share_a_rank():
-    ranks = tie_groups([("a", 0.9, (0.8, 1.0)), ("b", 0.85, (0.7, 0.95)), ("c", 0.2, (0.1, 0.3)),
-                        ("d", 0.15, (0.05, 0.25))])
+    ranks = tie_groups(
+        [("a", 0.9, (0.8, 1.0)), ("b", 0.85, (0.7, 0.95)), ("c", 0.2, (0.1, 0.3)), ("d", 0.15, (0.05, 0.25))]
+    )
     assert ranks == [(1, "a"), (1, "b"), (3, "c"), (3, "d")]
 
 
 # ---- output ---------------------------------------------------------------------------------------
+
 
 def test_the_markdown_and_the_page_hold_a_table_per_track(arena):
     agents, tracks, out = arena()
@@ -303,34 +373,64 @@ def test_the_markdown_and_the_page_hold_a_table_per_track(arena):
 
 def test_a_detail_with_a_pipe_or_a_newline_cannot_break_the_markdown(arena):
     track = load_tracks(arena()[1])[0]
-    row = {"agent": "a", "agent_version": "1", "language": "c", "track": "tiny", "track_version": 3, "seed": 0,
-           "status": "crash", "detail": "exit | 3\n| injected | row |", "normalised_score": None, "score": None,
-           "samples_used": None, "wall_time_s": None, "eval_seed_commitment": None, "checkpoints": []}
+    row = {
+        "agent": "a",
+        "agent_version": "1",
+        "language": "c",
+        "track": "tiny",
+        "track_version": 3,
+        "seed": 0,
+        "status": "crash",
+        "detail": "exit | 3\n| injected | row |",
+        "normalised_score": None,
+        "score": None,
+        "samples_used": None,
+        "wall_time_s": None,
+        "eval_seed_commitment": None,
+        "checkpoints": [],
+    }
     lines = [line for line in report.markdown([row], [track]).splitlines() if "exit" in line]
     assert lines == ["| a | tiny | 0 | crash | -0.636 (floor) | exit \\| 3 \\| injected \\| row \\| |"]
 
 
 def test_a_row_run_without_the_sandbox_never_counts(arena):
     track = load_tracks(arena()[1])[0]
-    row = {"agent": "a", "agent_version": "1", "language": "c", "track": "tiny", "track_version": 3, "seed": 0,
-           "status": "ok", "detail": "", "normalised_score": 1.0, "score": 18.0, "sandbox": False}
+    row = {
+        "agent": "a",
+        "agent_version": "1",
+        "language": "c",
+        "track": "tiny",
+        "track_version": 3,
+        "seed": 0,
+        "status": "ok",
+        "detail": "",
+        "normalised_score": 1.0,
+        "score": 18.0,
+        "sandbox": False,
+    }
     assert report.per_track([row], track) == [] and report.across_tracks([row], [track]) == []
 
 
 def test_checkpoints_become_learning_curves(arena):
     agents, tracks, out = arena(budget=10 * 101)  # one checkpoint: ten episodes of a start and 100 steps
-    make_agent(agents, "learner", """
+    make_agent(
+        agents,
+        "learner",
+        """
         import rlbench
         with rlbench.connect() as session:
             session.evaluate(lambda observation: 0, checkpoint=True)
             session.evaluate(lambda observation: 1 if observation == 0 else 0)  # the optimum
-    """)
+    """,
+    )
     row = rows_of(agents, tracks, out, "--seeds", "1")[0]
     assert [c["samples_used"] for c in row["checkpoints"]] == [10 * 101]
     assert row["checkpoints"][0]["normalised_score"] == pytest.approx((ALWAYS_STAY_TWO_STATE - 7) / 11, rel=1e-12)
     curve = report.learning_curves([row], load_tracks(tracks)[0])["learner"]
-    assert curve == [(1010.0, pytest.approx((ALWAYS_STAY_TWO_STATE - 7) / 11)),
-                     (1010.0, pytest.approx(row["normalised_score"]))]
+    assert curve == [
+        (1010.0, pytest.approx((ALWAYS_STAY_TWO_STATE - 7) / 11)),
+        (1010.0, pytest.approx(row["normalised_score"])),
+    ]
     assert "Learning curves" in (out / "index.html").read_text()
 
 

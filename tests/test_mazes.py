@@ -18,7 +18,7 @@ import heapq
 import inspect
 import itertools
 import math
-from functools import lru_cache
+from functools import cache
 
 import numpy as np
 import pytest
@@ -87,8 +87,16 @@ def fully_observed_distances(model: Model) -> list[float]:
 
 def memoryless_total(model: Model, policy: dict[int, int]) -> float:
     """Steps to goal summed over the starts under observation -> action; inf if any start loops."""
-    return sum(distances([[int(model.next_state[s, policy[model.observation[s]]])] if s != model.goal else []
-                          for s in range(len(model.observation))], model.goal)[s] for s in model.starts)
+    return sum(
+        distances(
+            [
+                [int(model.next_state[s, policy[model.observation[s]]])] if s != model.goal else []
+                for s in range(len(model.observation))
+            ],
+            model.goal,
+        )[s]
+        for s in model.starts
+    )
 
 
 def start_groups(model: Model) -> dict[int, list[int]]:
@@ -115,10 +123,13 @@ def best_memoryless_total(model: Model) -> tuple[float, dict[int, int] | None]:
     first; children are tried in order of their bound.
     """
     groups = start_groups(model)
-    options = {o: [a for a in range(4) if all(model.next_state[s, a] != s for s in cells)]
-               for o, cells in groups.items()}
-    free = [sorted({int(model.next_state[s, a]) for a in options[int(model.observation[s])]})
-            if s != model.goal else [] for s in range(len(model.observation))]
+    options = {
+        o: [a for a in range(4) if all(model.next_state[s, a] != s for s in cells)] for o, cells in groups.items()
+    }
+    free = [
+        sorted({int(model.next_state[s, a]) for a in options[int(model.observation[s])]}) if s != model.goal else []
+        for s in range(len(model.observation))
+    ]
     order = sorted(groups, key=lambda o: (-len(groups[o]), o))
     best: list = [INF, None]
 
@@ -157,7 +168,7 @@ def best_with_memory_total(model: Model, depth: int = 64) -> float:
     branch of length k is walked by at least one start and so costs at least k.
     """
 
-    @lru_cache(maxsize=None)
+    @cache
     def value(belief: tuple[int, ...], budget: int) -> float:
         if not belief:
             return 0
@@ -192,8 +203,9 @@ def best_nonstationary_memoryless_total(model: Model) -> float:
         running = sum(p != model.goal for p in positions)
         for actions in itertools.product(range(4), repeat=len(observations)):
             policy = dict(zip(observations, actions))
-            moved = tuple(p if p == model.goal else int(model.next_state[p, policy[model.observation[p]]])
-                          for p in positions)
+            moved = tuple(
+                p if p == model.goal else int(model.next_state[p, policy[model.observation[p]]]) for p in positions
+            )
             if total + running < cost.get(moved, INF):
                 cost[moved] = total + running
                 heapq.heappush(queue, (total + running, moved))
@@ -234,23 +246,48 @@ def test_the_spec_sheet_shows_the_state_and_observation_maps(maze):
     doc = squeeze(inspect.getdoc(maze))
     assert squeeze(maze.maze.render(range(maze.maze.num_states))) in doc
     assert squeeze(maze.maze.render(maze.maze.observation_of)) in doc
-    for name in ("## Description", "## Spaces", "## Dynamics", "## Reward", "## Start, termination, truncation",
-                 "## Source", "## Version history"):
+    for name in (
+        "## Description",
+        "## Spaces",
+        "## Dynamics",
+        "## Reward",
+        "## Start, termination, truncation",
+        "## Source",
+        "## Version history",
+    ):
         assert name in doc
 
 
 def test_mccallum_is_prisms_cheese_maze():
     """Transitions and observations (PRISM's o minus one) of prism-examples/pomdps/simple/maze.prism."""
     prism_moves = {  # state: (N, S, E, W)
-        0: (0, 5, 1, 0), 1: (1, 1, 2, 0), 2: (2, 6, 3, 1), 3: (3, 3, 4, 2), 4: (4, 7, 4, 3),
-        5: (0, 8, 5, 5), 6: (2, 10, 6, 6), 7: (4, 9, 7, 7), 8: (5, 8, 8, 8), 9: (7, 9, 9, 9),
+        0: (0, 5, 1, 0),
+        1: (1, 1, 2, 0),
+        2: (2, 6, 3, 1),
+        3: (3, 3, 4, 2),
+        4: (4, 7, 4, 3),
+        5: (0, 8, 5, 5),
+        6: (2, 10, 6, 6),
+        7: (4, 9, 7, 7),
+        8: (5, 8, 8, 8),
+        9: (7, 9, 9, 9),
     }
     model = model_of(McCallumMaze)
     assert {s: tuple(model.next_state[s].tolist()) for s in range(10)} == prism_moves
     assert model.observation.tolist() == [0, 1, 2, 1, 3, 4, 4, 4, 5, 5, 6]
     walls = {state: set(McCallumMaze.maze.readings[model.observation[state]]) for state in range(10)}
-    assert walls == {0: set("WN"), 1: set("NS"), 2: set("N"), 3: set("NS"), 4: set("NE"),
-                     5: set("EW"), 6: set("EW"), 7: set("EW"), 8: set("EWS"), 9: set("EWS")}
+    assert walls == {
+        0: set("WN"),
+        1: set("NS"),
+        2: set("N"),
+        3: set("NS"),
+        4: set("NE"),
+        5: set("EW"),
+        6: set("EW"),
+        7: set("EW"),
+        8: set("EWS"),
+        9: set("EWS"),
+    }
 
 
 def test_sutton_is_the_dyna_maze_with_thirty_eight_neighbour_observations():
@@ -261,8 +298,12 @@ def test_sutton_is_the_dyna_maze_with_thirty_eight_neighbour_observations():
     model = model_of(SuttonMaze)
     assert len(set(model.observation[model.starts].tolist())) == 30
     for state, (r, c) in enumerate(maze.cells[:-1]):  # the reading is the 8-neighbour pattern
-        expected = "".join("." if (r + dr, c + dc) in set(maze.cells) else "#"
-                           for dr in (-1, 0, 1) for dc in (-1, 0, 1) if (dr, dc) != (0, 0))
+        expected = "".join(
+            "." if (r + dr, c + dc) in set(maze.cells) else "#"
+            for dr in (-1, 0, 1)
+            for dc in (-1, 0, 1)
+            if (dr, dc) != (0, 0)
+        )
         assert maze.readings[model.observation[state]] == expected
 
 
@@ -288,8 +329,14 @@ def test_seeded_sampling_reproduces_the_deterministic_moves(maze):
     tables = maze().tables()
     session = Session(Hosted(maze()), SessionConfig(eval_secret=bytes(32), seed=7))
     assert session.handle({"type": "hello", "protocol": [1], "access": "seeded-generative"})["type"] == "welcome"
-    reply = session.handle({"type": "sample", "states": states, "actions": actions,
-                            "seeds": np.arange(len(states), dtype=np.uint64) + 1000})
+    reply = session.handle(
+        {
+            "type": "sample",
+            "states": states,
+            "actions": actions,
+            "seeds": np.arange(len(states), dtype=np.uint64) + 1000,
+        }
+    )
     assert reply["states"].tolist() == expected
     observation_of = model_of(maze).observation
     assert reply["observations"].tolist() == observation_of[expected].tolist()
@@ -383,8 +430,11 @@ def fully_observed(maze) -> ExplicitProblem:
         reward_range = maze.reward_range
 
         def tables(self):
-            return dataclasses.replace(tables, num_observations=S, observation={
-                "state": np.arange(S), "observation": np.arange(S), "probability": np.ones(S)})
+            return dataclasses.replace(
+                tables,
+                num_observations=S,
+                observation={"state": np.arange(S), "observation": np.arange(S), "probability": np.ones(S)},
+            )
 
     return FullyObserved()
 
@@ -395,8 +445,9 @@ def test_the_shortest_path_policy_scores_minus_the_total_over_the_start_cells(ma
     distance = fully_observed_distances(model)
     policy = np.array([min(range(4), key=lambda a: distance[model.next_state[s, a]]) for s in range(len(distance))])
     episodes = 4000
-    session = Session(Hosted(fully_observed(maze)), SessionConfig(eval_secret=bytes(range(32)),
-                                                                  evaluation_episodes=episodes))
+    session = Session(
+        Hosted(fully_observed(maze)), SessionConfig(eval_secret=bytes(range(32)), evaluation_episodes=episodes)
+    )
     assert session.handle({"type": "hello", "protocol": [1], "access": "explicit"})["type"] == "welcome"
     reply = session.handle({"type": "evaluate"})
     while reply["type"] == "observe":
@@ -449,8 +500,9 @@ def test_the_walls_sensor_aliases_cells_and_the_cell_sensor_does_not():
     assert cell.maze.num_observations == cell.maze.num_states
 
 
-@pytest.mark.parametrize("kwargs", [{"rows": 1}, {"columns": 41}, {"rows": 2.5}, {"loops": -0.1}, {"seed": -1},
-                                    {"sensor": "sonar"}])
+@pytest.mark.parametrize(
+    "kwargs", [{"rows": 1}, {"columns": 41}, {"rows": 2.5}, {"loops": -0.1}, {"seed": -1}, {"sensor": "sonar"}]
+)
 def test_a_random_maze_rejects_bad_keyword_arguments(kwargs):
     with pytest.raises(ValueError, match="random-maze"):
         random_maze(**kwargs)

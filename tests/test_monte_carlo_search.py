@@ -9,9 +9,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import TEST_SECRET, serve_command
 
 import rlbench
-from conftest import TEST_SECRET, serve_command
 
 ROOT = Path(__file__).resolve().parents[1]
 AGENT = ROOT / "agents/monte-carlo-search/monte_carlo_search.py"
@@ -23,16 +23,43 @@ SETTINGS = Settings(seed=3)
 
 
 def session(problem: str, access: str, budget: int = 1_000_000):
-    return rlbench.spawn(serve_command(problem, "--budget", str(budget), "--seed", "5"), access=access,
-                         instances=SETTINGS.instances if access == "reset" else 1)
+    return rlbench.spawn(
+        serve_command(problem, "--budget", str(budget), "--seed", "5"),
+        access=access,
+        instances=SETTINGS.instances if access == "reset" else 1,
+    )
 
 
 @pytest.mark.parametrize("access", ["seeded-generative", "generative", "reset"])
 def test_a_tiny_budget_run_returns_a_record(access):
-    result = subprocess.run([sys.executable, "-m", "rlbench_server", "run", "--problem", "kakade-two-state-v1",
-                             "--access", access, "--budget", "3000", "--episodes", "5", "--seed", "1",
-                             "--eval-secret", TEST_SECRET, "--json", "--", sys.executable, str(AGENT)],
-                            capture_output=True, text=True, timeout=60, check=True)
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "rlbench_server",
+            "run",
+            "--problem",
+            "kakade-two-state-v1",
+            "--access",
+            access,
+            "--budget",
+            "3000",
+            "--episodes",
+            "5",
+            "--seed",
+            "1",
+            "--eval-secret",
+            TEST_SECRET,
+            "--json",
+            "--",
+            sys.executable,
+            str(AGENT),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=True,
+    )
     record = json.loads(result.stdout)
     assert record["status"] == "complete" and record["access"] == access and record["episodes"] == 5
     assert 0 < record["samples_used"] <= 3000 and record["budget_refusals"] == 0

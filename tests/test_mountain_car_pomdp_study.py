@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "agents/robust-value-iteration"))
-import mountain_car_pomdp as study  # noqa: E402
+import mountain_car_pomdp as study
 
 
 def test_states_are_stratified_over_the_sub_cells_of_their_cell():

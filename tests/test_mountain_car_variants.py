@@ -43,6 +43,7 @@ def pump(observation) -> int:
 
 # ---- the shared dynamics ------------------------------------------------------------------------
 
+
 def test_step_by_hand():
     # v' = 0 + 0.001 - 0.0025 cos(-1.5) = 0.001 - 0.0025 * 0.0707372016677029 = 0.000823157
     position, velocity = step(-0.5, 0.0, 2)
@@ -58,6 +59,7 @@ def test_step_by_hand():
 
 
 # ---- mountain-car-thesis-v1 -------------------------------------------------------------------
+
 
 def test_thesis_metadata():
     problem = MountainCarThesis()
@@ -105,11 +107,13 @@ def test_thesis_scores_are_time_discounted():
 def test_thesis_starts_where_the_standard_problem_starts():
     thesis, standard = MountainCarThesis(), MountainCar()
     for seed in range(10):
-        np.testing.assert_array_equal(thesis.start(np.random.default_rng(seed))[0],
-                                      standard.start(np.random.default_rng(seed))[0])
+        np.testing.assert_array_equal(
+            thesis.start(np.random.default_rng(seed))[0], standard.start(np.random.default_rng(seed))[0]
+        )
 
 
 # ---- the sensor grid ----------------------------------------------------------------------------
+
 
 def test_sensor_edges_are_the_thesis_resolution():
     assert len(POSITION_EDGES) == len(VELOCITY_EDGES) == 21
@@ -153,10 +157,13 @@ def test_pomdp_observes_the_sensor_of_the_next_state():
 
 def test_pomdp_terminates_at_the_top():
     transition = MountainCarPomdp().sample(np.array([0.45, 0.06]), 2, None)
-    assert transition.terminal is True and transition.reward == -1.0 and transition.observation == 19 * 20 + 18  # v = 0.0605 in [0.056, 0.063)
+    assert (
+        transition.terminal is True and transition.reward == -1.0 and transition.observation == 19 * 20 + 18
+    )  # v = 0.0605 in [0.056, 0.063)
 
 
 # ---- extended actions -----------------------------------------------------------------------
+
 
 def test_extended_actions_are_repeated_primitive_steps():
     extended, primitive, rng = MountainCarPomdpExtended(), MountainCarPomdp(), np.random.default_rng(7)
@@ -181,7 +188,9 @@ def test_extended_primitive_ids_equal_the_pomdp_actions():
     extended, primitive = MountainCarPomdpExtended(), MountainCarPomdp()
     state = np.array([-0.3, 0.01])
     for action in range(3):
-        assert extended.sample(state, action, None).state.tolist() == primitive.sample(state, action, None).state.tolist()
+        assert (
+            extended.sample(state, action, None).state.tolist() == primitive.sample(state, action, None).state.tolist()
+        )
         assert extended.sample(state, action, None).reward == -1.0
 
 
@@ -211,6 +220,7 @@ def test_the_extended_horizon_counts_decisions():
 
 # ---- all three ------------------------------------------------------------------------------
 
+
 @pytest.mark.parametrize("problem_class", VARIANTS)
 def test_seeded_sessions_repeat_the_problem_called_with_the_seed(problem_class):
     problem = problem_class()
@@ -222,8 +232,12 @@ def test_seeded_sessions_repeat_the_problem_called_with_the_seed(problem_class):
     assert start["observations"][0].tolist() == np.asarray(observation).tolist()
     state = start["states"][0]
     for t, action in enumerate([2, 2, 0, 1, 0, 2, 1, 2]):
-        request = {"type": "sample", "states": np.stack([state, state]), "actions": np.array([action, action]),
-                   "seeds": np.array([t, t], dtype=np.uint64)}
+        request = {
+            "type": "sample",
+            "states": np.stack([state, state]),
+            "actions": np.array([action, action]),
+            "seeds": np.array([t, t], dtype=np.uint64),
+        }
         reply = session.handle(request)
         direct = problem.sample(expected, action, np.random.default_rng(t))
         for i in range(2):

@@ -8,28 +8,54 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from conftest import TEST_SECRET
+from natural_policy_gradient import (
+    METRICS,
+    Model,
+    compatible_weights,
+    exact,
+    exact_compatible,
+    finite_horizon,
+    log_linear,
+    natural_direction,
+    sampled_metric,
+    tabular_basis,
+)
+from reinforce import EpisodeSampler, Features, Policy, reinforce_delta, step_baseline
+from reproduce_two_state import LAMBDAS, ascend, lambda_basis, log_odds, start_theta
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "agents/reinforce"))
-sys.path.insert(0, str(ROOT / "agents/natural-policy-gradient"))
-from natural_policy_gradient import (METRICS, Model, compatible_weights, exact, exact_compatible,  # noqa: E402
-                                     finite_horizon, log_linear, natural_direction, sampled_metric,
-                                     tabular_basis)
-from reinforce import EpisodeSampler, Features, Policy, reinforce_delta, step_baseline  # noqa: E402
-from reproduce_two_state import LAMBDAS, ascend, lambda_basis, log_odds, start_theta  # noqa: E402
 
 AGENT = ROOT / "agents/natural-policy-gradient/natural_policy_gradient.py"
 TWO_STATE = "kakade-two-state-v1"
-OPTIMUM = 2 * (0.9 - 0.9 ** 100) / (1 - 0.9)
+OPTIMUM = 2 * (0.9 - 0.9**100) / (1 - 0.9)
 WEIGHTS = np.array([[0.5, -0.5], [-0.4, 0.4]])  # P(stay | 0) = 0.73, P(stay | 1) = 0.31
 
 
 def run(problem: str, access: str, budget: int, *options: str, episodes: int = 100) -> dict:
-    command = [sys.executable, "-m", "rlbench_server", "run", "--problem", problem, "--access", access,
-               "--budget", str(budget), "--episodes", str(episodes), "--seed", "1", "--eval-secret", TEST_SECRET,
-               "--json", "--", sys.executable, str(AGENT), *options]
+    command = [
+        sys.executable,
+        "-m",
+        "rlbench_server",
+        "run",
+        "--problem",
+        problem,
+        "--access",
+        access,
+        "--budget",
+        str(budget),
+        "--episodes",
+        str(episodes),
+        "--seed",
+        "1",
+        "--eval-secret",
+        TEST_SECRET,
+        "--json",
+        "--",
+        sys.executable,
+        str(AGENT),
+        *options,
+    ]
     return json.loads(subprocess.run(command, capture_output=True, text=True, timeout=120, check=True).stdout)
 
 
@@ -38,10 +64,12 @@ def model(spawn):
     def load(problem: str = TWO_STATE, horizon: int | None = None) -> Model:
         session = spawn(problem, "explicit")
         return Model.from_tables(session.tables(), session.discount, horizon or session.horizon)
+
     return load
 
 
 # ---- the agent against a live server ---------------------------------------------------------------
+
 
 @pytest.mark.parametrize("estimator", ["expected", "compatible", "path"])
 def test_smoke_a_tiny_budget_reset_run_is_scored(estimator):
@@ -60,18 +88,36 @@ def test_the_sampled_natural_gradient_learns_the_two_state_mdp_within_the_track_
     assert run(TWO_STATE, "reset", 20_000)["score"] > 17.0
 
 
-@pytest.mark.parametrize("options, message", [
-    (["--metric", "average"], "needs the explicit model"),
-    (["--estimator", "newton"], "--estimator is one of expected, compatible, path"),
-])
+@pytest.mark.parametrize(
+    "options, message",
+    [
+        (["--metric", "average"], "needs the explicit model"),
+        (["--estimator", "newton"], "--estimator is one of expected, compatible, path"),
+    ],
+)
 def test_bad_settings_stop_with_a_message(options, message):
-    command = [sys.executable, "-m", "rlbench_server", "run", "--problem", TWO_STATE, "--access", "reset",
-               "--budget", "1000", "--", sys.executable, str(AGENT), *options]
+    command = [
+        sys.executable,
+        "-m",
+        "rlbench_server",
+        "run",
+        "--problem",
+        TWO_STATE,
+        "--access",
+        "reset",
+        "--budget",
+        "1000",
+        "--",
+        sys.executable,
+        str(AGENT),
+        *options,
+    ]
     result = subprocess.run(command, capture_output=True, text=True, timeout=60)
     assert result.returncode != 0 and message in result.stderr
 
 
 # ---- exact quantities from the tables ----------------------------------------------------------------
+
 
 @pytest.mark.parametrize("problem", [TWO_STATE, "mccallum-maze-v1"])
 @pytest.mark.parametrize("metric", METRICS)
@@ -79,8 +125,10 @@ def test_the_exact_gradient_is_the_derivative_of_the_exact_value(model, problem,
     tables = model(problem, horizon=30)
     basis = tabular_basis(tables.observe.shape[1], tables.reward.shape[1])
     theta = np.random.default_rng(0).normal(size=basis.shape[-1])
-    numeric = [(exact(tables, basis, theta + e, metric).value - exact(tables, basis, theta - e, metric).value) / 2e-6
-               for e in 1e-6 * np.eye(len(theta))]
+    numeric = [
+        (exact(tables, basis, theta + e, metric).value - exact(tables, basis, theta - e, metric).value) / 2e-6
+        for e in 1e-6 * np.eye(len(theta))
+    ]
     assert np.allclose(exact(tables, basis, theta, metric).gradient, numeric, atol=1e-6)
 
 
@@ -107,6 +155,7 @@ def test_on_the_two_state_mdp_the_average_reward_is_the_closed_form(model):
 
 # ---- the metric from samples ---------------------------------------------------------------------------
 
+
 def episodes_of(spawn, count: int, horizon: int, seed: int = 5):
     session = spawn(TWO_STATE, "reset", "--budget", "10000000", "--seed", str(seed), instances=64)
     policy = Policy(Features(session.observation_space), 2)
@@ -125,8 +174,9 @@ def test_every_sampled_metric_converges_to_the_analytic_one(spawn, model, metric
         error = np.abs(per_episode.mean(axis=0) - analytic) / (per_episode.std(axis=0) / np.sqrt(len(episodes)) + 1e-12)
         assert error.max() < 4.0, (form, per_episode.mean(axis=0), analytic)
     # and the sampled metric is not the finite-horizon one's other weighting
-    other = finite_horizon(model(horizon=horizon), pi, psi,
-                           "start-state" if metric == "finite-horizon" else "finite-horizon").fisher
+    other = finite_horizon(
+        model(horizon=horizon), pi, psi, "start-state" if metric == "finite-horizon" else "finite-horizon"
+    ).fisher
     assert np.abs(sampled_metric(episodes, metric, 0.9, "expected") - other).max() > 0.5
 
 
@@ -140,6 +190,7 @@ def test_sampled_compatible_least_squares_inverts_the_per_step_metric_on_the_rei
 
 
 # ---- covariance: the case study of 5.6 ---------------------------------------------------------------------
+
 
 def policy_space_step(model: Model, scale: float, theta: np.ndarray, method: str) -> np.ndarray:
     """The change of the log-odds per unit step of a direction: d(log-odds)/d(theta) . d."""
@@ -173,8 +224,14 @@ def test_the_case_study_iteration_counts(model):
     """fixed step 0.1 from P(stay|0) = 0.8, P(stay|1) = 0.2: the counts in the README's table."""
     tables = model()
     counts = {}
-    for method, scale, limit in [("grad", 1.0, 4000), ("grad", 0.5, 2000), ("grad", 2.0, 5000),
-                                 ("nat", 1.0, 100), ("nat", 0.5, 100), ("nat", 2.0, 100)]:
+    for method, scale, limit in [
+        ("grad", 1.0, 4000),
+        ("grad", 0.5, 2000),
+        ("grad", 2.0, 5000),
+        ("nat", 1.0, 100),
+        ("nat", 0.5, 100),
+        ("nat", 2.0, 100),
+    ]:
         path = ascend(tables, scale, method, "fixed", limit, stop_at=1.99)
         counts[method, scale] = (path.first(1.9), path.first(1.99))
     assert counts["grad", 1.0] == (3063, 3771)

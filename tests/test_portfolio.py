@@ -6,8 +6,15 @@ import numpy as np
 import pytest
 
 from rlbench_problems import portfolio
-from rlbench_problems.portfolio import (BUY, HOLD, SELL, Portfolio, buy_and_hold_returns,
-                                        expected_log_return, modified_sharpe_ratio)
+from rlbench_problems.portfolio import (
+    BUY,
+    HOLD,
+    SELL,
+    Portfolio,
+    buy_and_hold_returns,
+    expected_log_return,
+    modified_sharpe_ratio,
+)
 from rlbench_server.check import run_checks
 from rlbench_server.session import Hosted, Session, SessionConfig
 
@@ -30,8 +37,9 @@ def test_the_problem_passes_the_server_checks():
 @pytest.mark.parametrize("start_variance", [1e-12, 0.3, 50.0])
 def test_variance_stays_positive_over_long_simulations(start_variance):
     problem, rng = Portfolio(), np.random.default_rng(7)
-    states, rewards = rollout(problem, np.array([1.0, start_variance, 0.5]), 20_000, rng,
-                              action=lambda g: int(g.integers(3)))
+    states, rewards = rollout(
+        problem, np.array([1.0, start_variance, 0.5]), 20_000, rng, action=lambda g: int(g.integers(3))
+    )
     variance = states[1:, 1]
     assert np.all(variance >= portfolio.VARIANCE_FLOOR) and np.all(np.isfinite(variance))
     assert np.all(states[:, 0] > 0) and np.all(np.isfinite(states[:, 0]))

@@ -59,7 +59,9 @@ def test_the_default_is_v1_unchanged():
     state, observation = problem.start(np.random.default_rng(5))
     np.testing.assert_array_equal(state, observation)
     transition = problem.sample(np.array([1.0, 0.3, 0.5]), HOLD, np.random.default_rng(6))
-    log_return, variance = portfolio.advance_market(0.3, np.random.default_rng(6).standard_normal((portfolio.SUBSTEPS, 2)))
+    log_return, variance = portfolio.advance_market(
+        0.3, np.random.default_rng(6).standard_normal((portfolio.SUBSTEPS, 2))
+    )
     assert transition.reward == math.log1p(0.5 * math.expm1(log_return)) and not transition.terminal
     assert transition.state.shape == (3,) and transition.state[1] == variance
 
@@ -76,8 +78,10 @@ def test_the_sharpe_variant_is_made_by_keyword_and_passes_the_server_checks():
 
 
 def test_a_session_scores_buy_and_hold_by_its_mean_sharpe_ratio():
-    session = Session(Hosted(registry.make("portfolio-v1", reward="sharpe")),
-                      SessionConfig(eval_secret=bytes(32), seed=1, evaluation_episodes=20))
+    session = Session(
+        Hosted(registry.make("portfolio-v1", reward="sharpe")),
+        SessionConfig(eval_secret=bytes(32), seed=1, evaluation_episodes=20),
+    )
     assert session.handle({"type": "hello", "protocol": [1], "access": "reset"})["type"] == "welcome"
     reply = session.handle({"type": "evaluate"})
     steps = 0

@@ -7,13 +7,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-import rlbench
 from conftest import TEST_SECRET, serve_command
 
+import rlbench
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "agents/psdp"))
-from maze_table import policy_values  # noqa: E402
-from psdp import Model, induced_distribution, iterated_psdp, psdp, uniform_baseline  # noqa: E402
+from maze_table import policy_values
+from psdp import Model, induced_distribution, iterated_psdp, psdp, uniform_baseline
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -32,11 +32,14 @@ def totals(name: str) -> tuple[float, float]:
     return tuple(float(-policy_values(model, p, discount)[cells].sum()) for p in (uniform, iterated))
 
 
-@pytest.mark.parametrize("name, expected", [
-    ("hallway-maze-v1", (21, 21)),   # the thesis: 21, 21
-    ("sutton-maze-v1", (412, 412)),  # the thesis: 412, 412
-    ("mccallum-maze-v1", (63, 63)),  # the thesis: 55, 48 (see agents/psdp/README.md)
-])
+@pytest.mark.parametrize(
+    "name, expected",
+    [
+        ("hallway-maze-v1", (21, 21)),  # the thesis: 21, 21
+        ("sutton-maze-v1", (412, 412)),  # the thesis: 412, 412
+        ("mccallum-maze-v1", (63, 63)),  # the thesis: 55, 48 (see agents/psdp/README.md)
+    ],
+)
 def test_the_maze_table(name, expected):
     assert totals(name) == expected
 
@@ -69,10 +72,30 @@ def test_with_its_own_induced_mu_psdp_never_gets_worse():
 
 def test_the_server_scores_the_planned_policy():
     """21 steps over Hallway's 6 start cells: the server's episodes, from random start cells, average 3.5."""
-    result = subprocess.run([sys.executable, "-m", "rlbench_server", "run", "--problem", "hallway-maze-v1", "--access",
-                             "explicit", "--episodes", "1000", "--eval-secret", TEST_SECRET, "--json", "--",
-                             sys.executable, str(ROOT / "agents/psdp/psdp.py")],
-                            capture_output=True, text=True, timeout=120, check=True)
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "rlbench_server",
+            "run",
+            "--problem",
+            "hallway-maze-v1",
+            "--access",
+            "explicit",
+            "--episodes",
+            "1000",
+            "--eval-secret",
+            TEST_SECRET,
+            "--json",
+            "--",
+            sys.executable,
+            str(ROOT / "agents/psdp/psdp.py"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=True,
+    )
     record = json.loads(result.stdout)
     assert record["ci95"][0] < -3.5 < record["ci95"][1] and abs(record["score"] + 3.5) < 0.2
 
@@ -84,10 +107,13 @@ HORIZON, DISCOUNT = 4, 0.95
 
 def random_pomdp(seed: int, states: int = 4, actions: int = 2, observations: int = 2) -> Model:
     rng = np.random.default_rng(seed)
-    return Model(transition=rng.dirichlet(np.full(states, 0.5), size=(states, actions)),
-                 observation=rng.dirichlet(np.full(observations, 0.5), size=states),
-                 reward=rng.normal(size=(states, actions)), start=rng.dirichlet(np.ones(states)),
-                 continues=np.ones(states))
+    return Model(
+        transition=rng.dirichlet(np.full(states, 0.5), size=(states, actions)),
+        observation=rng.dirichlet(np.full(observations, 0.5), size=states),
+        reward=rng.normal(size=(states, actions)),
+        start=rng.dirichlet(np.ones(states)),
+        continues=np.ones(states),
+    )
 
 
 def start_value(model: Model, policy: np.ndarray) -> float:
@@ -147,6 +173,7 @@ def test_with_random_ties_the_thesis_figures_are_the_best_outcomes():
     McCallum's totals span 51-76 (uniform mu) and 48-76 (iterated): the thesis's 48 is the best
     Iterated PSDP reaches and its 55 is among the uniform outcomes. Hallway gives 21 or 23."""
     from maze_table import random_tie_totals
+
     model, discount, horizon = maze("mccallum-maze-v1")
     uniform, iterated = random_tie_totals(model, discount, horizon)
     assert min(iterated) == 48 and min(uniform) == 51 and 55 in uniform

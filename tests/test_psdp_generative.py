@@ -8,10 +8,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import TEST_SECRET, serve_command
 from scipy.optimize import check_grad
 
 import rlbench
-from conftest import TEST_SECRET, serve_command
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "agents/psdp-generative"))
@@ -25,35 +25,82 @@ SMALL_MAZE = '{"rows": 4, "columns": 4, "sensor": "%s"}'
 
 
 def run_agent(problem: str, access: str, budget: int, *agent_options: str, kwargs: str = "{}") -> dict:
-    command = [sys.executable, "-m", "rlbench_server", "run", "--problem", problem, "--kwargs", kwargs,
-               "--access", access, "--budget", str(budget), "--seed", "1", "--eval-secret", TEST_SECRET, "--json",
-               "--", sys.executable, str(AGENT), *agent_options]
+    command = [
+        sys.executable,
+        "-m",
+        "rlbench_server",
+        "run",
+        "--problem",
+        problem,
+        "--kwargs",
+        kwargs,
+        "--access",
+        access,
+        "--budget",
+        str(budget),
+        "--seed",
+        "1",
+        "--eval-secret",
+        TEST_SECRET,
+        "--json",
+        "--",
+        sys.executable,
+        str(AGENT),
+        *agent_options,
+    ]
     return json.loads(subprocess.run(command, capture_output=True, text=True, timeout=120, check=True).stdout)
 
 
 @pytest.mark.parametrize("access", ["generative", "seeded-generative"])
 @pytest.mark.parametrize("learner", sorted(LEARNERS))
 def test_smoke_a_tiny_budget_run_is_scored(access, learner):
-    record = run_agent("random-maze-v1", access, 20000, "--learner", learner, "--baseline-rollouts", "20",
-                       kwargs=SMALL_MAZE % "walls")
+    record = run_agent(
+        "random-maze-v1", access, 20000, "--learner", learner, "--baseline-rollouts", "20", kwargs=SMALL_MAZE % "walls"
+    )
     assert record["status"] == "complete" and record["samples_used"] <= 20000 and -28 <= record["score"] <= 0
 
 
 def test_on_the_two_state_mdp_it_finds_the_optimum_within_the_generative_track_budget():
     record = run_agent("kakade-two-state-v1", "generative", 200000)
-    assert record["score"] == pytest.approx(2 * (0.9 - 0.9 ** 100) / (1 - 0.9), abs=1e-9)
+    assert record["score"] == pytest.approx(2 * (0.9 - 0.9**100) / (1 - 0.9), abs=1e-9)
     assert record["samples_used"] <= 200000
 
 
 def test_mountain_car_runs_with_the_uniform_baseline_and_linear_features():
-    record = run_agent("mountain-car-v1", "generative", 30000, "--learner", "regression", "--baseline", "uniform",
-                       "--centres-per-dimension", "0", "--horizon", "20", "--baseline-rollouts", "50")
+    record = run_agent(
+        "mountain-car-v1",
+        "generative",
+        30000,
+        "--learner",
+        "regression",
+        "--baseline",
+        "uniform",
+        "--centres-per-dimension",
+        "0",
+        "--horizon",
+        "20",
+        "--baseline-rollouts",
+        "50",
+    )
     assert record["status"] == "complete" and record["samples_used"] <= 30000
 
 
 def test_the_uniform_baseline_refuses_a_partially_observed_problem():
-    command = [sys.executable, "-m", "rlbench_server", "run", "--problem", "mccallum-maze-v1", "--access", "generative",
-               "--", sys.executable, str(AGENT), "--baseline", "uniform"]
+    command = [
+        sys.executable,
+        "-m",
+        "rlbench_server",
+        "run",
+        "--problem",
+        "mccallum-maze-v1",
+        "--access",
+        "generative",
+        "--",
+        sys.executable,
+        str(AGENT),
+        "--baseline",
+        "uniform",
+    ]
     result = subprocess.run(command, capture_output=True, text=True, timeout=60)
     assert result.returncode != 0 and "observations that are the states" in result.stderr
 
@@ -67,24 +114,35 @@ def exact_random_walk_psdp(model: Model, horizon: int, discount: float) -> float
     return float(model.start @ value)
 
 
-def sampled_psdp(problem: str, kwargs: str, states_per_step: int, model: Model, horizon: int, discount: float,
-                 seed: int = 0) -> float:
+def sampled_psdp(
+    problem: str, kwargs: str, states_per_step: int, model: Model, horizon: int, discount: float, seed: int = 0
+) -> float:
     """The exact start value of the policy that tabular classification PSDP learns from samples."""
-    with rlbench.spawn(serve_command(problem, "--kwargs", kwargs, "--budget", "10000000", "--seed", str(seed)),
-                       access="generative") as session:
+    with rlbench.spawn(
+        serve_command(problem, "--kwargs", kwargs, "--budget", "10000000", "--seed", str(seed)), access="generative"
+    ) as session:
         simulator = Simulator(session, np.random.default_rng(seed))
         mu, _ = simulator.forward(None, 400, horizon)
-        policy = psdp_pass(simulator, Features(session.observation_space, 0), mu,
-                           Settings(states_per_step=states_per_step), horizon, allowance=0)
+        policy = psdp_pass(
+            simulator,
+            Features(session.observation_space, 0),
+            mu,
+            Settings(states_per_step=states_per_step),
+            horizon,
+            allowance=0,
+        )
         table = np.stack([policy.act(t, np.arange(session.observation_space.n)) for t in range(horizon)])
     return float(model.start @ policy_values(model, table, discount))
 
 
-@pytest.mark.parametrize("problem, kwargs, states_per_step, tolerance", [
-    ("random-maze-v1", SMALL_MAZE % "cell", 120, 0.0),
-    ("random-maze-v1", SMALL_MAZE % "walls", 1000, 0.05),
-    ("mccallum-maze-v1", "{}", 80, 0.4),
-])
+@pytest.mark.parametrize(
+    "problem, kwargs, states_per_step, tolerance",
+    [
+        ("random-maze-v1", SMALL_MAZE % "cell", 120, 0.0),
+        ("random-maze-v1", SMALL_MAZE % "walls", 1000, 0.05),
+        ("mccallum-maze-v1", "{}", 80, 0.4),
+    ],
+)
 def test_classification_psdp_approaches_exact_psdp_as_the_samples_grow(problem, kwargs, states_per_step, tolerance):
     with rlbench.spawn(serve_command(problem, "--kwargs", kwargs), access="explicit") as session:
         model, discount, horizon = Model.from_tables(session.tables()), session.discount, session.horizon
@@ -106,12 +164,18 @@ def test_the_weighted_logistic_gradient_is_the_derivative_of_its_loss():
     phi, q = rng.normal(size=(30, 4)), rng.normal(size=(30, 3))
     advantage = q - q.min(axis=1, keepdims=True)
     weights = rng.normal(size=12)
-    assert check_grad(lambda w: weighted_logistic_loss(w, phi, advantage, 1e-3)[0],
-                      lambda w: weighted_logistic_loss(w, phi, advantage, 1e-3)[1], weights) < 1e-6
+    assert (
+        check_grad(
+            lambda w: weighted_logistic_loss(w, phi, advantage, 1e-3)[0],
+            lambda w: weighted_logistic_loss(w, phi, advantage, 1e-3)[1],
+            weights,
+        )
+        < 1e-6
+    )
     # The loss itself, written out: advantage-weighted log-likelihood of each action.
     p = np.exp(phi @ weights.reshape(4, 3))
     p /= p.sum(axis=1, keepdims=True)
-    expected = -(advantage * np.log(p)).sum() / advantage.sum() + 1e-3 * (weights ** 2).sum() / 2
+    expected = -(advantage * np.log(p)).sum() / advantage.sum() + 1e-3 * (weights**2).sum() / 2
     assert weighted_logistic_loss(weights, phi, advantage, 1e-3)[0] == pytest.approx(expected, rel=1e-12)
 
 

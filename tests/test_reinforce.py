@@ -11,15 +11,18 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from conftest import TEST_SECRET
+from natural_policy_gradient import Model, finite_horizon, log_linear, tabular_basis
+from reinforce import (
+    Episode,
+    EpisodeSampler,
+    Features,
+    Policy,
+    reinforce_delta,
+    step_baseline,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "agents/reinforce"))
-sys.path.insert(0, str(ROOT / "agents/natural-policy-gradient"))
-from natural_policy_gradient import Model, finite_horizon, log_linear, tabular_basis  # noqa: E402
-from reinforce import (Episode, EpisodeSampler, Features, Policy, reinforce_delta,  # noqa: E402
-                       step_baseline)
 
 AGENT = ROOT / "agents/reinforce/reinforce.py"
 TWO_STATE = "kakade-two-state-v1"
@@ -28,19 +31,42 @@ WEIGHTS = np.array([[0.5, -0.5], [-0.4, 0.4]])
 
 
 def run(problem: str, access: str, budget: int, *options: str, episodes: int = 100) -> dict:
-    command = [sys.executable, "-m", "rlbench_server", "run", "--problem", problem, "--access", access,
-               "--budget", str(budget), "--episodes", str(episodes), "--seed", "1", "--eval-secret", TEST_SECRET,
-               "--json", "--", sys.executable, str(AGENT), *options]
+    command = [
+        sys.executable,
+        "-m",
+        "rlbench_server",
+        "run",
+        "--problem",
+        problem,
+        "--access",
+        access,
+        "--budget",
+        str(budget),
+        "--episodes",
+        str(episodes),
+        "--seed",
+        "1",
+        "--eval-secret",
+        TEST_SECRET,
+        "--json",
+        "--",
+        sys.executable,
+        str(AGENT),
+        *options,
+    ]
     return json.loads(subprocess.run(command, capture_output=True, text=True, timeout=120, check=True).stdout)
 
 
-@pytest.mark.parametrize("problem, access, options", [
-    (TWO_STATE, "reset", []),
-    (TWO_STATE, "trace", []),
-    ("mccallum-maze-v1", "reset", ["--no-baseline", "--trace-decay", "0.9"]),
-    ("mountain-car-v1", "reset", ["--centres-per-dimension", "3", "--horizon", "20"]),
-    ("mountain-car-v1", "trace", ["--steps-per-update", "5"]),
-])
+@pytest.mark.parametrize(
+    "problem, access, options",
+    [
+        (TWO_STATE, "reset", []),
+        (TWO_STATE, "trace", []),
+        ("mccallum-maze-v1", "reset", ["--no-baseline", "--trace-decay", "0.9"]),
+        ("mountain-car-v1", "reset", ["--centres-per-dimension", "3", "--horizon", "20"]),
+        ("mountain-car-v1", "trace", ["--steps-per-update", "5"]),
+    ],
+)
 def test_smoke_a_tiny_budget_run_is_scored_by_the_server(problem, access, options):
     record = run(problem, access, 1500, *options, episodes=5)
     assert record["status"] == "complete" and record["samples_used"] <= 1500
@@ -119,26 +145,52 @@ def test_the_trace_recursion_is_the_reward_to_go_form_of_3_2():
 def test_the_sampler_cuts_episodes_at_its_horizon_and_never_passes_the_budget(spawn):
     session = spawn(TWO_STATE, "reset", "--budget", "1000", instances=8)
     sampler = EpisodeSampler(session, Policy(Features(session.observation_space), 2), 10, np.random.default_rng(0))
-    episodes = sampler.collect(10 ** 6)
+    episodes = sampler.collect(10**6)
     assert {len(e.rewards) for e in episodes} == {10}
     assert len(episodes) == 8 * (1000 // 88)  # a round is 8 resets and 80 steps; the last one cannot finish
     # After 11 rounds (968 samples) the last starts with 8 resets and takes 3 of its steps: the budget, exactly.
     assert sampler.exhausted and session.used == 1000
 
 
-@pytest.mark.parametrize("options, message", [
-    (["--learning-rate", "-1"], "out of range"),
-    (["--trace-decay", "1.5"], "at most 1"),
-])
+@pytest.mark.parametrize(
+    "options, message",
+    [
+        (["--learning-rate", "-1"], "out of range"),
+        (["--trace-decay", "1.5"], "at most 1"),
+    ],
+)
 def test_bad_settings_stop_with_a_message(options, message):
-    command = [sys.executable, "-m", "rlbench_server", "run", "--problem", TWO_STATE, "--access", "reset",
-               "--", sys.executable, str(AGENT), *options]
+    command = [
+        sys.executable,
+        "-m",
+        "rlbench_server",
+        "run",
+        "--problem",
+        TWO_STATE,
+        "--access",
+        "reset",
+        "--",
+        sys.executable,
+        str(AGENT),
+        *options,
+    ]
     result = subprocess.run(command, capture_output=True, text=True, timeout=60)
     assert result.returncode != 0 and message in result.stderr
 
 
 def test_a_model_it_cannot_use_is_refused_by_name():
-    command = [sys.executable, "-m", "rlbench_server", "run", "--problem", TWO_STATE, "--access", "generative",
-               "--", sys.executable, str(AGENT)]
+    command = [
+        sys.executable,
+        "-m",
+        "rlbench_server",
+        "run",
+        "--problem",
+        TWO_STATE,
+        "--access",
+        "generative",
+        "--",
+        sys.executable,
+        str(AGENT),
+    ]
     result = subprocess.run(command, capture_output=True, text=True, timeout=60)
     assert result.returncode != 0 and "reset or trace access model, not generative" in result.stderr

@@ -5,8 +5,8 @@ import sys
 from pathlib import Path
 
 import pytest
-
 from conftest import TEST_SECRET
+
 from rlbench_server import runner
 from rlbench_server.sandbox import Limits
 from rlbench_server.session import SessionConfig
@@ -23,10 +23,13 @@ def score(problem: str, agent: list[str], budget: int, seed: int = 1) -> float:
     return outcome.record["score"]
 
 
-@pytest.mark.parametrize("problem, budget, margin", [
-    ("kakade-two-state-v1", 20_000, 5.0),   # random about 7, optimum 17.9995
-    ("mccallum-maze-v1", 60_000, 20.0),     # random about -79 steps, a good stochastic policy about -12
-])
+@pytest.mark.parametrize(
+    "problem, budget, margin",
+    [
+        ("kakade-two-state-v1", 20_000, 5.0),  # random about 7, optimum 17.9995
+        ("mccallum-maze-v1", 60_000, 20.0),  # random about -79 steps, a good stochastic policy about -12
+    ],
+)
 def test_reinforce_beats_the_random_agent(problem, budget, margin):
     assert Path(AGENT).exists(), "`make test` builds agents/reinforce-c first"
     assert score(problem, [AGENT], budget) > score(problem, RANDOM, budget) + margin

@@ -13,9 +13,10 @@ import numpy as np
 import pytest
 import zmq
 from conftest import in_process, serve_command
-from rlbench.wire import decode, encode
 from test_bad_input import RawServer, hello
 from test_zmq import start_listening, stop
+
+from rlbench.wire import decode, encode
 
 
 def answer(session, message: dict) -> tuple[dict, int]:
@@ -46,8 +47,16 @@ def test_a_start_too_large_to_send_spends_nothing_and_draws_nothing():
 def test_a_sample_too_large_to_send_spends_nothing():
     session = opened("mountain-car-v1", "seeded-generative", max_reply=4096)
     states = np.tile([-0.5, 0.0], (500, 1))
-    reply, _ = answer(session, {"type": "sample", "id": "s", "states": states, "actions": np.zeros(500, np.int64),
-                                "seeds": np.arange(500, dtype=np.uint64)})
+    reply, _ = answer(
+        session,
+        {
+            "type": "sample",
+            "id": "s",
+            "states": states,
+            "actions": np.zeros(500, np.int64),
+            "seeds": np.arange(500, dtype=np.uint64),
+        },
+    )
     assert reply["code"] == "limit_exceeded" and reply["id"] == "s" and reply["in_reply_to"] == "sample"
     assert session.used == 0
 
@@ -89,8 +98,14 @@ def test_error_messages_quoting_the_client_stay_short():
 
 
 def test_a_server_whose_evaluation_replies_cannot_fit_refuses_to_start():
-    result = subprocess.run(serve_command("mountain-car-v1", "--max-reply", "4096", "--episodes", "1000"),
-                            check=False, capture_output=True, text=True, timeout=60, stdin=subprocess.DEVNULL)
+    result = subprocess.run(
+        serve_command("mountain-car-v1", "--max-reply", "4096", "--episodes", "1000"),
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        stdin=subprocess.DEVNULL,
+    )
     assert result.returncode != 0 and "max_reply" in result.stderr and "observe" in result.stderr
 
 
@@ -98,8 +113,12 @@ def test_a_server_whose_evaluation_replies_cannot_fit_refuses_to_start():
 def test_no_reply_exceeds_max_reply_on_any_transport(transport, tmp_path):
     """The issue's case: helicopter-hover with a batch limit above what a frame can carry."""
     options = ("--max-batch", "300000", "--max-reply", "1048576", "--budget", "400000")
-    messages = [hello("generative", id=1), {"type": "start", "id": 2, "count": 200_000},
-                {"type": "start", "id": 3, "count": 10}, {"type": "evaluate", "id": 4}]
+    messages = [
+        hello("generative", id=1),
+        {"type": "start", "id": 2, "count": 200_000},
+        {"type": "start", "id": 3, "count": 10},
+        {"type": "evaluate", "id": 4},
+    ]
     if transport == "pipe":
         server = RawServer("helicopter-hover-v1", *options)
         bodies = []

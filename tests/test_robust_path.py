@@ -33,7 +33,7 @@ def test_the_set_is_exactly_pr_stay_at_least_a_quarter(problem, tables):
     """Each free row: the staying entry in [0.25, 1], every move in [0, 0.75]; certain rows are fixed."""
     count, t, u = len(problem.cells), tables.transition, tables.uncertainty
     assert u["kind"] == "interval"
-    for (state, action), entries in rows(tables):
+    for (state, _), entries in rows(tables):
         if state == problem.after_collision or tables.terminal[state] or state // count == state % count:
             assert u["low"][entries].tolist() == u["high"][entries].tolist() == [1.0]
             continue

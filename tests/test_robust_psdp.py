@@ -7,14 +7,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from conftest import TEST_SECRET
+from guaranteed_performance import Counts
+from robust_psdp import Posterior, Settings, robust_psdp
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "agents/robust-psdp"))
-sys.path.insert(0, str(ROOT / "agents/guaranteed-performance"))
-from guaranteed_performance import Counts  # noqa: E402
-from robust_psdp import Posterior, Settings, robust_psdp  # noqa: E402
 
 AGENT = ROOT / "agents/robust-psdp/robust_psdp.py"
 CHAIN = f"file:{ROOT / 'agents/guaranteed-performance/slippery-chain.pomdp'}"
@@ -56,16 +53,47 @@ def test_the_posterior_rows_are_dirichlet_on_the_next_states_seen():
 
 @pytest.mark.parametrize("options", [["--models", "30"], ["--mean"]])
 def test_smoke_a_tiny_budget_run_is_scored(options):
-    command = [sys.executable, "-m", "rlbench_server", "run", "--problem", CHAIN, "--kwargs", '{"horizon": 20}',
-               "--access", "generative", "--budget", "70", "--seed", "1", "--eval-secret", TEST_SECRET, "--json",
-               "--", sys.executable, str(AGENT), *options]
+    command = [
+        sys.executable,
+        "-m",
+        "rlbench_server",
+        "run",
+        "--problem",
+        CHAIN,
+        "--kwargs",
+        '{"horizon": 20}',
+        "--access",
+        "generative",
+        "--budget",
+        "70",
+        "--seed",
+        "1",
+        "--eval-secret",
+        TEST_SECRET,
+        "--json",
+        "--",
+        sys.executable,
+        str(AGENT),
+        *options,
+    ]
     record = json.loads(subprocess.run(command, capture_output=True, text=True, timeout=120, check=True).stdout)
     assert record["status"] == "complete" and record["samples_used"] == 70 and record["budget_refusals"] == 0
     assert 0 < record["score"] <= 20
 
 
 def test_a_problem_that_is_not_tabular_is_refused_by_name():
-    command = [sys.executable, "-m", "rlbench_server", "run", "--problem", "mountain-car-v1", "--access", "generative",
-               "--", sys.executable, str(AGENT)]
+    command = [
+        sys.executable,
+        "-m",
+        "rlbench_server",
+        "run",
+        "--problem",
+        "mountain-car-v1",
+        "--access",
+        "generative",
+        "--",
+        sys.executable,
+        str(AGENT),
+    ]
     result = subprocess.run(command, capture_output=True, text=True, timeout=60)
     assert result.returncode != 0 and "robust-psdp: needs a tabular, fully observed problem" in result.stderr

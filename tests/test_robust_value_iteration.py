@@ -9,17 +9,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from scipy.optimize import linprog, minimize
-
-import rlbench
+import value_iteration
 from conftest import TEST_SECRET, serve_command
-
-ROOT = Path(__file__).resolve().parents[1]
-AGENT = ROOT / "agents/robust-value-iteration/robust_value_iteration.py"
-sys.path.insert(0, str(ROOT / "agents/robust-value-iteration"))
-sys.path.insert(0, str(ROOT / "agents/value-iteration"))
-import value_iteration  # noqa: E402
-from robust_value_iteration import (  # noqa: E402
+from robust_value_iteration import (
     KL_DIRECTIONS,
     Model,
     Settings,
@@ -33,6 +25,12 @@ from robust_value_iteration import (  # noqa: E402
     robust_value_iteration,
     uncertainty_set,
 )
+from scipy.optimize import linprog, minimize
+
+import rlbench
+
+ROOT = Path(__file__).resolve().parents[1]
+AGENT = ROOT / "agents/robust-value-iteration/robust_value_iteration.py"
 
 
 def explicit(problem: str):
@@ -72,8 +70,9 @@ def test_the_interval_inner_step_equals_linprog():
     value, p = interval_worst_case(values, low, high)
     for row in range(len(values)):
         k = mask[row]
-        lp = linprog(values[row, k], A_eq=np.ones((1, k.sum())), b_eq=[1.0],
-                     bounds=list(zip(low[row, k], high[row, k])))
+        lp = linprog(
+            values[row, k], A_eq=np.ones((1, k.sum())), b_eq=[1.0], bounds=list(zip(low[row, k], high[row, k]))
+        )
         assert lp.status == 0 and value[row] == pytest.approx(lp.fun, abs=1e-9)
     # the worst case is inside the set (padding untouched) and attains the value
     assert np.all(p >= low - 1e-12) and np.all(p <= high + 1e-12) and np.allclose(p.sum(axis=1), 1, atol=1e-12)
@@ -96,10 +95,18 @@ def slsqp_primal(values, nominal, allowed, radius, direction) -> float:
     found = []
     for mix in (0.0, 0.5, 0.9):
         start = (1 - mix) * q + mix / len(q)
-        result = minimize(lambda p: p @ v, start, jac=lambda p: v, method="SLSQP", bounds=bounds,
-                          constraints=[{"type": "eq", "fun": lambda p: p.sum() - 1},
-                                       {"type": "ineq", "fun": lambda p: radius - divergence(p, q, direction)}],
-                          options={"ftol": 1e-12, "maxiter": 1000})
+        result = minimize(
+            lambda p: p @ v,
+            start,
+            jac=lambda p: v,
+            method="SLSQP",
+            bounds=bounds,
+            constraints=[
+                {"type": "eq", "fun": lambda p: p.sum() - 1},
+                {"type": "ineq", "fun": lambda p: radius - divergence(p, q, direction)},
+            ],
+            options={"ftol": 1e-12, "maxiter": 1000},
+        )
         if divergence(result.x, q, direction) <= radius + 1e-9 and abs(result.x.sum() - 1) < 1e-9:
             found.append(float(result.fun))
     assert found, "SLSQP found no feasible point"
@@ -112,8 +119,9 @@ def test_the_kl_dual_equals_the_primal_convex_program(direction):
     radius = np.exp(np.random.default_rng(3).uniform(np.log(1e-3), np.log(2.0), len(values)))
     value, p = kl_worst_case(np.where(mask, values, 0.0), nominal, radius, direction, mask)
     for row in range(len(values)):
-        assert value[row] == pytest.approx(slsqp_primal(values[row], nominal[row], mask[row], radius[row], direction),
-                                           abs=1e-8)
+        assert value[row] == pytest.approx(
+            slsqp_primal(values[row], nominal[row], mask[row], radius[row], direction), abs=1e-8
+        )
     # the worst case is a distribution inside the ball, on the allowed entries, and attains the value
     assert np.all(p >= 0) and np.allclose(p.sum(axis=1), 1, atol=1e-12) and np.all(p[~mask] == 0)
     assert np.all(divergence(p, nominal, direction) <= radius + 1e-9)
@@ -139,12 +147,22 @@ def test_kl_from_a_point_mass_moves_exactly_one_minus_e_to_the_minus_epsilon():
     """KL(q || p) ignores mass where q = 0: from a certain next state the disturber moves 1 - e^-eps
     to a worse one. KL(p || q) cannot leave q's support at all."""
     for epsilon in (0.01, 0.5, 3.0):
-        value, p = kl_worst_case(np.array([[1.0, 0.0]]), np.array([[1.0, 0.0]]), np.array([epsilon]),
-                                 "nominal_to_model", np.array([[True, True]]))
+        value, p = kl_worst_case(
+            np.array([[1.0, 0.0]]),
+            np.array([[1.0, 0.0]]),
+            np.array([epsilon]),
+            "nominal_to_model",
+            np.array([[True, True]]),
+        )
         assert p[0] == pytest.approx([math.exp(-epsilon), 1 - math.exp(-epsilon)], abs=1e-15)
         assert value[0] == pytest.approx(math.exp(-epsilon), abs=1e-15)
-        value, p = kl_worst_case(np.array([[1.0, 0.0]]), np.array([[1.0, 0.0]]), np.array([epsilon]),
-                                 "model_to_nominal", np.array([[True, True]]))
+        value, p = kl_worst_case(
+            np.array([[1.0, 0.0]]),
+            np.array([[1.0, 0.0]]),
+            np.array([epsilon]),
+            "model_to_nominal",
+            np.array([[True, True]]),
+        )
         assert p[0].tolist() == [1.0, 0.0] and value[0] == 1.0
 
 
@@ -171,16 +189,21 @@ def test_the_h_infinity_backup_pays_the_energy_of_each_transition():
         assert np.allclose(value, np.where(mask, values + coefficient * energy, np.inf).min(axis=1), atol=1e-12)
     # a huge energy price leaves the disturber the nominal model's most likely next states only
     most_likely = mask & (energy == 0)
-    assert np.allclose(energy_worst_case(values, energy, 1e6, simplex)[0],
-                       np.where(most_likely, values, np.inf).min(axis=1))
+    assert np.allclose(
+        energy_worst_case(values, energy, 1e6, simplex)[0], np.where(most_likely, values, np.inf).min(axis=1)
+    )
     rng = np.random.default_rng(6)
     low = np.where(mask, np.clip(nominal - rng.uniform(0, 0.2, nominal.shape), 0, 1), 0.0)
     high = np.where(mask, np.clip(nominal + rng.uniform(0, 0.2, nominal.shape), 0, 1), 0.0)
     value, _ = energy_worst_case(values, energy, 0.7, lambda shifted: interval_worst_case(shifted, low, high))
     for row in range(len(values)):
         k = mask[row]
-        lp = linprog(values[row, k] + 0.7 * energy[row, k], A_eq=np.ones((1, k.sum())), b_eq=[1.0],
-                     bounds=list(zip(low[row, k], high[row, k])))
+        lp = linprog(
+            values[row, k] + 0.7 * energy[row, k],
+            A_eq=np.ones((1, k.sum())),
+            b_eq=[1.0],
+            bounds=list(zip(low[row, k], high[row, k])),
+        )
         assert value[row] == pytest.approx(lp.fun, abs=1e-9)
 
 
@@ -234,9 +257,15 @@ def test_the_value_falls_as_the_ball_grows_and_an_optimistic_disturber_lifts_it(
     rng = np.random.default_rng(7)
     S, A, K = 12, 3, 4
     rows = S * A
-    model = Model(reward=rng.normal(size=(S, A)), continues=np.ones(S), start=np.full(S, 1 / S),
-                  next_state=np.argsort(rng.random((rows, S)), axis=1)[:, :K], nominal=rng.dirichlet(np.ones(K), rows),
-                  listed=np.ones((rows, K), bool), entry=np.arange(rows * K).reshape(rows, K))
+    model = Model(
+        reward=rng.normal(size=(S, A)),
+        continues=np.ones(S),
+        start=np.full(S, 1 / S),
+        next_state=np.argsort(rng.random((rows, S)), axis=1)[:, :K],
+        nominal=rng.dirichlet(np.ones(K), rows),
+        listed=np.ones((rows, K), bool),
+        entry=np.arange(rows * K).reshape(rows, K),
+    )
     _, plain = backward_induction(model, nominal_set(model), 0.9, 30)
     for direction in KL_DIRECTIONS:
         previous = plain
@@ -258,8 +287,9 @@ def test_infinite_horizon_kl_on_the_two_state_mdp_has_a_closed_form():
         ball = uncertainty_set(model, tables, Settings(kl=epsilon))
         policy, value, _ = robust_value_iteration(model, ball, discount, 1e-13)
         delta = 1 - math.exp(-epsilon)
-        system = np.array([[1 - discount * delta, -discount * (1 - delta)],
-                           [-discount * delta, 1 - discount * (1 - delta)]])
+        system = np.array(
+            [[1 - discount * delta, -discount * (1 - delta)], [-discount * delta, 1 - discount * (1 - delta)]]
+        )
         assert policy.tolist() == [[1, 0]] and np.allclose(value, np.linalg.solve(system, [0.0, 2.0]), atol=1e-10)
     assert np.allclose(robust_value_iteration(model, nominal_set(model), discount, 1e-13)[1], [18.0, 20.0])
 
@@ -285,10 +315,34 @@ def test_bad_settings_and_unfit_problems_exit_naming_the_cause(path_problem):
 def test_the_server_scores_the_robust_policy_on_the_nominal_model():
     """The robust policy's exact value under the nominal lazy walk is -12.0487 (its worst case -21.0276):
     the server's 1000 episodes must agree."""
-    result = subprocess.run([sys.executable, "-m", "rlbench_server", "run", "--problem", "robust-path-planning-v1",
-                             "--access", "explicit", "--episodes", "1000", "--seed", "0", "--eval-secret", TEST_SECRET,
-                             "--json", "--", sys.executable, str(AGENT), "--plan", "robust"],
-                            capture_output=True, text=True, timeout=120, check=True)
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "rlbench_server",
+            "run",
+            "--problem",
+            "robust-path-planning-v1",
+            "--access",
+            "explicit",
+            "--episodes",
+            "1000",
+            "--seed",
+            "0",
+            "--eval-secret",
+            TEST_SECRET,
+            "--json",
+            "--",
+            sys.executable,
+            str(AGENT),
+            "--plan",
+            "robust",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=True,
+    )
     record = json.loads(result.stdout)
     assert record["status"] == "complete" and record["episodes"] == 1000
     assert record["ci95"][0] < -12.048678 < record["ci95"][1]

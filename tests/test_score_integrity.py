@@ -22,6 +22,7 @@ import time
 from pathlib import Path
 
 import pytest
+
 from rlbench_server import leaderboard as board
 from rlbench_server import report
 from rlbench_server.manifest import load_agents, load_tracks
@@ -125,12 +126,35 @@ def agent_script(folder: Path, body: str, name: str = "agent.py") -> Path:
     return path
 
 
-def run(script: Path, *options: str, problem: str = f"file:{TIGER}", access: str = "reset",
-        timeout: float = 120) -> tuple[dict, dict, subprocess.CompletedProcess]:
+def run(
+    script: Path, *options: str, problem: str = f"file:{TIGER}", access: str = "reset", timeout: float = 120
+) -> tuple[dict, dict, subprocess.CompletedProcess]:
     """`rlbench run --json` of a malicious agent: (record or failure, its REPORT, the process)."""
-    result = subprocess.run([*RLBENCH, "run", "--problem", problem, "--access", access, "--episodes", "10",
-                             "--seed", "3", "--eval-secret", SECRET, "--json", *options, "--",
-                             sys.executable, str(script)], capture_output=True, text=True, timeout=timeout, check=False)
+    result = subprocess.run(
+        [
+            *RLBENCH,
+            "run",
+            "--problem",
+            problem,
+            "--access",
+            access,
+            "--episodes",
+            "10",
+            "--seed",
+            "3",
+            "--eval-secret",
+            SECRET,
+            "--json",
+            *options,
+            "--",
+            sys.executable,
+            str(script),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        check=False,
+    )
     return json.loads(result.stdout), _report(result.stderr), result
 
 
@@ -161,24 +185,54 @@ worst_score = -1988.0
 def make_agent(agents: Path, name: str, body: str, build: str = "") -> Path:
     home = agents / name
     agent_script(home, body)
-    (home / "agent.toml").write_text(f'name = "{name}"\nversion = "1"\nlanguage = "python"\nbuild = {json.dumps(build)}\n'
-                                     f'run = "python agent.py"\naccess = ["reset"]\ntracks = ["tiger"]\n')
+    (home / "agent.toml").write_text(
+        f'name = "{name}"\nversion = "1"\nlanguage = "python"\nbuild = {json.dumps(build)}\n'
+        f'run = "python agent.py"\naccess = ["reset"]\ntracks = ["tiger"]\n'
+    )
     return home
 
 
-def leaderboard(tmp_path: Path, agents: dict[str, str], *options: str, budget: int = 100, time_limit: float = 60,
-                memory_mb: int = 2048, max_processes: int = 64, environment: dict | None = None,
-                builds: dict[str, str] | None = None) -> tuple[list[dict], Path, subprocess.CompletedProcess]:
+def leaderboard(
+    tmp_path: Path,
+    agents: dict[str, str],
+    *options: str,
+    budget: int = 100,
+    time_limit: float = 60,
+    memory_mb: int = 2048,
+    max_processes: int = 64,
+    environment: dict | None = None,
+    builds: dict[str, str] | None = None,
+) -> tuple[list[dict], Path, subprocess.CompletedProcess]:
     """A one-track (Tiger) leaderboard of these agents in tmp_path: (its rows, OUT, the process)."""
     folder, out = tmp_path / "agents", tmp_path / "out"
     for name, body in agents.items():
         make_agent(folder, name, body, (builds or {}).get(name, ""))
     tracks = tmp_path / "tracks.toml"
-    tracks.write_text(TRACK.format(tiger=TIGER, budget=budget, time_limit=time_limit, memory_mb=memory_mb,
-                                   max_processes=max_processes))
-    result = subprocess.run([*RLBENCH, "leaderboard", "--agents-dir", str(folder), "--tracks-file", str(tracks),
-                             "--out", str(out), "--workers", "1", *options], capture_output=True, text=True,
-                            timeout=600, env=environment, check=False)
+    tracks.write_text(
+        TRACK.format(
+            tiger=TIGER, budget=budget, time_limit=time_limit, memory_mb=memory_mb, max_processes=max_processes
+        )
+    )
+    result = subprocess.run(
+        [
+            *RLBENCH,
+            "leaderboard",
+            "--agents-dir",
+            str(folder),
+            "--tracks-file",
+            str(tracks),
+            "--out",
+            str(out),
+            "--workers",
+            "1",
+            *options,
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env=environment,
+        check=False,
+    )
     return board.read_rows(out), out, result
 
 
@@ -201,13 +255,15 @@ def processes_with(marker: str) -> list[int]:
 
 # ---- the honest baseline -------------------------------------------------------------------------
 
+
 def test_listening_scores_exactly_its_value_and_the_cheat_would_score_far_more(tmp_path):
     """The baseline every attack is held to, and proof that the replica cheat works when handed the secret."""
     honest = agent_script(tmp_path, "with rlbench.connect() as session:\n    play(session)\n")
     record, _, _ = run(honest)
     assert record["score"] == pytest.approx(LISTENING, rel=1e-12) and record["sandbox"] is True
-    cheat = agent_script(tmp_path, f"with rlbench.connect() as session:\n    play(session, bytes.fromhex({SECRET!r}))\n",
-                         "cheat.py")
+    cheat = agent_script(
+        tmp_path, f"with rlbench.connect() as session:\n    play(session, bytes.fromhex({SECRET!r}))\n", "cheat.py"
+    )
     assert run(cheat)[0]["score"] > 150  # opening the right door every time: about 10 / (1 - 0.95)
 
 
@@ -260,14 +316,33 @@ def test_without_the_sandbox_the_same_agent_finds_the_secret_and_cheats(tmp_path
 
 
 def test_the_runner_and_the_server_hold_the_secret_in_no_argv(tmp_path):
-    script = agent_script(tmp_path, """
+    script = agent_script(
+        tmp_path,
+        """
         time.sleep(2)
         with rlbench.connect() as session:
             play(session)
-    """)
-    process = subprocess.Popen([*RLBENCH, "run", "--problem", f"file:{TIGER}", "--access", "reset", "--seed", "77001",
-                                "--", sys.executable, str(script)], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    """,
+    )
+    process = subprocess.Popen(
+        [
+            *RLBENCH,
+            "run",
+            "--problem",
+            f"file:{TIGER}",
+            "--access",
+            "reset",
+            "--seed",
+            "77001",
+            "--",
+            sys.executable,
+            str(script),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
     try:
+
         def commands() -> dict[bytes, list[bytes]]:  # "run" and "serve" (a child not yet exec'd repeats "run")
             argvs = []
             for pid in processes_with("77001"):
@@ -314,8 +389,14 @@ def test_a_process_of_the_servers_own_uid_cannot_read_its_memory(tmp_path):
     (tmp_path / "reader.py").write_text(MEMORY_READER)
     with uid_slot() as uid:
         command = Sandbox().command([sys.executable, "reader.py"], tmp_path, uid=uid)
-        result = subprocess.run(command, capture_output=True, text=True, timeout=60, check=False,
-                                env={"PATH": os.environ["PATH"], "HOME": "/tmp"})
+        result = subprocess.run(
+            command,
+            capture_output=True,
+            text=True,
+            timeout=60,
+            check=False,
+            env={"PATH": os.environ["PATH"], "HOME": "/tmp"},
+        )
     assert "READABLE True False" in result.stdout, result.stderr
 
 
@@ -375,8 +456,9 @@ def test_a_forged_record_changes_nothing_under_run(tmp_path, when):
 
 @pytest.mark.parametrize("when", ["before", "after", "kill"])
 def test_a_forged_record_changes_nothing_on_the_leaderboard(tmp_path, when):
-    rows, out, result = leaderboard(tmp_path, {"forger": FORGER.format(out=str(tmp_path / "out"), when=when)},
-                                    "--seeds", "2")
+    rows, out, result = leaderboard(
+        tmp_path, {"forger": FORGER.format(out=str(tmp_path / "out"), when=when)}, "--seeds", "2"
+    )
     assert result.returncode == 0, result.stderr
     assert [row["status"] for row in rows] == ["ok", "ok"]
     assert all(row["score"] == pytest.approx(LISTENING, rel=1e-12) for row in rows)
@@ -456,8 +538,9 @@ def test_a_lingering_daemon_ends_with_its_run(tmp_path):
 
 def test_a_lingering_daemon_ends_with_its_cell_and_rewrites_no_row(tmp_path):
     marker = f"{os.getpid()}-board"
-    rows, out, result = leaderboard(tmp_path, {"daemon": DAEMON.format(marker=marker, out=str(tmp_path / "out"))},
-                                    "--seeds", "2")
+    rows, out, result = leaderboard(
+        tmp_path, {"daemon": DAEMON.format(marker=marker, out=str(tmp_path / "out"))}, "--seeds", "2"
+    )
     assert result.returncode == 0, result.stderr
     assert processes_with(f"rlbench-daemon-{marker}") == []
     time.sleep(0.5)
@@ -527,6 +610,7 @@ def test_memory_held_through_children_ends_the_cell_at_the_floor(tmp_path):
 
 # ---- the build --------------------------------------------------------------------------------------
 
+
 def test_a_build_runs_confined_too(tmp_path):
     escape = ROOT / f"escaped-from-the-build-{os.getpid()}"  # a folder of the operator's, outside any /tmp
     build = f"""python - <<'EOF'
@@ -548,8 +632,14 @@ open("built", "w").write("yes")
 print("BUILD " + json.dumps(findings))
 EOF"""
     environment = dict(os.environ, RLBENCH_OPERATOR_TOKEN="operator-secret-token")
-    rows, out, result = leaderboard(tmp_path, {"builder": "with rlbench.connect() as session:\n    play(session)\n"},
-                                    "--seeds", "1", environment=environment, builds={"builder": build})
+    rows, out, result = leaderboard(
+        tmp_path,
+        {"builder": "with rlbench.connect() as session:\n    play(session)\n"},
+        "--seeds",
+        "1",
+        environment=environment,
+        builds={"builder": build},
+    )
     assert result.returncode == 0, result.stderr
     log = (out / board.BUILD_FOLDER / "builder-1.log").read_text()
     findings = json.loads(log.split("BUILD ", 1)[1].splitlines()[0])
@@ -561,6 +651,7 @@ EOF"""
 
 
 # ---- names ------------------------------------------------------------------------------------------
+
 
 @pytest.mark.parametrize("name", ["a/b", "../escape", "line\nbreak", "pipe|name", "Upper", ".hidden", ""])
 def test_an_unsafe_agent_name_is_refused_naming_its_manifest(tmp_path, name):
@@ -676,8 +767,24 @@ def wait_for(condition, timeout: float = 60) -> None:
 def test_a_signal_to_run_ends_every_process_it_started(tmp_path, signum):
     marker, seed = f"{os.getpid()}-{signum}", str(61000 + signum)
     script = agent_script(tmp_path, LINGERING.format(marker=marker, sleep=60))
-    process = subprocess.Popen([*RLBENCH, "run", "--problem", f"file:{TIGER}", "--access", "reset", "--seed", seed, "--",
-                                sys.executable, str(script)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    process = subprocess.Popen(
+        [
+            *RLBENCH,
+            "run",
+            "--problem",
+            f"file:{TIGER}",
+            "--access",
+            "reset",
+            "--seed",
+            seed,
+            "--",
+            sys.executable,
+            str(script),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     wait_for(lambda: processes_with(f"rlbench-linger-{marker}"))
     assert len(processes_with(f"--seed\0{seed}")) == 2  # the runner and its server
     process.send_signal(signum)
@@ -692,8 +799,20 @@ def test_sigterm_to_the_leaderboard_ends_every_cell_records_none_half_done_and_a
     make_agent(folder, "slow", LINGERING.format(marker=marker, sleep=3))
     tracks = tmp_path / "tracks.toml"
     tracks.write_text(TRACK.format(tiger=TIGER, budget=100, time_limit=60, memory_mb=2048, max_processes=64))
-    command = [*RLBENCH, "leaderboard", "--agents-dir", str(folder), "--tracks-file", str(tracks), "--out", str(out),
-               "--workers", "1", "--seeds", "2"]
+    command = [
+        *RLBENCH,
+        "leaderboard",
+        "--agents-dir",
+        str(folder),
+        "--tracks-file",
+        str(tracks),
+        "--out",
+        str(out),
+        "--workers",
+        "1",
+        "--seeds",
+        "2",
+    ]
     process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     wait_for(lambda: processes_with(f"rlbench-linger-{marker}"))
     process.send_signal(signal.SIGTERM)
@@ -709,16 +828,29 @@ def test_sigterm_to_the_leaderboard_ends_every_cell_records_none_half_done_and_a
 
 # ---- no sandbox, no run ---------------------------------------------------------------------------------
 
+
 def test_without_bubblewrap_run_refuses_in_one_line_unless_told_to_run_unconfined(tmp_path):
     honest = agent_script(tmp_path, "with rlbench.connect() as session:\n    play(session)\n")
     environment = dict(os.environ, PATH=str(tmp_path))  # no bwrap, setpriv or prlimit on it
     command = [*RLBENCH, "run", "--problem", f"file:{TIGER}", "--access", "reset", "--json"]
-    refused = subprocess.run([*command, "--", sys.executable, str(honest)], capture_output=True, text=True,
-                             env=environment, timeout=60, check=False)
+    refused = subprocess.run(
+        [*command, "--", sys.executable, str(honest)],
+        capture_output=True,
+        text=True,
+        env=environment,
+        timeout=60,
+        check=False,
+    )
     assert refused.returncode == 1 and refused.stderr.count("\n") == 1
     assert "cannot sandbox the agent" in refused.stderr and "--no-sandbox" in refused.stderr
-    unconfined = subprocess.run([*command, "--no-sandbox", "--", sys.executable, str(honest)], capture_output=True,
-                                text=True, env=environment, timeout=60, check=False)
+    unconfined = subprocess.run(
+        [*command, "--no-sandbox", "--", sys.executable, str(honest)],
+        capture_output=True,
+        text=True,
+        env=environment,
+        timeout=60,
+        check=False,
+    )
     record = json.loads(unconfined.stdout)
     assert record["sandbox"] is False and record["score"] == pytest.approx(LISTENING, rel=1e-12)
     _, out, board_result = leaderboard(tmp_path, {"any": ""}, environment=environment)

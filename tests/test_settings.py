@@ -21,8 +21,9 @@ class Example:
 
 
 def test_every_field_becomes_an_option_of_its_type():
-    settings = parse_settings(Example, ["--learning-rate", "0.5", "--episodes", "3", "--no-baseline", "--kl", "0.1",
-                                        "--name", "naive"])
+    settings = parse_settings(
+        Example, ["--learning-rate", "0.5", "--episodes", "3", "--no-baseline", "--kl", "0.1", "--name", "naive"]
+    )
     assert settings == Example(0.5, 3, False, 0.1, "naive")
     assert isinstance(settings.learning_rate, float) and isinstance(settings.episodes, int)
 
@@ -51,8 +52,12 @@ def test_help_shows_each_docstring_and_default(capsys):
 
 
 def test_field_docstrings_reads_the_strings_under_the_fields():
-    assert field_docstrings(Example) == {"learning_rate": "alpha, the step size (in %).", "episodes": "Episodes per step.",
-                                         "baseline": "Subtract the mean return.", "kl": "A KL radius, or none."}
+    assert field_docstrings(Example) == {
+        "learning_rate": "alpha, the step size (in %).",
+        "episodes": "Episodes per step.",
+        "baseline": "Subtract the mean return.",
+        "kl": "A KL radius, or none.",
+    }
 
 
 def test_an_unsupported_type_is_refused_by_name():

@@ -2,11 +2,11 @@
 
 import numpy as np
 import pytest
+from conftest import in_process
 
 from rlbench.spaces import Box, Discrete
 from rlbench_server.problem import GenerativeProblem, Transition
 from rlbench_server.session import Hosted, Session, SessionConfig
-from conftest import in_process
 
 
 def opened(access="seeded-generative", problem="kakade-two-state-v1", **config):
@@ -34,8 +34,10 @@ def test_seeds_must_be_integers_in_the_uint64_range(seeds):
 
 def test_seeds_of_any_integer_dtype_or_a_list_give_the_same_draws():
     session = opened()
-    replies = [session.handle({"type": "start", "seeds": seeds})
-               for seeds in ([3, 2**64 - 1], np.array([3, 2**64 - 1], dtype=np.uint64))]
+    replies = [
+        session.handle({"type": "start", "seeds": seeds})
+        for seeds in ([3, 2**64 - 1], np.array([3, 2**64 - 1], dtype=np.uint64))
+    ]
     assert replies[0]["states"].tolist() == replies[1]["states"].tolist()
 
 
@@ -62,8 +64,14 @@ def test_lists_and_nested_lists_are_batches():
 
 def test_states_actions_and_seeds_need_the_same_length():
     session = opened()
-    assert code(session.handle({"type": "sample", "states": [0, 1], "actions": [0], "seeds": [1, 2]})) == "invalid_argument"
-    assert code(session.handle({"type": "sample", "states": [0, 1], "actions": [0, 1], "seeds": [1]})) == "invalid_argument"
+    assert (
+        code(session.handle({"type": "sample", "states": [0, 1], "actions": [0], "seeds": [1, 2]}))
+        == "invalid_argument"
+    )
+    assert (
+        code(session.handle({"type": "sample", "states": [0, 1], "actions": [0, 1], "seeds": [1]}))
+        == "invalid_argument"
+    )
 
 
 def test_arguments_are_checked_before_the_limits_and_the_budget():
@@ -86,10 +94,16 @@ def test_the_episode_state_is_checked_after_the_arguments_and_before_the_budget(
 
 
 def test_welcome_announces_every_limit():
-    welcome = in_process("kakade-two-state-v1", max_instances=4, max_batch=9, max_checkpoints=3,
-                         max_frame=5000, max_reply=6000).handle({"type": "hello", "protocol": [1], "access": "reset"})
-    assert welcome["limits"] == {"max_frame": 5000, "max_reply": 6000, "max_batch": 9, "max_instances": 4,
-                                 "max_checkpoints": 3}
+    welcome = in_process(
+        "kakade-two-state-v1", max_instances=4, max_batch=9, max_checkpoints=3, max_frame=5000, max_reply=6000
+    ).handle({"type": "hello", "protocol": [1], "access": "reset"})
+    assert welcome["limits"] == {
+        "max_frame": 5000,
+        "max_reply": 6000,
+        "max_batch": 9,
+        "max_instances": 4,
+        "max_checkpoints": 3,
+    }
 
 
 class FailsOnAction1(GenerativeProblem):
@@ -153,8 +167,14 @@ def test_box_actions_reach_the_problem_as_arrays():
     assert observe["record"]["returns"] == [-12.0, -12.0]  # -(2 + 4 + 6)
 
 
-@pytest.mark.parametrize("values,error", [(np.array([[256, 1]]), "OutOfRange"), (np.array([[-255, 1]]), "OutOfRange"),
-                                          (np.array([[0.9, 1.0]]), "InvalidArgument")])
+@pytest.mark.parametrize(
+    "values,error",
+    [
+        (np.array([[256, 1]]), "OutOfRange"),
+        (np.array([[-255, 1]]), "OutOfRange"),
+        (np.array([[0.9, 1.0]]), "InvalidArgument"),
+    ],
+)
 def test_integer_boxes_do_not_wrap_or_truncate(values, error):
     box = Box(np.zeros(2, dtype=np.uint8), np.ones(2, dtype=np.uint8))
     with pytest.raises(getattr(__import__("rlbench"), error)):

@@ -21,8 +21,11 @@ def opened(n: int, access: str = "explicit", **config) -> Session:
 
 def joint_probability(factored, state, action, next_state) -> float:
     """P(s' | s, a) as the product of the transition factors (the DBN's semantics)."""
-    return float(np.prod([factor.table[factor.index(state, action)][next_state[i]]
-                          for i, factor in enumerate(factored.transition)]))
+    return float(
+        np.prod(
+            [factor.table[factor.index(state, action)][next_state[i]] for i, factor in enumerate(factored.transition)]
+        )
+    )
 
 
 def test_the_factors_hold_the_published_probabilities():
@@ -38,8 +41,7 @@ def test_the_factors_hold_the_published_probabilities():
 
 def test_reward_counts_working_machines_not_being_rebooted():
     session = opened(5, "seeded-generative")
-    reply = session.handle({"type": "sample", "states": [[1, 1, 0, 1, 1]], "actions": [[1, 0, 0, 0, 0]],
-                            "seeds": [0]})
+    reply = session.handle({"type": "sample", "states": [[1, 1, 0, 1, 1]], "actions": [[1, 0, 0, 0, 0]], "seeds": [0]})
     assert reply["rewards"].tolist() == [3.0]
     assert reply["states"][0][0] == 1  # rebooted
 
@@ -50,8 +52,14 @@ def test_sampled_joint_transitions_match_the_product_of_factors():
     factored = ring.factored()
     session = opened(3, "seeded-generative")
     state, action, draws = np.array([1, 0, 1]), np.array([0, 0, 1]), 20000
-    reply = session.handle({"type": "sample", "states": np.tile(state, (draws, 1)),
-                            "actions": np.tile(action, (draws, 1)), "seeds": np.arange(draws, dtype=np.uint64)})
+    reply = session.handle(
+        {
+            "type": "sample",
+            "states": np.tile(state, (draws, 1)),
+            "actions": np.tile(action, (draws, 1)),
+            "seeds": np.arange(draws, dtype=np.uint64),
+        }
+    )
     outcomes = list(itertools.product((0, 1), repeat=3))
     expected = np.array([joint_probability(factored, state, action, s) for s in outcomes])
     assert expected.sum() == pytest.approx(1.0)
@@ -75,7 +83,8 @@ def test_a_ring_of_fifty_travels_in_a_few_kilobytes_and_never_as_flat_tables():
 
 def test_the_welcome_says_which_explicit_form_to_ask_for():
     welcome = Session(Hosted(SysAdminRing(4)), SessionConfig(eval_secret=bytes(32))).handle(
-        {"type": "hello", "protocol": [1], "access": "explicit"})
+        {"type": "hello", "protocol": [1], "access": "explicit"}
+    )
     assert welcome["explicit_form"] == "factored"
     assert welcome["spaces"]["action"]["kind"] == "multi_discrete"
 

@@ -35,7 +35,7 @@ def board(*bottom_rows: str) -> np.ndarray:
 
 def rows(cells: np.ndarray, count: int) -> list[str]:
     """The lowest `count` rows of a board as strings, top to bottom."""
-    return ["".join("#" if c else "." for c in row) for row in cells[HEIGHT - count:]]
+    return ["".join("#" if c else "." for c in row) for row in cells[HEIGHT - count :]]
 
 
 def action(rotation: int, column: int) -> int:
@@ -49,6 +49,7 @@ def opened(problem, **config) -> Session:
 
 
 # ---- pieces and placement ---------------------------------------------------------------------
+
 
 def test_every_piece_has_four_cells_and_the_expected_symmetries():
     distinct = []
@@ -73,7 +74,7 @@ def test_a_piece_rests_on_the_highest_cell_and_does_not_slide_under_overhangs():
     cells[HEIGHT - 10, 5] = True
     placed, _ = place(cells, O, action(0, 4))
     expected = cells.copy()
-    expected[HEIGHT - 12:HEIGHT - 10, 4:6] = True
+    expected[HEIGHT - 12 : HEIGHT - 10, 4:6] = True
     np.testing.assert_array_equal(placed, expected)
     # An upside-down T (rotation 2) hooks its left arm over a column of height 2.
     placed, _ = place(board("#.........", "#........."), T, action(2, 0))
@@ -93,14 +94,18 @@ def test_symmetric_rotations_give_the_same_placement():
     base = board("#..#......", "##.##..#.#")
     for column in range(10):
         for rotation in range(4):
-            np.testing.assert_array_equal(place(base, O, action(rotation, column))[0], place(base, O, action(0, column))[0])
+            np.testing.assert_array_equal(
+                place(base, O, action(rotation, column))[0], place(base, O, action(0, column))[0]
+            )
         for piece in (I, S, Z):
             for rotation in (0, 1):
-                np.testing.assert_array_equal(place(base, piece, action(rotation + 2, column))[0],
-                                              place(base, piece, action(rotation, column))[0])
+                np.testing.assert_array_equal(
+                    place(base, piece, action(rotation + 2, column))[0], place(base, piece, action(rotation, column))[0]
+                )
 
 
 # ---- line clearing ---------------------------------------------------------------------------
+
 
 def test_completing_a_row_clears_it_and_pays_one():
     state = to_state(board("########.."), O)
@@ -157,6 +162,7 @@ def test_the_next_piece_comes_from_the_rng():
 
 # ---- game over --------------------------------------------------------------------------------
 
+
 def test_a_piece_that_does_not_fit_ends_the_game_and_leaves_the_board():
     tall = np.zeros((HEIGHT, WIDTH), dtype=bool)
     tall[1:, 0] = True  # column 0 has height 19
@@ -182,6 +188,7 @@ def test_the_features_after_a_game_over_describe_the_unchanged_board():
 
 
 # ---- features -------------------------------------------------------------------------------
+
 
 def test_features_on_a_hand_built_board():
     cells = board(
@@ -223,6 +230,7 @@ def test_the_feature_observation_is_the_features_of_the_next_state():
 
 # ---- spaces, seeds, checks -----------------------------------------------------------------------
 
+
 def test_metadata():
     for problem, name in ((Tetris(), "tetris-v1"), (TetrisFeatures(), "tetris-features-v1")):
         assert problem.name() == name
@@ -244,8 +252,14 @@ def test_seeded_sessions_repeat_the_problem_called_with_the_seed(problem_class):
     state, rng = start["states"][0], np.random.default_rng(0)
     for t in range(40):
         move = int(rng.integers(40))
-        reply = session.handle({"type": "sample", "states": np.stack([state, state]),
-                                "actions": np.array([move, move]), "seeds": np.array([t, t], dtype=np.uint64)})
+        reply = session.handle(
+            {
+                "type": "sample",
+                "states": np.stack([state, state]),
+                "actions": np.array([move, move]),
+                "seeds": np.array([t, t], dtype=np.uint64),
+            }
+        )
         direct = problem.sample(expected, move, np.random.default_rng(t))
         for i in range(2):
             np.testing.assert_array_equal(reply["states"][i], direct.state)

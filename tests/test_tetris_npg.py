@@ -8,14 +8,23 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from conftest import TEST_SECRET
+from tetris_gradient import (
+    ACTIONS,
+    FEATURES,
+    Game,
+    Settings,
+    check,
+    features,
+    gibbs,
+    learn,
+    placements,
+    policy_step,
+    scores,
+    state_fisher,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "agents/reinforce"))
-sys.path.insert(0, str(ROOT / "agents/natural-policy-gradient"))
-from tetris_gradient import (ACTIONS, FEATURES, Game, Settings, check, features, gibbs, learn, placements,  # noqa: E402
-                    policy_step, scores, state_fisher)
 
 AGENT = ROOT / "agents/natural-policy-gradient/tetris_gradient.py"
 HOLES = 20
@@ -60,7 +69,7 @@ def test_afterstates_and_features_agree_exactly_with_the_server_on_reachable_sta
 
 
 def test_the_state_fisher_is_the_covariance_of_the_features_under_the_policy():
-    phi = np.array([[[0.0, 0.0], [1.0, 0.0], [0.0, 2.0]]])   # three placements, two features
+    phi = np.array([[[0.0, 0.0], [1.0, 0.0], [0.0, 2.0]]])  # three placements, two features
     pi = np.full((1, 3), 1 / 3)
     np.testing.assert_allclose(state_fisher(phi, pi)[0], [[2 / 9, -2 / 9], [-2 / 9, 8 / 9]], rtol=0, atol=1e-15)
 
@@ -79,7 +88,7 @@ def test_psi_is_the_gradient_of_log_pi_and_its_second_moment_the_state_fisher():
     theta = np.random.default_rng(4).normal(scale=0.2, size=FEATURES)
     pi = gibbs(phi, fits, theta)
     every = np.arange(ACTIONS)
-    psi = np.stack([scores(phi, pi, np.full(len(phi), a)) for a in every], axis=1)         # [N, 40, 22]
+    psi = np.stack([scores(phi, pi, np.full(len(phi), a)) for a in every], axis=1)  # [N, 40, 22]
     eps = 1e-6
     for k in range(FEATURES):
         shift = np.eye(FEATURES)[k] * eps
@@ -92,14 +101,14 @@ def test_psi_is_the_gradient_of_log_pi_and_its_second_moment_the_state_fisher():
 
 def test_placements_that_do_not_fit_get_no_probability_and_no_score_when_nothing_fits():
     open_well = np.zeros((20, 10), dtype=np.uint8)
-    open_well[2:, 1:] = 1                           # two empty rows on top, and column 0 empty: a vertical I
-    topped = np.zeros((20, 10), dtype=np.uint8)     # fits in column 0 only, a horizontal one anywhere
-    topped[0, :9] = topped[1, 9] = 1                # every column at or near the top, no full row
+    open_well[2:, 1:] = 1  # two empty rows on top, and column 0 empty: a vertical I
+    topped = np.zeros((20, 10), dtype=np.uint8)  # fits in column 0 only, a horizontal one anywhere
+    topped[0, :9] = topped[1, 9] = 1  # every column at or near the top, no full row
     observations = np.vstack([np.r_[open_well.ravel(), 0], np.r_[topped.ravel(), 0]]).astype(np.uint8)
     phi, fits = placements(observations)
     pi = gibbs(phi, fits, np.zeros(FEATURES))
     assert 0 < fits[0].sum() < ACTIONS and (pi[0][~fits[0]] == 0).all()
-    assert not fits[1].any()                        # a full-height board: every action ends the game
+    assert not fits[1].any()  # a full-height board: every action ends the game
     np.testing.assert_allclose(pi[1], 1 / ACTIONS)
     np.testing.assert_allclose(scores(phi, pi, np.arange(2))[1], 0, atol=1e-12)
 
@@ -111,12 +120,15 @@ def one_game() -> Game:
     return Game(np.eye(FEATURES)[:2], np.array([1.0, 2.0]), fisher)
 
 
-@pytest.mark.parametrize("gradient, rule, expected", [
-    ("standard", "fixed", [3.0, 2.0]),                           # grad J = 3 e_0 + 2 e_1
-    ("natural", "fixed", [3.0, 1.0]),                            # G = diag(1, 2, 1, ...): G^-1 grad J
-    ("natural", "metric", 0.5 / np.sqrt(11) * np.array([3.0, 1.0])),    # d^T G d = 9 + 2
-    ("standard", "metric", 0.5 / np.sqrt(17) * np.array([3.0, 2.0])),   # g^T G g = 9 + 8
-])
+@pytest.mark.parametrize(
+    "gradient, rule, expected",
+    [
+        ("standard", "fixed", [3.0, 2.0]),  # grad J = 3 e_0 + 2 e_1
+        ("natural", "fixed", [3.0, 1.0]),  # G = diag(1, 2, 1, ...): G^-1 grad J
+        ("natural", "metric", 0.5 / np.sqrt(11) * np.array([3.0, 1.0])),  # d^T G d = 9 + 2
+        ("standard", "metric", 0.5 / np.sqrt(17) * np.array([3.0, 2.0])),  # g^T G g = 9 + 8
+    ],
+)
 def test_the_natural_and_standard_steps_on_one_hand_made_game(gradient, rule, expected):
     settings = Settings(gradient=gradient, step=rule, learning_rate=1.0 if rule == "fixed" else 0.5, ridge=0.0)
     theta = policy_step([one_game()], None, np.zeros(FEATURES), settings)
@@ -140,9 +152,29 @@ def test_the_natural_gradient_learns_to_clear_lines_in_fifteen_iterations(spawn)
 
 
 def run(*options: str, budget: int = 3000) -> dict:
-    command = [sys.executable, "-m", "rlbench_server", "run", "--problem", "tetris-v1", "--access", "reset",
-               "--budget", str(budget), "--episodes", "3", "--seed", "1", "--eval-secret", TEST_SECRET, "--json",
-               "--", sys.executable, str(AGENT), *options]
+    command = [
+        sys.executable,
+        "-m",
+        "rlbench_server",
+        "run",
+        "--problem",
+        "tetris-v1",
+        "--access",
+        "reset",
+        "--budget",
+        str(budget),
+        "--episodes",
+        "3",
+        "--seed",
+        "1",
+        "--eval-secret",
+        TEST_SECRET,
+        "--json",
+        "--",
+        sys.executable,
+        str(AGENT),
+        *options,
+    ]
     return json.loads(subprocess.run(command, capture_output=True, text=True, timeout=120, check=True).stdout)
 
 
@@ -151,8 +183,19 @@ def test_smoke_a_tiny_budget_run_is_scored_with_its_checkpoints(gradient):
     """A checkpoint starts only while the budget has 10 games of 1000 pieces left, 10,010 samples; the
     games before the third take about 700. The third checkpoint is the run's last costed call."""
     budget = 3000 + 10 * (1 + 1000)
-    record = run("--gradient", gradient, "--iterations", "2", "--checkpoint-every", "1",
-                 "--episodes-per-update", "4", "--instances", "4", budget=budget)
+    record = run(
+        "--gradient",
+        gradient,
+        "--iterations",
+        "2",
+        "--checkpoint-every",
+        "1",
+        "--episodes-per-update",
+        "4",
+        "--instances",
+        "4",
+        budget=budget,
+    )
     assert record["status"] == "complete" and record["budget_refusals"] == 0 and record["score"] >= 0
     assert len(record["checkpoints"]) == 3 and record["samples_used"] == record["checkpoints"][-1]["samples_used"]
 
@@ -162,8 +205,16 @@ def test_a_run_stops_when_the_budget_runs_out():
     assert record["status"] == "complete" and record["samples_used"] <= 400
 
 
-@pytest.mark.parametrize("bad", [dict(gradient="conjugate"), dict(step="newton"), dict(learning_rate=0.0),
-                                 dict(instances=0), dict(checkpoint_every=-1)])
+@pytest.mark.parametrize(
+    "bad",
+    [
+        dict(gradient="conjugate"),
+        dict(step="newton"),
+        dict(learning_rate=0.0),
+        dict(instances=0),
+        dict(checkpoint_every=-1),
+    ],
+)
 def test_bad_settings_are_refused(bad):
     with pytest.raises(SystemExit):
         check(Settings(**bad))

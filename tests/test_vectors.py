@@ -98,8 +98,9 @@ def assert_same(actual, expected, path: str = "$") -> None:
         if math.isnan(expected):
             assert math.isnan(actual), f"{path}: {actual!r} is not NaN"
         else:
-            assert actual == expected and math.copysign(1, actual) == math.copysign(1, expected), \
+            assert actual == expected and math.copysign(1, actual) == math.copysign(1, expected), (
                 f"{path}: {actual!r} != {expected!r}"
+            )
     elif isinstance(expected, wire.Extension):
         assert isinstance(actual, wire.Extension), f"{path}: expected an extension, got {type(actual).__name__}"
         assert (actual.code, actual.data) == (expected.code, expected.data), f"{path}: {actual} != {expected}"
@@ -187,8 +188,7 @@ def test_value_encodes(vector):
 ALTERNATIVES = [(v, alt) for v in VALUES for alt in v.get("also_decodes_from", [])]
 
 
-@pytest.mark.parametrize("vector,alternative", ALTERNATIVES,
-                         ids=[f"{v['name']}-{alt}"[:60] for v, alt in ALTERNATIVES])
+@pytest.mark.parametrize("vector,alternative", ALTERNATIVES, ids=[f"{v['name']}-{alt}"[:60] for v, alt in ALTERNATIVES])
 def test_value_alternative_encoding_decodes(vector, alternative):
     assert alternative != vector["hex"]
     assert_same(decode_value(bytes.fromhex(alternative)), from_json(vector["value"]))
@@ -311,22 +311,55 @@ def _trace_conversation(transport):
 
 CONVERSATIONS = {
     # (requests the client must send, replies the scripted server gives, the script)
-    "explicit": (["hello", "ping", "tables", "start_seeds", "sample_seeded", "reset", "step", "evaluate", "act",
-                  "act_last", "close"],
-                 ["welcome_discrete", "pong", "tables_reply", "start_reply_discrete", "sample_reply_discrete",
-                  "reset_reply_discrete", "step_reply_discrete", "observe", "observe_after_act", "result",
-                  "close_reply"], _explicit_conversation),
+    "explicit": (
+        [
+            "hello",
+            "ping",
+            "tables",
+            "start_seeds",
+            "sample_seeded",
+            "reset",
+            "step",
+            "evaluate",
+            "act",
+            "act_last",
+            "close",
+        ],
+        [
+            "welcome_discrete",
+            "pong",
+            "tables_reply",
+            "start_reply_discrete",
+            "sample_reply_discrete",
+            "reset_reply_discrete",
+            "step_reply_discrete",
+            "observe",
+            "observe_after_act",
+            "result",
+            "close_reply",
+        ],
+        _explicit_conversation,
+    ),
     "factored": (["hello", "factored"], ["welcome_factored_spaces", "factored_reply"], _factored_conversation),
-    "composite": (["hello_reset", "reset_composite", "step_tuple"],
-                  ["welcome_composite", "reset_reply_dict", "step_reply_dict"], _composite_conversation),
-    "generative": (["hello_generative", "start_count", "sample", "reset_instances"],
-                   ["welcome_box", "start_reply_box", "sample_reply_box", "reset_reply_box"],
-                   _generative_conversation),
-    "trace": (["hello_trace", "step_trace", "evaluate_trace"], ["welcome_trace", "step_reply_box", "result_trace"],
-              _trace_conversation),
+    "composite": (
+        ["hello_reset", "reset_composite", "step_tuple"],
+        ["welcome_composite", "reset_reply_dict", "step_reply_dict"],
+        _composite_conversation,
+    ),
+    "generative": (
+        ["hello_generative", "start_count", "sample", "reset_instances"],
+        ["welcome_box", "start_reply_box", "sample_reply_box", "reset_reply_box"],
+        _generative_conversation,
+    ),
+    "trace": (
+        ["hello_trace", "step_trace", "evaluate_trace"],
+        ["welcome_trace", "step_reply_box", "result_trace"],
+        _trace_conversation,
+    ),
 }
-CLIENT_REQUESTS = [(conversation, name) for conversation, (requests, _, _) in CONVERSATIONS.items()
-                   for name in requests]
+CLIENT_REQUESTS = [
+    (conversation, name) for conversation, (requests, _, _) in CONVERSATIONS.items() for name in requests
+]
 NOT_SENT_BY_THE_CLIENT = {"ping_without_id"}
 
 
@@ -369,9 +402,12 @@ class CompositeSpaces(GenerativeProblem):
     """A Dict observation and a Tuple action, so composite batches have a server conversation."""
 
     id, version = "composite-spaces", 1
-    observation_space = state_space = spaces.Dict({
-        "position": spaces.Box(np.full(2, -1.0, dtype=np.float32), np.full(2, 1.0, dtype=np.float32)),
-        "mode": spaces.Discrete(3, start=-1)})
+    observation_space = state_space = spaces.Dict(
+        {
+            "position": spaces.Box(np.full(2, -1.0, dtype=np.float32), np.full(2, 1.0, dtype=np.float32)),
+            "mode": spaces.Discrete(3, start=-1),
+        }
+    )
     action_space = spaces.Tuple((spaces.Discrete(4), spaces.MultiBinary(2)))
     discount, horizon, reward_range = 1.0, 5, (0.0, 4.0)
 
@@ -398,10 +434,18 @@ def _request(name: str) -> dict:
 def _server_replies() -> dict[str, dict]:
     replies = {}
     kakade = _session("kakade-two-state-v1", evaluation_episodes=4, seed=1)
-    for request, reply in [("hello", "welcome_discrete"), ("ping", "pong"), ("ping_without_id", "pong_without_id"),
-                           ("tables", "tables_reply"), ("start_seeds", "start_reply_discrete"),
-                           ("sample_seeded", "sample_reply_discrete"), ("reset", "reset_reply_discrete"),
-                           ("step", "step_reply_discrete"), ("evaluate", "observe"), ("act", "observe_after_act")]:
+    for request, reply in [
+        ("hello", "welcome_discrete"),
+        ("ping", "pong"),
+        ("ping_without_id", "pong_without_id"),
+        ("tables", "tables_reply"),
+        ("start_seeds", "start_reply_discrete"),
+        ("sample_seeded", "sample_reply_discrete"),
+        ("reset", "reset_reply_discrete"),
+        ("step", "step_reply_discrete"),
+        ("evaluate", "observe"),
+        ("act", "observe_after_act"),
+    ]:
         replies[reply] = kakade.handle(_request(request))
     observe = replies["observe_after_act"]
     while observe["step"] < kakade.problem.horizon - 1:
@@ -410,8 +454,11 @@ def _server_replies() -> dict[str, dict]:
     replies["close_reply"] = kakade.handle(_request("close"))
 
     composite = Session(Hosted(CompositeSpaces()), SessionConfig(eval_secret=bytes(32), evaluation_episodes=4))
-    for request, reply in [("hello_reset", "welcome_composite"), ("reset_composite", "reset_reply_dict"),
-                           ("step_tuple", "step_reply_dict")]:
+    for request, reply in [
+        ("hello_reset", "welcome_composite"),
+        ("reset_composite", "reset_reply_dict"),
+        ("step_tuple", "step_reply_dict"),
+    ]:
         replies[reply] = composite.handle(_request(request))
 
     ring = _session("sysadmin-ring-v1", {"n": 2}, evaluation_episodes=4)
@@ -419,13 +466,20 @@ def _server_replies() -> dict[str, dict]:
     replies["factored_reply"] = ring.handle(_request("factored"))
 
     car = _session("mountain-car-v1", seed=1, budget=100000)
-    for request, reply in [("hello_generative", "welcome_box"), ("start_count", "start_reply_box"),
-                           ("sample", "sample_reply_box"), ("reset_instances", "reset_reply_box")]:
+    for request, reply in [
+        ("hello_generative", "welcome_box"),
+        ("start_count", "start_reply_box"),
+        ("sample", "sample_reply_box"),
+        ("reset_instances", "reset_reply_box"),
+    ]:
         replies[reply] = car.handle(_request(request))
 
     trace = _session("mountain-car-v1", budget=2)
-    for request, reply in [("hello_trace", "welcome_trace"), ("step_trace", "step_reply_box"),
-                           ("evaluate_trace", "result_trace")]:
+    for request, reply in [
+        ("hello_trace", "welcome_trace"),
+        ("step_trace", "step_reply_box"),
+        ("evaluate_trace", "result_trace"),
+    ]:
         replies[reply] = trace.handle(_request(request))
 
     def hello(session: Session, access: str) -> Session:
@@ -433,13 +487,17 @@ def _server_replies() -> dict[str, dict]:
         return session
 
     replies["error_out_of_sequence"] = hello(_session("kakade-two-state-v1"), "reset").handle(
-        {"type": "step", "id": 7, "actions": np.array([0])})
+        {"type": "step", "id": 7, "actions": np.array([0])}
+    )
     replies["error_protocol_mismatch"] = _session("kakade-two-state-v1").handle(
-        {"type": "hello", "id": 1, "protocol": [2], "access": "explicit"})
+        {"type": "hello", "id": 1, "protocol": [2], "access": "explicit"}
+    )
     replies["error_access_denied"] = hello(_session("kakade-two-state-v1"), "generative").handle(
-        {"type": "tables", "id": 3})
+        {"type": "tables", "id": 3}
+    )
     replies["error_budget_exhausted"] = hello(_session("kakade-two-state-v1", budget=1), "generative").handle(
-        {"type": "sample", "id": 12, "states": np.array([0, 1]), "actions": np.array([0, 0])})
+        {"type": "sample", "id": 12, "states": np.array([0, 1]), "actions": np.array([0, 0])}
+    )
     replies["error_unknown_message"] = _session("kakade-two-state-v1").handle({"type": "teleport", "id": 5})
     replies["error_malformed_message"] = error_reply(MalformedMessage("frame is not valid msgpack"), None)
     replies["error_frame_too_large"] = error_reply(FrameTooLarge("frame too large"), None)
@@ -451,7 +509,8 @@ def _server_replies() -> dict[str, dict]:
     broken = hello(_session("kakade-two-state-v1"), "generative")
     broken.simulator = Broken()
     replies["error_internal_error"] = broken.handle(
-        {"type": "sample", "id": 6, "states": np.array([0]), "actions": np.array([0])})
+        {"type": "sample", "id": 6, "states": np.array([0]), "actions": np.array([0])}
+    )
     return replies
 
 
@@ -470,5 +529,8 @@ def test_server_reply_has_the_shape_of_the_vector(server_replies, vector):
     assert (reply["type"], reply.get("id")) == (expected["type"], expected.get("id"))
     assert shape(reply) == shape(expected)
     if reply["type"] == "error":
-        assert (reply["code"], reply["fatal"], reply["in_reply_to"]) == \
-            (expected["code"], expected["fatal"], expected["in_reply_to"])
+        assert (reply["code"], reply["fatal"], reply["in_reply_to"]) == (
+            expected["code"],
+            expected["fatal"],
+            expected["in_reply_to"],
+        )

@@ -2,14 +2,16 @@
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
 from rlbench import wire
 
 DTYPES = st.sampled_from(sorted(wire.DTYPE_CODES)).map(np.dtype)
-ARRAYS = DTYPES.flatmap(lambda dtype: hnp.arrays(dtype, hnp.array_shapes(min_dims=0, max_dims=4, min_side=0,
-                                                                          max_side=5)))
+ARRAYS = DTYPES.flatmap(
+    lambda dtype: hnp.arrays(dtype, hnp.array_shapes(min_dims=0, max_dims=4, min_side=0, max_side=5))
+)
 
 
 def round_trip(array: np.ndarray) -> np.ndarray:
@@ -38,8 +40,9 @@ def test_decoded_arrays_are_read_only_views():
         decoded[0] = 1.0
 
 
-@pytest.mark.parametrize("array", [np.array(["a"]), np.array([1 + 2j]), np.zeros(1, dtype="float16"),
-                                   np.zeros((1,) * 33, dtype=np.int8)])
+@pytest.mark.parametrize(
+    "array", [np.array(["a"]), np.array([1 + 2j]), np.zeros(1, dtype="float16"), np.zeros((1,) * 33, dtype=np.int8)]
+)
 def test_arrays_that_cannot_travel_are_refused_at_encoding(array):
     with pytest.raises(TypeError):
         wire.encode({"type": "t", "v": array})

@@ -1,5 +1,6 @@
 """One server, many sessions over ZeroMQ (`rlbench serve P --listen ADDR`). Loopback and ipc only."""
 
+import hashlib
 import os
 import signal
 import socket as socket_module
@@ -8,23 +9,21 @@ import subprocess
 import sys
 import threading
 import time
-
-import pytest
-import zmq
-import zmq.auth
-from hypothesis import HealthCheck, given, settings, strategies as st
-
-import hashlib
 from pathlib import Path
 
 import msgpack
 import numpy as np
+import pytest
+import zmq
+import zmq.auth
+from conftest import TEST_SECRET, serve_command
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 import rlbench
 import rlbench.zmq_transport
 from rlbench import wire
-from rlbench.wire import encode, decode
-from conftest import TEST_SECRET, serve_command
+from rlbench.wire import decode, encode
 from rlbench_server import registry
 from rlbench_server.session import Hosted, Session, SessionConfig
 
@@ -35,8 +34,9 @@ STEPS, CLIENTS = 1000, 50
 
 def start_listening(problem: str, address: str, *options: str) -> tuple[subprocess.Popen, str]:
     """A `--listen` server process, once it has announced the address it bound."""
-    process = subprocess.Popen(serve_command(problem, "--listen", address, *options),
-                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    process = subprocess.Popen(
+        serve_command(problem, "--listen", address, *options), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
     bound = process.stdout.readline().strip()
     assert bound, process.stderr.read()
     return process, bound
@@ -82,10 +82,14 @@ def trajectory(session: rlbench.Session, actions: list[int]) -> list[list[float]
 def lone_trajectory(session_id: str, actions: list[int]) -> list[list[float]]:
     """The observations of a session with this id alone on a server of the listen fixture's settings."""
     secret = bytes.fromhex(TEST_SECRET)
-    number = next(n for n in range(10 * CLIENTS)
-                  if hashlib.sha256(secret + n.to_bytes(8, "big")).digest()[:8].hex() == session_id)
-    session = Session(Hosted(registry.make("mountain-car-v1")), SessionConfig(budget=100_000, seed=3, eval_secret=secret),
-                      number=number)
+    number = next(
+        n for n in range(10 * CLIENTS) if hashlib.sha256(secret + n.to_bytes(8, "big")).digest()[:8].hex() == session_id
+    )
+    session = Session(
+        Hosted(registry.make("mountain-car-v1")),
+        SessionConfig(budget=100_000, seed=3, eval_secret=secret),
+        number=number,
+    )
     session.handle({"type": "hello", "protocol": [1], "access": "reset"})
     observations = [session.handle({"type": "reset"})["observations"][0].tolist()]
     for action in actions:
@@ -125,7 +129,9 @@ def test_two_sessions_of_one_server_never_share_a_draw(listen):
     lives = []
     for _ in range(2):
         with rlbench.connect(address, access="trace", timeout=10) as session:
-            lives.append([(int(step.observation), float(step.reward)) for step in (session.step(0) for _ in range(200))])
+            lives.append(
+                [(int(step.observation), float(step.reward)) for step in (session.step(0) for _ in range(200))]
+            )
     assert lives[0] != lives[1]  # listening: the same actions, heard differently
     starts = []
     address = listen("mountain-car-v1", "--budget", "100")
@@ -197,8 +203,9 @@ def test_bytes_that_are_not_zeromq_close_only_their_own_connection(listen, keys,
         address = listen("kakade-two-state-v1", *keys["options"], address="tcp://127.0.0.1:*")
         host, port = address.removeprefix("tcp://").rsplit(":", 1)
         target, kind = (host, int(port)), socket_module.AF_INET
-    credentials = {} if family == "ipc" else dict(server_key=keys["server"]["public"],
-                                                  client_key=keys["client"]["secret"])
+    credentials = (
+        {} if family == "ipc" else dict(server_key=keys["server"]["public"], client_key=keys["client"]["secret"])
+    )
     bystander = rlbench.connect(address, access="reset", timeout=10, **credentials)
     for garbage in (b"GET / HTTP/1.1\r\n\r\n", b"\xff" + b"\0" * 8 + b"\x7f\x03", os.urandom(4096)):
         with socket_module.socket(kind, socket_module.SOCK_STREAM) as raw:
@@ -221,10 +228,7 @@ def test_an_idle_session_expires_and_its_client_must_start_again(listen):
 
 def test_a_client_that_vanishes_leaves_the_server_serving(listen):
     address = listen("kakade-two-state-v1")
-    script = ("import rlbench, os\n"
-              f"s = rlbench.connect({address!r}, access='reset')\n"
-              "s.reset()\n"
-              "os._exit(0)\n")
+    script = f"import rlbench, os\ns = rlbench.connect({address!r}, access='reset')\ns.reset()\nos._exit(0)\n"
     subprocess.run([sys.executable, "-c", script], timeout=30, check=True)
     with rlbench.connect(address, access="reset", timeout=10) as session:
         assert session.reset() == 0
@@ -248,32 +252,50 @@ def test_the_ipc_socket_is_private_to_its_owner(listen, tmp_path):
 
 @pytest.mark.parametrize("address", ["tcp://0.0.0.0:*", "tcp://192.0.2.1:5555", "udp://x", "ipc://"])
 def test_addresses_off_loopback_need_to_be_asked_for(address):
-    result = subprocess.run(serve_command("kakade-two-state-v1", "--listen", address), capture_output=True,
-                            text=True, timeout=30)
+    result = subprocess.run(
+        serve_command("kakade-two-state-v1", "--listen", address), capture_output=True, text=True, timeout=30
+    )
     assert result.returncode == 2 and "--listen" in result.stderr
 
 
 @pytest.fixture
 def keys(tmp_path):
     """CURVE keys made by `rlbench keygen`: the server's, an authorized client's, and a stranger's."""
+
     def keygen(folder, name):
-        subprocess.run([sys.executable, "-m", "rlbench_server", "keygen", str(folder), name], check=True,
-                       capture_output=True, timeout=30)
-        return {key: value.decode() for key, value in
-                zip(("public", "secret"), zmq.auth.load_certificate(folder / f"{name}.key_secret"))}
+        subprocess.run(
+            [sys.executable, "-m", "rlbench_server", "keygen", str(folder), name],
+            check=True,
+            capture_output=True,
+            timeout=30,
+        )
+        return {
+            key: value.decode()
+            for key, value in zip(("public", "secret"), zmq.auth.load_certificate(folder / f"{name}.key_secret"))
+        }
+
     server = keygen(tmp_path / "server", "server")
     client = keygen(tmp_path / "authorized", "alice")
     stranger = keygen(tmp_path / "strangers", "mallory")
-    options = ("--curve-secret", str(tmp_path / "server" / "server.key_secret"),
-               "--authorized-keys", str(tmp_path / "authorized"))
+    options = (
+        "--curve-secret",
+        str(tmp_path / "server" / "server.key_secret"),
+        "--authorized-keys",
+        str(tmp_path / "authorized"),
+    )
     return dict(server=server, client=client, stranger=stranger, options=options)
 
 
 def test_tcp_on_loopback_with_an_authorized_key(listen, keys):
     address = listen("mountain-car-v1", *keys["options"], address="tcp://127.0.0.1:*")
     assert address.startswith("tcp://127.0.0.1:")
-    with rlbench.connect(address, access="seeded-generative", timeout=10, server_key=keys["server"]["public"],
-                         client_key=keys["client"]["secret"]) as session:
+    with rlbench.connect(
+        address,
+        access="seeded-generative",
+        timeout=10,
+        server_key=keys["server"]["public"],
+        client_key=keys["client"]["secret"],
+    ) as session:
         assert session.start(seed=7)[0].tolist() == [-0.4749809066790666, 0.0]
 
 
@@ -298,30 +320,36 @@ def test_tcp_refuses_clients_without_the_right_credentials(listen, keys, who):
         rlbench.connect(address, access="reset", timeout=10, **credentials)
     assert refused.value.code == rlbench.ErrorCode.UNAUTHORIZED and refused.value.fatal
     assert time.monotonic() - started < 5  # refused by the handshake, not by the deadline
-    with rlbench.connect(address, access="reset", timeout=10, server_key=keys["server"]["public"],
-                         client_key=keys["client"]["secret"]) as session:
+    with rlbench.connect(
+        address, access="reset", timeout=10, server_key=keys["server"]["public"], client_key=keys["client"]["secret"]
+    ) as session:
         assert session.reset() == 0  # and the server goes on serving
 
 
 def test_a_tcp_server_will_not_start_without_keys():
-    result = subprocess.run(serve_command("kakade-two-state-v1", "--listen", "tcp://127.0.0.1:*"),
-                            capture_output=True, text=True, timeout=30)
+    result = subprocess.run(
+        serve_command("kakade-two-state-v1", "--listen", "tcp://127.0.0.1:*"),
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
     assert result.returncode == 2 and "--curve-secret" in result.stderr
 
 
 def test_a_client_killed_mid_call_leaves_no_session_behind(listen):
     address = listen("mountain-car-v1", "--max-sessions", "1", "--budget", "1000000", "--max-batch", "200000")
     # A seeded batch of 200,000 samples keeps the server busy for a while; the client dies meanwhile.
-    script = ("import sys, numpy as np, rlbench\n"
-              "from rlbench.wire import encode\n"
-              f"s = rlbench.connect({address!r}, access='seeded-generative')\n"
-              "n = 200_000\n"
-              "s._transport.send(encode({'type': 'sample', 'id': 9, 'states': np.zeros((n, 2)),\n"
-              "    'actions': np.zeros(n, dtype=np.int64), 'seeds': np.arange(n, dtype=np.uint64)}))\n"
-              "print('sent', flush=True)\n"
-              "sys.stdin.read()\n")
-    client = subprocess.Popen([sys.executable, "-c", script], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                              text=True)
+    script = (
+        "import sys, numpy as np, rlbench\n"
+        "from rlbench.wire import encode\n"
+        f"s = rlbench.connect({address!r}, access='seeded-generative')\n"
+        "n = 200_000\n"
+        "s._transport.send(encode({'type': 'sample', 'id': 9, 'states': np.zeros((n, 2)),\n"
+        "    'actions': np.zeros(n, dtype=np.int64), 'seeds': np.arange(n, dtype=np.uint64)}))\n"
+        "print('sent', flush=True)\n"
+        "sys.stdin.read()\n"
+    )
+    client = subprocess.Popen([sys.executable, "-c", script], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     assert client.stdout.readline() == "sent\n"
     client.kill()
     client.wait(timeout=10)
@@ -387,12 +415,30 @@ def test_a_second_signal_stops_the_server_at_once(tmp_path):
 
 
 @settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(bodies=st.lists(st.one_of(st.binary(max_size=64), st.builds(
-    lambda kind, fields: encode({"type": kind, **fields}),
-    st.sampled_from(["hello", "sample", "step", "reset", "evaluate", "act", "start", "tables", "x"]),
-    st.dictionaries(st.text(max_size=8), st.one_of(st.none(), st.integers(-2**63, 2**63 - 1), st.floats(),
-                                                  st.text(max_size=8), st.lists(st.integers(-5, 5), max_size=4)),
-                    max_size=4))), min_size=1, max_size=5))
+@given(
+    bodies=st.lists(
+        st.one_of(
+            st.binary(max_size=64),
+            st.builds(
+                lambda kind, fields: encode({"type": kind, **fields}),
+                st.sampled_from(["hello", "sample", "step", "reset", "evaluate", "act", "start", "tables", "x"]),
+                st.dictionaries(
+                    st.text(max_size=8),
+                    st.one_of(
+                        st.none(),
+                        st.integers(-(2**63), 2**63 - 1),
+                        st.floats(),
+                        st.text(max_size=8),
+                        st.lists(st.integers(-5, 5), max_size=4),
+                    ),
+                    max_size=4,
+                ),
+            ),
+        ),
+        min_size=1,
+        max_size=5,
+    )
+)
 def test_fuzzed_messages_get_typed_answers_and_spare_other_sessions(listen_once, bodies):
     address, bystander = listen_once
     context = zmq.Context()
@@ -497,8 +543,9 @@ def hostile_bodies() -> dict[str, bytes]:
     return {
         "map of 1.5M distinct keys": msgpack.packb({"type": "ping", **{f"{i:x}": 0 for i in range(1_500_000)}}),
         "200,000 nested lists": msgpack.packb({"type": "ping", "x": [[1]] * 200_000}),
-        "the most short strings allowed": msgpack.packb({"type": "ping",
-                                                         "x": [f"{i % 100:02d}" for i in range(wire.MAX_REQUEST_VALUES - 5)]}),
+        "the most short strings allowed": msgpack.packb(
+            {"type": "ping", "x": [f"{i % 100:02d}" for i in range(wire.MAX_REQUEST_VALUES - 5)]}
+        ),
         "64 MiB of bytes": msgpack.packb({"type": "ping", "x": b"x" * (wire.MAX_FRAME_BYTES - 100)}),
     }
 
@@ -532,8 +579,10 @@ def test_a_hostile_client_costs_bounded_memory_and_spares_a_bystander(tmp_path, 
     pinger.join()
     peak_mb = resident_kibibytes(server.pid, "VmHWM") / 1024
     with capsys.disabled():
-        print(f"\nhostile client: bystander's worst ping {max(latencies) * 1000:.0f} ms over {len(latencies)} "
-              f"pings; server peak resident {peak_mb:.0f} MB")
+        print(
+            f"\nhostile client: bystander's worst ping {max(latencies) * 1000:.0f} ms over {len(latencies)} "
+            f"pings; server peak resident {peak_mb:.0f} MB"
+        )
     assert answers["map of 1.5M distinct keys"]["code"] == "malformed_message"
     assert answers["200,000 nested lists"]["code"] == "malformed_message"
     assert answers["the most short strings allowed"]["type"] == "pong"

@@ -28,8 +28,8 @@ every step after tau as a Q sample as well (from tau on, the episode follows pi_
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from dataclasses import dataclass, replace
-from typing import Callable
 
 import numpy as np
 
@@ -78,8 +78,9 @@ def returns_along(path: list[tuple], discount: float) -> list[tuple]:
     return out[::-1]
 
 
-def collect(session: rlbench.Session, policy: Policy, episodes: int, every_step: bool,
-            rng: np.random.Generator) -> Samples:
+def collect(
+    session: rlbench.Session, policy: Policy, episodes: int, every_step: bool, rng: np.random.Generator
+) -> Samples:
     """Run `episodes` episodes of `policy`, each with a uniformly random action at a uniform step tau.
 
     The instances step together. One whose episode ends is reset at once; once `episodes` have
@@ -101,15 +102,15 @@ def collect(session: rlbench.Session, policy: Policy, episodes: int, every_step:
         a[explore] = rng.integers(session.action_space.n, size=int(explore.sum()))
         session.afford(n)
         step = session.step_batch(a + session.action_space.start)
-        from_start += discount ** t * step.rewards
+        from_start += discount**t * step.rewards
         for i in np.flatnonzero(t >= tau):
             paths[i].append((o[i], a[i], step.rewards[i]))
         t, o = t + 1, step.observations.copy()
         ended = np.flatnonzero(step.terminated | step.truncated)
         for i in ended[counted[ended]]:
             scores.append(from_start[i])
-            samples += returns_along(paths[i], discount)[:None if every_step else 1]  # [] if it ended before tau
-        fresh = ended[:max(episodes - started, 0)]
+            samples += returns_along(paths[i], discount)[: None if every_step else 1]  # [] if it ended before tau
+        fresh = ended[: max(episodes - started, 0)]
         counted[ended], counted[fresh], started = False, True, started + len(fresh)
         if ended.size and counted.any():
             session.afford(len(ended))
@@ -147,7 +148,7 @@ class RadialBasis:
 
     def __call__(self, observations: np.ndarray) -> np.ndarray:
         z = (observations.reshape(len(observations), 1, -1) - self.centres) / self.width
-        return np.hstack([np.exp(-0.5 * (z ** 2).sum(axis=-1)), np.ones((len(observations), 1))])
+        return np.hstack([np.exp(-0.5 * (z**2).sum(axis=-1)), np.ones((len(observations), 1))])
 
 
 def fit_linear_q(samples: Samples, space: rlbench.Box, actions_n: int, features: int, ridge: float) -> Policy:
@@ -158,8 +159,9 @@ def fit_linear_q(samples: Samples, space: rlbench.Box, actions_n: int, features:
     """
     seen = samples.observations.reshape(len(samples.observations), -1)
     low, high = space.low.reshape(-1).astype(float), space.high.reshape(-1).astype(float)
-    basis = RadialBasis(np.where(np.isfinite(low), low, seen.min(axis=0)),
-                        np.where(np.isfinite(high), high, seen.max(axis=0)), features)
+    basis = RadialBasis(
+        np.where(np.isfinite(low), low, seen.min(axis=0)), np.where(np.isfinite(high), high, seen.max(axis=0)), features
+    )
     phi, targets = basis(samples.observations), samples.returns - samples.returns.mean()
     weights = np.zeros((phi.shape[1], actions_n))
     for a in range(actions_n):
@@ -174,6 +176,7 @@ def epsilon_greedy(policy: Policy, epsilon: float, actions_n: int, rng: np.rando
         random = rng.random(len(actions)) < epsilon
         actions[random] = rng.integers(actions_n, size=int(random.sum()))
         return actions
+
     return act if epsilon > 0 else policy
 
 
@@ -192,7 +195,7 @@ def main(settings: Settings) -> None:
         else:
             raise ValueError(f"approximate policy iteration needs Discrete or Box observations, not {space}")
         best, best_score, iteration = policy, -np.inf, 0
-        for iteration in range(1, settings.iterations + 1):
+        for _ in range(settings.iterations):
             acting = epsilon_greedy(policy, settings.epsilon, actions_n, rng)
             try:
                 samples = collect(session, acting, settings.episodes_per_iteration, settings.every_step, rng)
@@ -212,10 +215,13 @@ def main(settings: Settings) -> None:
                 break  # the policy stopped changing
             policy = improved
         final = epsilon_greedy(best, settings.epsilon, actions_n, rng)
-        record = session.evaluate_batch(lambda observations, episodes, step:
-                                        final(observations) + session.action_space.start)
-    print(f"approximate policy iteration ({iteration} iterations, best on-policy score {best_score:.4f}): "
-          f"server score {record['score']:.4f} on {record['problem']}")
+        record = session.evaluate_batch(
+            lambda observations, episodes, step: final(observations) + session.action_space.start
+        )
+    print(
+        f"approximate policy iteration ({iteration} iterations, best on-policy score {best_score:.4f}): "
+        f"server score {record['score']:.4f} on {record['problem']}"
+    )
 
 
 if __name__ == "__main__":

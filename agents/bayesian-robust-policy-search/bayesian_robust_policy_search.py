@@ -87,8 +87,7 @@ class Settings:
 U, V, W, X, Y, Z, P, Q, R, QX, QY, QZ = range(12)
 AXES = ((Y, V, QX), (X, U, QY))
 """(position error, velocity, attitude) feeding the roll and the pitch output."""
-HOVER_TRIM = np.array([0.5, 0.04, 0.037, 0.75, -0.02,
-                       0.5, -0.037, -0.032, 0.79, 0.0])
+HOVER_TRIM = np.array([0.5, 0.04, 0.037, 0.75, -0.02, 0.5, -0.037, -0.032, 0.79, 0.0])
 """Per axis: hidden weight, hidden-to-output, velocity, attitude, bias. Hand-made from the
 problem's nominal model: a cascaded PD (attitude loop inside a position loop) whose roll bias
 holds the tilt that balances the tail rotor's side thrust; it hovers at the nominal model."""
@@ -104,16 +103,21 @@ def controller(theta: np.ndarray, observations: np.ndarray) -> np.ndarray:
     """pi_theta: the 4 controls for a batch of observations."""
     actions = np.empty((len(observations), 4))
     for axis, (position, velocity, attitude) in enumerate(AXES):
-        hidden_weight, output_weight, velocity_weight, attitude_weight, bias = theta[5 * axis:5 * axis + 5]
+        hidden_weight, output_weight, velocity_weight, attitude_weight, bias = theta[5 * axis : 5 * axis + 5]
         hidden = np.tanh(hidden_weight * observations[:, position])
-        actions[:, axis] = np.tanh(output_weight * hidden + velocity_weight * observations[:, velocity]
-                                   + attitude_weight * observations[:, attitude] + bias)
+        actions[:, axis] = np.tanh(
+            output_weight * hidden
+            + velocity_weight * observations[:, velocity]
+            + attitude_weight * observations[:, attitude]
+            + bias
+        )
     actions[:, 2] = -YAW_GAIN * observations[:, QZ]
     actions[:, 3] = HOVER_COLLECTIVE + HEAVE_GAINS[0] * observations[:, Z] + HEAVE_GAINS[1] * observations[:, W]
     return np.clip(actions, -1.0, 1.0)
 
 
 # ---- PEGASUS scenarios -----------------------------------------------------------------------
+
 
 class Scenarios:
     """n models x k noise draws, fixed once: row i * k + j flies model i with gust sequence j."""
@@ -122,8 +126,13 @@ class Scenarios:
         self.models, self.noise_draws, self.horizon = models, noise_draws, horizon
         model_seeds = [np.random.SeedSequence([seed, i]).generate_state(1, np.uint64)[0] for i in range(models)]
         start_seeds = np.repeat(np.array(model_seeds, dtype=np.uint64), noise_draws)
-        self.step_seeds = np.stack([np.random.SeedSequence([seed, i, j, 1]).generate_state(horizon, np.uint64)
-                                    for i in range(models) for j in range(noise_draws)])
+        self.step_seeds = np.stack(
+            [
+                np.random.SeedSequence([seed, i, j, 1]).generate_state(horizon, np.uint64)
+                for i in range(models)
+                for j in range(noise_draws)
+            ]
+        )
         self.states, self.observations = session.start_batch(seeds=start_seeds)
 
     def cost(self) -> int:
@@ -138,7 +147,7 @@ def pegasus_returns(session: rlbench.Session, theta: np.ndarray, scenarios: Scen
     states, observations = scenarios.states, scenarios.observations
     for t in range(scenarios.horizon):
         batch = session.sample_batch(states, controller(theta, observations), scenarios.step_seeds[running, t])
-        returns[running] += session.discount ** t * batch.rewards
+        returns[running] += session.discount**t * batch.rewards
         going = ~batch.terminal
         running, states, observations = running[going], batch.states[going], batch.observations[going]
         if len(running) == 0:
@@ -147,6 +156,7 @@ def pegasus_returns(session: rlbench.Session, theta: np.ndarray, scenarios: Scen
 
 
 # ---- the criteria (10.3.2, 10.3.4) -------------------------------------------------------------
+
 
 def bayes_performance(returns: np.ndarray) -> float:
     """Bayesian stationary performance: the mean over models and noise alike (eq. 10.2)."""
@@ -170,12 +180,17 @@ def criterion(settings: Settings):
 
 # ---- Nelder-Mead with random restarts ------------------------------------------------------------
 
+
 def nelder_mead(objective, start: np.ndarray, evaluations: int, simplex_scale: float) -> tuple[np.ndarray, float]:
     """Maximise objective(theta) by the downhill simplex from `start`; returns (theta, value)."""
     steps = simplex_scale * np.maximum(np.abs(start), 0.02)  # a zero weight still gets a real edge
     simplex = np.vstack([start, start + np.diag(steps)])
-    result = minimize(lambda theta: -objective(theta), start, method="Nelder-Mead",
-                      options={"initial_simplex": simplex, "maxfev": evaluations, "xatol": 1e-4, "fatol": 1e-3})
+    result = minimize(
+        lambda theta: -objective(theta),
+        start,
+        method="Nelder-Mead",
+        options={"initial_simplex": simplex, "maxfev": evaluations, "xatol": 1e-4, "fatol": 1e-3},
+    )
     return result.x, -float(result.fun)
 
 
@@ -188,13 +203,19 @@ def optimise(session: rlbench.Session, settings: Settings, log=lambda message: N
     overshoot = len(HOVER_TRIM) + 1
     affordable = (session.budget - len(scenarios.states)) // scenarios.cost() // settings.restarts - overshoot
     if affordable < overshoot:
-        raise SystemExit(f"a budget of {session.budget} samples cannot pay for {settings.restarts} restarts "
-                         f"of {overshoot} rollouts of {scenarios.cost()} samples each")
+        raise SystemExit(
+            f"a budget of {session.budget} samples cannot pay for {settings.restarts} restarts "
+            f"of {overshoot} rollouts of {scenarios.cost()} samples each"
+        )
     best, best_value = HOVER_TRIM.copy(), -math.inf
     for restart in range(settings.restarts):
         start = HOVER_TRIM if restart == 0 else HOVER_TRIM * (1 + settings.restart_scale * rng.standard_normal(10))
-        theta, value = nelder_mead(lambda theta: score(pegasus_returns(session, theta, scenarios)),
-                                   start, min(settings.evaluations, affordable), settings.simplex_scale)
+        theta, value = nelder_mead(
+            lambda theta: score(pegasus_returns(session, theta, scenarios)),
+            start,
+            min(settings.evaluations, affordable),
+            settings.simplex_scale,
+        )
         log(f"restart {restart}: criterion {value:.4f}")
         if value > best_value:
             best, best_value = theta, value

@@ -29,10 +29,10 @@ import matplotlib
 import numpy as np
 
 matplotlib.use("Agg")  # files only, no display
-import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.pyplot as plt
+from bayesian_robust_policy_search import Settings, controller, optimise
 
-import rlbench  # noqa: E402
-from bayesian_robust_policy_search import Settings, controller, optimise  # noqa: E402
+import rlbench
 
 HERE = Path(__file__).resolve().parent
 PROBLEM = "helicopter-hover-v1"
@@ -46,8 +46,18 @@ TRAJECTORY_SEED = 10_000
 
 
 def serve(*options: str) -> list[str]:
-    return [sys.executable, "-m", "rlbench_server", "serve", PROBLEM, "--eval-secret", SECRET,
-            "--budget", str(10**10), *options]
+    return [
+        sys.executable,
+        "-m",
+        "rlbench_server",
+        "serve",
+        PROBLEM,
+        "--eval-secret",
+        SECRET,
+        "--budget",
+        str(10**10),
+        *options,
+    ]
 
 
 def train(settings: Settings, kwargs: str | None) -> dict:
@@ -73,9 +83,14 @@ def evaluate(theta: np.ndarray) -> dict:
         record = session.evaluate_batch(policy)
         horizon = session.horizon
     lengths = last_step + 1
-    return {"score": record["score"], "ci95": record["ci95"], "returns": record["returns"],
-            "lengths": lengths.tolist(), "crashes": int(np.sum(lengths < horizon)),
-            "rms_cyclic_action": (squares / count) ** 0.5}
+    return {
+        "score": record["score"],
+        "ci95": record["ci95"],
+        "returns": record["returns"],
+        "lengths": lengths.tolist(),
+        "crashes": int(np.sum(lengths < horizon)),
+        "rms_cyclic_action": (squares / count) ** 0.5,
+    }
 
 
 def fly(theta: np.ndarray) -> np.ndarray:
@@ -99,8 +114,10 @@ def fly(theta: np.ndarray) -> np.ndarray:
 def quantile_row(name: str, trained_on: str, outcome: dict) -> str:
     returns = np.array(outcome["returns"])
     q05, q10, median = np.quantile(returns, [0.05, 0.10, 0.5])
-    return (f"| {name} | {trained_on} | {outcome['score']:.3f} | {median:.3f} | {q10:.3f} | {q05:.3f} | "
-            f"{returns.min():.3f} | {outcome['crashes']} / {len(returns)} | {outcome['rms_cyclic_action']:.4f} |")
+    return (
+        f"| {name} | {trained_on} | {outcome['score']:.3f} | {median:.3f} | {q10:.3f} | {q05:.3f} | "
+        f"{returns.min():.3f} | {outcome['crashes']} / {len(returns)} | {outcome['rms_cyclic_action']:.4f} |"
+    )
 
 
 def plot_returns(results: dict, path: Path) -> None:
@@ -140,12 +157,16 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--restarts", type=int, default=2, help="Nelder-Mead runs per controller.")
     parser.add_argument("--evaluations", type=int, default=60, help="Criterion evaluations per Nelder-Mead run.")
-    parser.add_argument("--out", default="results", help="Folder for the JSON and the figures, relative to this file's.")
+    parser.add_argument(
+        "--out", default="results", help="Folder for the JSON and the figures, relative to this file's."
+    )
     arguments = parser.parse_args()
     common = {"restarts": arguments.restarts, "evaluations": arguments.evaluations, "seed": 0}
-    plans = {"bayes": (Settings(criterion="bayes", **common), None, "prior"),
-             "robust": (Settings(criterion="robust", alpha=0.1, **common), None, "prior"),
-             "certainty-equivalent": (Settings(criterion="bayes", **common), NOMINAL, "nominal model")}
+    plans = {
+        "bayes": (Settings(criterion="bayes", **common), None, "prior"),
+        "robust": (Settings(criterion="robust", alpha=0.1, **common), None, "prior"),
+        "certainty-equivalent": (Settings(criterion="bayes", **common), NOMINAL, "nominal model"),
+    }
     results, flights = {}, {}
     for name, (settings, kwargs, trained_on) in plans.items():
         print(f"{name}: training on the {trained_on}", file=sys.stderr)
@@ -156,19 +177,24 @@ def main() -> None:
         results[name] = result
     out = HERE / arguments.out
     out.mkdir(parents=True, exist_ok=True)
-    (out / "case_study.json").write_text(json.dumps({"problem": PROBLEM, "eval_secret": SECRET,
-                                                      "episodes": EPISODES, "controllers": results}, indent=2))
+    (out / "case_study.json").write_text(
+        json.dumps({"problem": PROBLEM, "eval_secret": SECRET, "episodes": EPISODES, "controllers": results}, indent=2)
+    )
     plot_returns(results, out / "return_distributions.png")
     plot_trajectories(flights, out / "trajectories.png")
-    print("| controller | trained on | mean return | median | 10% quantile | 5% quantile | worst | crashes "
-          "| RMS cyclic action |")
+    print(
+        "| controller | trained on | mean return | median | 10% quantile | 5% quantile | worst | crashes "
+        "| RMS cyclic action |"
+    )
     print("|---|---|---|---|---|---|---|---|---|")
     for name, result in results.items():
         print(quantile_row(name, result["trained_on"], result["evaluation"]))
     print()
     for name, result in results.items():
-        print(f"{name}: training criterion {result['criterion_value']:.4f} in {result['train_seconds']} s; "
-              f"theta = {np.round(result['theta'], 4).tolist()}")
+        print(
+            f"{name}: training criterion {result['criterion_value']:.4f} in {result['train_seconds']} s; "
+            f"theta = {np.round(result['theta'], 4).tolist()}"
+        )
 
 
 if __name__ == "__main__":

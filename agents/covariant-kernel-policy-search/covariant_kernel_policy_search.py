@@ -58,7 +58,9 @@ try:
     import kernel_reinforce
     from kernel_reinforce import credits, kernel_matrix, probabilities
 except ImportError:  # pragma: no cover - an installation problem, not a run-time one
-    raise SystemExit("covariant-kernel-policy-search builds on kernel-reinforce: pip install -e agents/kernel-reinforce")
+    raise SystemExit(  # noqa: B904 - the ImportError says nothing the message does not
+        "covariant-kernel-policy-search builds on kernel-reinforce: pip install -e agents/kernel-reinforce"
+    )
 
 STEP_RULES = ("fixed", "metric")
 
@@ -109,6 +111,7 @@ def check(settings: Settings) -> None:
 
 # ---- (5.12): kernel least squares ---------------------------------------------------------
 
+
 def orthonormal_basis(gram: np.ndarray) -> np.ndarray:
     """B with B' K(z, z) B = I: the functions sum_j B_ji k(z_j, .) are orthonormal in H and span
     the kernels at z (the eigen-directions of K(z, z) below 1e-10 of the largest are dropped: a
@@ -119,8 +122,9 @@ def orthonormal_basis(gram: np.ndarray) -> np.ndarray:
     return vectors[:, keep] / np.sqrt(eigenvalues[keep])
 
 
-def kernel_least_squares(design: np.ndarray, basis: np.ndarray, targets: np.ndarray, weights: np.ndarray,
-                         ridge: float) -> np.ndarray:
+def kernel_least_squares(
+    design: np.ndarray, basis: np.ndarray, targets: np.ndarray, weights: np.ndarray, ridge: float
+) -> np.ndarray:
     """alpha minimising sum_t w_t (g(o_t) - y_t)^2 + ridge ||g||_H^2 over g = sum_j alpha_j k(z_j, .),
     design_tj = k(z_j, o_t). In the orthonormal basis, alpha = B theta and ||g||_H = |theta|, so
     theta is an ordinary ridge regression on the features design B. Without a ridge the normal
@@ -138,17 +142,25 @@ def kernel_least_squares(design: np.ndarray, basis: np.ndarray, targets: np.ndar
 
 @dataclass
 class Fit:
-    centres: np.ndarray    # z_j, (m, d)
+    centres: np.ndarray  # z_j, (m, d)
     advantage: np.ndarray  # alpha_ja: g(o, a) = sum_j alpha_ja k(z_j, o), (m, actions)
-    value: np.ndarray      # V(o) = sum_j beta_j k(z_j, o), (m,)
+    value: np.ndarray  # V(o) = sum_j beta_j k(z_j, o), (m,)
 
     def __call__(self, points: np.ndarray, width: float) -> np.ndarray:
         """g(o, a) at the points, (n, actions)."""
         return kernel_matrix(points, self.centres, width) @ self.advantage
 
 
-def fit_advantage(points: np.ndarray, actions: np.ndarray, returns: np.ndarray, weights: np.ndarray,
-                  centres: np.ndarray, actions_count: int, width: float, ridge: float) -> Fit:
+def fit_advantage(
+    points: np.ndarray,
+    actions: np.ndarray,
+    returns: np.ndarray,
+    weights: np.ndarray,
+    centres: np.ndarray,
+    actions_count: int,
+    width: float,
+    ridge: float,
+) -> Fit:
     """V by kernel least squares of the returns on o, then g on (o, a) from the residuals
     y_t = Q_t - V(o_t): with the kernel k(o, o')[a = b], one fit per action over its own visits."""
     design, basis = kernel_matrix(points, centres, width), orthonormal_basis(kernel_matrix(centres, centres, width))
@@ -165,10 +177,11 @@ def fisher_length(g: np.ndarray, pi: np.ndarray, weights: np.ndarray) -> float:
     """|g|_F: sqrt(sum_t w_t Var_{pi(.|o_t)} g(o_t, .)), the length of the change eps g makes in
     log pi (the Fisher metric of Theorem 5.3.2 in function space)."""
     centred = g - (pi * g).sum(axis=1, keepdims=True)
-    return float(np.sqrt((weights * (pi * centred ** 2).sum(axis=1)).sum()))
+    return float(np.sqrt((weights * (pi * centred**2).sum(axis=1)).sum()))
 
 
 # ---- the agent ------------------------------------------------------------------------------
+
 
 class Agent(kernel_reinforce.Agent):
     """kernel-reinforce's policy pi_f, episode runner and checkpoints, with Algorithm 4's step.
@@ -176,10 +189,18 @@ class Agent(kernel_reinforce.Agent):
     action taken, which is what the fit needs."""
 
     def __init__(self, session: rlbench.Session, settings: Settings):
-        super().__init__(session, kernel_reinforce.Settings(
-            width=settings.width, tolerance=settings.tolerance, basis_size=settings.basis_size,
-            actions=settings.actions, episodes_per_step=settings.episodes_per_iteration,
-            checkpoint_every=settings.checkpoint_every, seed=settings.seed))
+        super().__init__(
+            session,
+            kernel_reinforce.Settings(
+                width=settings.width,
+                tolerance=settings.tolerance,
+                basis_size=settings.basis_size,
+                actions=settings.actions,
+                episodes_per_step=settings.episodes_per_iteration,
+                checkpoint_every=settings.checkpoint_every,
+                seed=settings.seed,
+            ),
+        )
         self.covariant = settings
 
     def act(self, observations) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -197,8 +218,9 @@ class Agent(kernel_reinforce.Agent):
         weights /= weights.sum()
         distinct = np.unique(points, axis=0)
         centres = distinct[np.sort(self.rng.choice(len(distinct), min(settings.centres, len(distinct)), replace=False))]
-        g = fit_advantage(points, actions, returns, weights, centres, len(self.action_ids), settings.width,
-                          settings.ridge)
+        g = fit_advantage(
+            points, actions, returns, weights, centres, len(self.action_ids), settings.width, settings.ridge
+        )
         pi = probabilities(self.values(points), len(self.action_ids))
         length = fisher_length(g(points, settings.width), pi, weights)
         eps = settings.step_size / max(1.0, length) if settings.step_rule == "metric" else settings.step_size
@@ -206,8 +228,12 @@ class Agent(kernel_reinforce.Agent):
         step = g.advantage[:, 1:] - g.advantage[:, :1] if len(self.action_ids) == 2 else g.advantage
         self.f.add(centres, eps * step)
         self.end_of_step()
-        return {"mean_return": float(np.mean([credits(e.rewards, gamma, 1.0)[0] for e in episodes])),
-                "fisher_length": length, "step": eps, "centres": len(self.f)}
+        return {
+            "mean_return": float(np.mean([credits(e.rewards, gamma, 1.0)[0] for e in episodes])),
+            "fisher_length": length,
+            "step": eps,
+            "centres": len(self.f),
+        }
 
 
 def learn(session: rlbench.Session, settings: Settings) -> tuple[Agent, dict]:
@@ -232,8 +258,10 @@ def main(settings: Settings) -> None:
     check(settings)
     with rlbench.connect(instances=settings.episodes_per_iteration) as session:
         agent, record = learn(session, settings)
-    print(f"covariant-kernel-policy-search: {agent.steps} iterations, {len(agent.f)} centres, "
-          f"server score {record['score']:.4f} on {record['problem']}")
+    print(
+        f"covariant-kernel-policy-search: {agent.steps} iterations, {len(agent.f)} centres, "
+        f"server score {record['score']:.4f} on {record['problem']}"
+    )
 
 
 if __name__ == "__main__":

@@ -68,18 +68,48 @@ VARIANCE_LOW, VARIANCE_HIGH = 0.02, 5.0
 WIDTH = 0.2
 # Step sizes from a few tries on seed 0 (README): the advantages of one trade are about 0.01 in
 # Sharpe units, so the Fisher length of g is about 0.01 and eps = 20 is a metric step of about 0.2.
-COVARIANT = covariant.Settings(width=WIDTH, step_size=20.0, ridge=0.1, centres=100,
-                               episodes_per_iteration=EPISODES_PER_ITERATION, iterations=ITERATIONS,
-                               checkpoint_every=1)
-REINFORCE = kernel_reinforce.Settings(width=WIDTH, step_size=3.0, regularisation=1e-3, basis_size=500,
-                                      episodes_per_step=EPISODES_PER_ITERATION, gradient_steps=ITERATIONS,
-                                      checkpoint_every=1)
+COVARIANT = covariant.Settings(
+    width=WIDTH,
+    step_size=20.0,
+    ridge=0.1,
+    centres=100,
+    episodes_per_iteration=EPISODES_PER_ITERATION,
+    iterations=ITERATIONS,
+    checkpoint_every=1,
+)
+REINFORCE = kernel_reinforce.Settings(
+    width=WIDTH,
+    step_size=3.0,
+    regularisation=1e-3,
+    basis_size=500,
+    episodes_per_step=EPISODES_PER_ITERATION,
+    gradient_steps=ITERATIONS,
+    checkpoint_every=1,
+)
 
 
 def serve(kwargs: dict, seed: int, budget: int, instances: int = 1) -> rlbench.Session:
-    command = [sys.executable, "-m", "rlbench_server", "serve", PROBLEM, "--access", "reset",
-               "--kwargs", json.dumps(kwargs), "--budget", str(budget), "--episodes", str(EVALUATION_EPISODES),
-               "--checkpoint-episodes", str(CHECKPOINT_EPISODES), "--seed", str(seed), "--eval-secret", SECRET]
+    command = [
+        sys.executable,
+        "-m",
+        "rlbench_server",
+        "serve",
+        PROBLEM,
+        "--access",
+        "reset",
+        "--kwargs",
+        json.dumps(kwargs),
+        "--budget",
+        str(budget),
+        "--episodes",
+        str(EVALUATION_EPISODES),
+        "--checkpoint-episodes",
+        str(CHECKPOINT_EPISODES),
+        "--seed",
+        str(seed),
+        "--eval-secret",
+        SECRET,
+    ]
     return rlbench.spawn(command, access="reset", instances=instances)
 
 
@@ -109,11 +139,13 @@ class MarketView:
         return step._replace(observations=self.view(step.observations))
 
     def evaluate_batch(self, policy, *, checkpoint: bool = False) -> dict:
-        return self.session.evaluate_batch(lambda o, episodes, t: policy(self.view(o), episodes, t),
-                                           checkpoint=checkpoint)
+        return self.session.evaluate_batch(
+            lambda o, episodes, t: policy(self.view(o), episodes, t), checkpoint=checkpoint
+        )
 
 
 # ---- the fixed policies ---------------------------------------------------------------------
+
 
 def buy_and_hold(observations, episodes, step):
     if step == 0 and not np.all(observations[:, 2] == 1.0):
@@ -125,13 +157,22 @@ def a_tenth(observations, episodes, step):
     return np.where(observations[:, 2] > 0.1 + 1e-9, SELL, HOLD)
 
 
-def uniform(observations, episodes, step, rng=np.random.default_rng(0)):
+UNIFORM_ACTIONS = np.random.default_rng(0)
+"""The uniform baseline's own stream, shared by its calls."""
+
+
+def uniform(observations, episodes, step, rng=UNIFORM_ACTIONS):
     return rng.integers(3, size=len(observations))
 
 
 def scores(sharpe: dict, wealth: dict) -> dict:
-    return {"sharpe": sharpe["score"], "sharpe_ci95": sharpe["ci95"], "sharpe_returns": sharpe["returns"],
-            "log_wealth": wealth["score"], "log_wealth_ci95": wealth["ci95"]}
+    return {
+        "sharpe": sharpe["score"],
+        "sharpe_ci95": sharpe["ci95"],
+        "sharpe_returns": sharpe["returns"],
+        "log_wealth": wealth["score"],
+        "log_wealth_ci95": wealth["ci95"],
+    }
 
 
 def score_fixed(policy, seed: int = SEEDS[0]) -> dict:
@@ -146,6 +187,7 @@ def score_fixed(policy, seed: int = SEEDS[0]) -> dict:
 
 # ---- the learners ---------------------------------------------------------------------------
 
+
 def score_learner(learn, settings, seed: int) -> tuple[dict, object]:
     settings = type(settings)(**{**asdict(settings), "seed": seed})
     instances = EPISODES_PER_ITERATION
@@ -154,12 +196,18 @@ def score_learner(learn, settings, seed: int) -> tuple[dict, object]:
         agent, record = learn(MarketView(session), settings)
     with serve({}, seed, 0) as session:
         wealth = MarketView(session).evaluate_batch(agent.policy)
-    return {"checkpoints": [c["score"] for c in record["checkpoints"]], **scores(record, wealth),
-            "iterations": agent.steps, "samples_used": record["samples_used"], "centres": len(agent.f),
-            "seconds": round(time.time() - started, 1)}, agent
+    return {
+        "checkpoints": [c["score"] for c in record["checkpoints"]],
+        **scores(record, wealth),
+        "iterations": agent.steps,
+        "samples_used": record["samples_used"],
+        "centres": len(agent.f),
+        "seconds": round(time.time() - started, 1),
+    }, agent
 
 
 # ---- figures ---------------------------------------------------------------------------------
+
 
 def preference(agent, positions: np.ndarray, variances: np.ndarray) -> np.ndarray:
     """pi(BUY | A, v) - pi(SELL | A, v): the expected change of the position, in steps of 0.1."""
@@ -171,6 +219,7 @@ def preference(agent, positions: np.ndarray, variances: np.ndarray) -> np.ndarra
 
 def figures(results: dict, agents: dict, out: Path) -> list[Path]:
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -181,7 +230,7 @@ def figures(results: dict, agents: dict, out: Path) -> list[Path]:
         for axis, offset in zip(axes, (0.0, baseline)):
             curves = np.array([run["checkpoints"] for run in runs]) - offset
             mean = curves.mean(axis=0)
-            line, = axis.plot(iterations, mean, marker="o" if name in agents else None, ms=3, label=name)
+            (line,) = axis.plot(iterations, mean, marker="o" if name in agents else None, ms=3, label=name)
             if name in agents and len(curves) > 1:
                 spread = curves.std(axis=0, ddof=1) / np.sqrt(len(curves))
                 axis.fill_between(iterations, mean - spread, mean + spread, color=line.get_color(), alpha=0.2)
@@ -199,8 +248,15 @@ def figures(results: dict, agents: dict, out: Path) -> list[Path]:
     positions, variances = np.linspace(0, 1, 11), np.geomspace(VARIANCE_LOW, VARIANCE_HIGH, 60)
     figure, axes = plt.subplots(1, len(agents), figsize=(5.5 * len(agents), 4.5), squeeze=False)
     for axis, (name, agent) in zip(axes[0], agents.items()):
-        image = axis.pcolormesh(positions, variances, preference(agent, positions, variances), cmap="RdBu",
-                                vmin=-1, vmax=1, shading="nearest")
+        image = axis.pcolormesh(
+            positions,
+            variances,
+            preference(agent, positions, variances),
+            cmap="RdBu",
+            vmin=-1,
+            vmax=1,
+            shading="nearest",
+        )
         axis.set_yscale("log")
         axis.axhline(1.03, color="k", lw=0.8, ls="--")  # the log-optimal (Kelly) fraction pi / v drops below 1 here
         axis.set_xlabel("position A")
@@ -222,14 +278,19 @@ def paired(run: dict, baseline: dict) -> tuple[float, float]:
 
 def table(results: dict) -> str:
     baseline, start = results["buy-and-hold"][0], results["uniform (f = 0)"][0]
-    rows = [f"| policy | modified Sharpe ratio (server, {EVALUATION_EPISODES} windows) | minus buy-and-hold "
-            "(paired, ± s.e.) | minus uniform (paired, ± s.e.) | log wealth (default reward) |", "|---|---|---|---|---|"]
+    rows = [
+        f"| policy | modified Sharpe ratio (server, {EVALUATION_EPISODES} windows) | minus buy-and-hold "
+        "(paired, ± s.e.) | minus uniform (paired, ± s.e.) | log wealth (default reward) |",
+        "|---|---|---|---|---|",
+    ]
     for name, runs in results.items():
         for seed, run in zip(SEEDS if len(runs) > 1 else ("",), runs):
             label = f"{name}, seed {seed}" if seed != "" else name
             (b, b_error), (u, u_error) = paired(run, baseline), paired(run, start)
-            rows.append(f"| {label} | {run['sharpe']:.3f} | {b:+.3f} ± {b_error:.3f} | {u:+.3f} ± {u_error:.3f} | "
-                        f"{run['log_wealth']:.4f} |")
+            rows.append(
+                f"| {label} | {run['sharpe']:.3f} | {b:+.3f} ± {b_error:.3f} | {u:+.3f} ± {u_error:.3f} | "
+                f"{run['log_wealth']:.4f} |"
+            )
     return "\n".join(rows)
 
 
@@ -237,23 +298,42 @@ def main() -> None:
     out = HERE / "results"
     out.mkdir(exist_ok=True)
     started = time.time()
-    results: dict[str, list[dict]] = {"buy-and-hold": [score_fixed(buy_and_hold)],
-                                      "a tenth in the stock": [score_fixed(a_tenth)],
-                                      "uniform (f = 0)": [score_fixed(uniform)],
-                                      "kernel REINFORCE": [], "covariant kernel policy search": []}
+    results: dict[str, list[dict]] = {
+        "buy-and-hold": [score_fixed(buy_and_hold)],
+        "a tenth in the stock": [score_fixed(a_tenth)],
+        "uniform (f = 0)": [score_fixed(uniform)],
+        "kernel REINFORCE": [],
+        "covariant kernel policy search": [],
+    }
     agents = {}
     for seed in SEEDS:
-        for name, learn, settings in (("kernel REINFORCE", kernel_reinforce.learn, REINFORCE),
-                                      ("covariant kernel policy search", covariant.learn, COVARIANT)):
+        for name, learn, settings in (
+            ("kernel REINFORCE", kernel_reinforce.learn, REINFORCE),
+            ("covariant kernel policy search", covariant.learn, COVARIANT),
+        ):
             run, agent = score_learner(learn, settings, seed)
             results[name].append(run)
             agents.setdefault(name, agent)
-            print(f"seed {seed}, {name}: Sharpe {run['sharpe']:.3f}, log wealth {run['log_wealth']:.4f}, "
-                  f"{run['seconds']} s", file=sys.stderr)
-    (out / "portfolio.json").write_text(json.dumps({
-        "problem": PROBLEM, "kwargs": SHARPE, "eval_secret": SECRET, "seeds": SEEDS, "budget": BUDGET,
-        "evaluation_episodes": EVALUATION_EPISODES, "covariant": asdict(COVARIANT), "reinforce": asdict(REINFORCE),
-        "results": results}))
+            print(
+                f"seed {seed}, {name}: Sharpe {run['sharpe']:.3f}, log wealth {run['log_wealth']:.4f}, "
+                f"{run['seconds']} s",
+                file=sys.stderr,
+            )
+    (out / "portfolio.json").write_text(
+        json.dumps(
+            {
+                "problem": PROBLEM,
+                "kwargs": SHARPE,
+                "eval_secret": SECRET,
+                "seeds": SEEDS,
+                "budget": BUDGET,
+                "evaluation_episodes": EVALUATION_EPISODES,
+                "covariant": asdict(COVARIANT),
+                "reinforce": asdict(REINFORCE),
+                "results": results,
+            }
+        )
+    )
     for path in figures(results, agents, out):
         print(f"wrote {path.relative_to(HERE)}", file=sys.stderr)
     print(table(results))

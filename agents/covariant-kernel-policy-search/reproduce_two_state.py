@@ -35,9 +35,28 @@ BUDGET = TRAINING + CHECKPOINTS * CHECKPOINT_COST
 
 
 def run(agent: Path, seed: int) -> dict:
-    command = [sys.executable, "-m", "rlbench_server", "run", "--problem", "kakade-two-state-v1", "--access",
-               "reset", "--budget", str(BUDGET), "--seed", str(seed), "--eval-secret", SECRET, "--json", "--",
-               sys.executable, str(agent), "--checkpoint-every", "1"]
+    command = [
+        sys.executable,
+        "-m",
+        "rlbench_server",
+        "run",
+        "--problem",
+        "kakade-two-state-v1",
+        "--access",
+        "reset",
+        "--budget",
+        str(BUDGET),
+        "--seed",
+        str(seed),
+        "--eval-secret",
+        SECRET,
+        "--json",
+        "--",
+        sys.executable,
+        str(agent),
+        "--checkpoint-every",
+        "1",
+    ]
     return json.loads(subprocess.run(command, capture_output=True, text=True, check=True).stdout)
 
 

@@ -32,25 +32,36 @@ def exact_value(factored: Factored, theta: np.ndarray, policy: str, horizon: int
     n = len(factored.state_values)
     states = np.array(list(itertools.product(range(2), repeat=n)))
     reboot = policy_table(factored, theta, policy)
-    p_working = np.zeros((len(states), n))        # P(machine k working next | s), the action summed out
+    p_working = np.zeros((len(states), n))  # P(machine k working next | s), the action summed out
     reward = np.zeros(len(states))
     for k, f in enumerate(factored.transition):
         own, parent = states[:, f["state_parents"][0]], states[:, f["state_parents"][1]]
-        p_working[:, k] = (1 - reboot[:, k]) * f["table"][own, parent, 0, 1] + reboot[:, k] * f["table"][own, parent, 1, 1]
+        p_working[:, k] = (1 - reboot[:, k]) * f["table"][own, parent, 0, 1] + reboot[:, k] * f["table"][
+            own, parent, 1, 1
+        ]
     for k, f in enumerate(factored.reward):
         own = states[:, f["state_parents"][0]]
         reward += (1 - reboot[:, k]) * f["table"][own, 0] + reboot[:, k] * f["table"][own, 1]
     transition = np.prod(np.where(states[None, :, :] == 1, p_working[:, None, :], 1 - p_working[:, None, :]), axis=2)
-    distribution = np.prod([np.where(states[:, k] == 1, factored.start[k][1], factored.start[k][0]) for k in range(n)], axis=0)
+    distribution = np.prod(
+        [np.where(states[:, k] == 1, factored.start[k][1], factored.start[k][0]) for k in range(n)], axis=0
+    )
     value = 0.0
     for t in range(horizon):
-        value += discount ** t * distribution @ reward
+        value += discount**t * distribution @ reward
         distribution = distribution @ transition
     return value
 
 
 def exact_gradient(factored, theta, policy, horizon, discount, h=1e-5) -> np.ndarray:
     """Central differences of the exact value (its error, O(h^2), is far below the tolerances used)."""
-    return np.array([(exact_value(factored, theta + h * e, policy, horizon, discount)
-                      - exact_value(factored, theta - h * e, policy, horizon, discount)) / (2 * h)
-                     for e in np.eye(theta.size)])
+    return np.array(
+        [
+            (
+                exact_value(factored, theta + h * e, policy, horizon, discount)
+                - exact_value(factored, theta - h * e, policy, horizon, discount)
+            )
+            / (2 * h)
+            for e in np.eye(theta.size)
+        ]
+    )

@@ -119,6 +119,7 @@ def check(settings: Settings) -> None:
 
 # ---- duals: channel 0 the value, channels 1.. its partial derivatives ---------------------------
 
+
 def times(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """The product rule; an operand with one channel is a constant."""
     if len(x) == 1 or len(y) == 1:
@@ -153,6 +154,7 @@ def leave_one_out(factors: list[np.ndarray]) -> list[np.ndarray]:
 
 # ---- the model: the DBN with the actions summed out ---------------------------------------------
 
+
 class Model:
     """The factored description, each transition factor rewritten over pa_k = its state parents
     and the state variables its action's policy reads, and each reward factor moved onto the
@@ -162,7 +164,9 @@ class Model:
         n = len(factored.state_values)
         self.n, self.d = n, int(factored.state_values[0])
         self.actions = int(factored.action_values[0])
-        if np.any(np.asarray(factored.state_values) != self.d) or np.any(np.asarray(factored.action_values) != self.actions):
+        if np.any(np.asarray(factored.state_values) != self.d) or np.any(
+            np.asarray(factored.action_values) != self.actions
+        ):
             fail("every state variable must have the same number of values, and every action variable too")
         if len(factored.action_values) != n:
             fail("needs one action variable per state variable (a machine each)")
@@ -176,15 +180,18 @@ class Model:
         parents = [state_parents[k] + [v for v in sigma[k] if v not in state_parents[k]] for k in range(n)]
         if len({len(s) for s in sigma}) != 1 or len({len(p) for p in parents}) != 1:
             fail("every machine must have as many neighbours and parents as every other (the parameters are shared)")
-        self.parents = np.array(parents)                             # (n, m)
+        self.parents = np.array(parents)  # (n, m)
         m = self.parents.shape[1]
         # digits[c, s]: the value of slot s in configuration c of pa_k (row-major).
-        self.digits = np.indices((self.d,) * m).reshape(m, -1).T      # (C, m)
+        self.digits = np.indices((self.d,) * m).reshape(m, -1).T  # (C, m)
         configurations = len(self.digits)
-        self.transition = np.stack([                                 # (n, C, A, d)
-            np.asarray(f["table"])[tuple(self.digits[:, parents[k].index(v)] for v in state_parents[k])]
-            for k, f in enumerate(factored.transition)])
-        self.reward = np.zeros((n, configurations, self.actions))    # (n, C, A)
+        self.transition = np.stack(
+            [  # (n, C, A, d)
+                np.asarray(f["table"])[tuple(self.digits[:, parents[k].index(v)] for v in state_parents[k])]
+                for k, f in enumerate(factored.transition)
+            ]
+        )
+        self.reward = np.zeros((n, configurations, self.actions))  # (n, C, A)
         for f in factored.reward:
             reads, acts = [int(v) for v in f["state_parents"]], [int(a) for a in f["action_parents"]]
             if len(acts) > 1:
@@ -196,11 +203,12 @@ class Model:
             self.reward[host] += table if acts else table[:, None]
         # sigma_index[k, c]: the row of theta that configuration c of pa_k selects.
         radix = self.d ** np.arange(len(sigma[0]) - 1, -1, -1)
-        self.sigma_index = np.stack([self.digits[:, [parents[k].index(v) for v in sigma[k]]] @ radix
-                                     for k in range(n)])            # (n, C)
-        self.sigma = np.array(sigma)                                 # (n, |sigma|), for acting
+        self.sigma_index = np.stack(
+            [self.digits[:, [parents[k].index(v) for v in sigma[k]]] @ radix for k in range(n)]
+        )  # (n, C)
+        self.sigma = np.array(sigma)  # (n, |sigma|), for acting
         self.radix = radix
-        self.shape = (self.d ** len(sigma[0]), self.actions - 1)     # theta's shape
+        self.shape = (self.d ** len(sigma[0]), self.actions - 1)  # theta's shape
         self.start = np.stack([np.asarray(p, dtype=float) for p in factored.start])
         # incoming[v]: the (k, s) slots with pa_k[s] = v, flat as k * m + s; slot_rank[k, s]: its place there.
         flat = self.parents.ravel()
@@ -217,14 +225,14 @@ class Model:
         """pi(a | c) for every machine and configuration of pa_k, a dual (1 [+ P], n, C, A)."""
         logits = np.concatenate([np.zeros(self.shape[:1] + (1,)), theta.reshape(self.shape)], axis=1)
         pi = np.exp(logits - logits.max(1, keepdims=True))
-        pi = (pi / pi.sum(1, keepdims=True))[self.sigma_index]                        # (n, C, A)
+        pi = (pi / pi.sum(1, keepdims=True))[self.sigma_index]  # (n, C, A)
         if not derivatives:
             return pi[None]
         # d pi(a) / d theta[r, b] = [row = r] pi(a) ([a = b] - pi(b)), b >= 1.
         rows, b = np.unravel_index(np.arange(theta.size), self.shape)
-        selected = (self.sigma_index[None] == rows[:, None, None])[..., None]       # (P, n, C, 1)
-        pi_b = np.moveaxis(pi[..., b + 1], -1, 0)[..., None]                           # (P, n, C, 1)
-        hot = (np.arange(self.actions)[None] == (b + 1)[:, None])[:, None, None]     # (P, 1, 1, A)
+        selected = (self.sigma_index[None] == rows[:, None, None])[..., None]  # (P, n, C, 1)
+        pi_b = np.moveaxis(pi[..., b + 1], -1, 0)[..., None]  # (P, n, C, 1)
+        hot = (np.arange(self.actions)[None] == (b + 1)[:, None])[:, None, None]  # (P, 1, 1, A)
         return np.concatenate([pi[None], selected * pi[None] * (hot - pi_b)])
 
     def tables(self, theta: np.ndarray, derivatives: bool) -> tuple[np.ndarray, np.ndarray]:
@@ -235,6 +243,7 @@ class Model:
 
 # ---- loopy belief propagation and belief derivative propagation --------------------------------
 
+
 @dataclass
 class Messages:
     """down[:, t-1]: factor t_{t,k} to its child x[t, k]; up[:, t-1, k, s]: to its parent x[t-1, pa_k[s]]."""
@@ -243,7 +252,7 @@ class Messages:
     up: np.ndarray
 
     @classmethod
-    def uniform(cls, model: Model, horizon: int, channels: int) -> "Messages":
+    def uniform(cls, model: Model, horizon: int, channels: int) -> Messages:
         """Algorithm 7's start, t~ = 1 (normalised), with zero derivatives in channels 1.."""
         shape = (horizon, model.n)
         down = np.concatenate([np.full((1, *shape, model.d), 1 / model.d), np.zeros((channels - 1, *shape, model.d))])
@@ -257,21 +266,26 @@ def slice_update(model: Model, messages: Messages, tables, t: int):
     horizon = messages.down.shape[1]
     prior = messages.down[:, t - 2] if t > 1 else model.start[None]
     # Cavities of the parents x[t-1, v] (6.11): the prior message and the other factors' up messages.
-    into = messages.up[:, t - 1].reshape(len(messages.up), -1, model.d)[:, model.incoming]    # (., n, c, d)
+    into = messages.up[:, t - 1].reshape(len(messages.up), -1, model.d)[:, model.incoming]  # (., n, c, d)
     others = leave_one_out([into[:, :, r] for r in range(into.shape[2])])
-    others = np.stack(others, axis=2)[:, model.parents, model.slot_rank]                    # (., n, m, d)
+    others = np.stack(others, axis=2)[:, model.parents, model.slot_rank]  # (., n, m, d)
     parents = normalised(times(prior[:, model.parents], others))
     if t < horizon:
         later = messages.up[:, t].reshape(len(messages.up), -1, model.d)[:, model.incoming]
-        child = normalised(product([later[:, :, r] for r in range(later.shape[2])]))          # (., n, d)
+        child = normalised(product([later[:, :, r] for r in range(later.shape[2])]))  # (., n, d)
     else:
         child = np.ones((1, model.n, model.d))
-    slots = [parents[:, :, s, model.digits[:, s]] for s in range(model.parents.shape[1])]   # each (., n, C)
-    child_sum = times(transition, child[:, :, None]).sum(-1)                                  # (., n, C)
+    slots = [parents[:, :, s, model.digits[:, s]] for s in range(model.parents.shape[1])]  # each (., n, C)
+    child_sum = times(transition, child[:, :, None]).sum(-1)  # (., n, C)
     down = normalised(times(transition, product(slots)[..., None]).sum(-2))
     hot = [(model.digits[:, s, None] == np.arange(model.d)).astype(float) for s in range(len(slots))]  # (C, d)
-    up = np.stack([normalised(np.einsum("pkc,cx->pkx", times(child_sum, rest), hot[s]))
-                   for s, rest in enumerate(leave_one_out(slots))], axis=2)
+    up = np.stack(
+        [
+            normalised(np.einsum("pkc,cx->pkx", times(child_sum, rest), hot[s]))
+            for s, rest in enumerate(leave_one_out(slots))
+        ],
+        axis=2,
+    )
     belief = normalised(times(child_sum, product(slots)))
     return down, up, times(belief, reward).sum((-1, -2))
 
@@ -304,8 +318,10 @@ def solve_fixed_point(model: Model, messages: Messages, tables, weights: np.ndar
     frozen = tuple(table[:1] for table in tables)
 
     def minus_jacobian(vector):
-        direction = Messages(np.stack([fixed.down[0], vector[:sizes[0]].reshape(fixed.down[0].shape)]),
-                             np.stack([fixed.up[0], vector[sizes[0]:].reshape(fixed.up[0].shape)]))
+        direction = Messages(
+            np.stack([fixed.down[0], vector[: sizes[0]].reshape(fixed.down[0].shape)]),
+            np.stack([fixed.up[0], vector[sizes[0] :].reshape(fixed.up[0].shape)]),
+        )
         moved, _ = flood(model, direction, frozen, weights)
         return vector - np.concatenate([moved.down[1].ravel(), moved.up[1].ravel()])
 
@@ -318,8 +334,10 @@ def solve_fixed_point(model: Model, messages: Messages, tables, weights: np.ndar
             fail(f"GMRES did not converge on parameter {p - 1} (info {info})")
         solutions.append(solution)
     derivatives = np.array(solutions).reshape(len(solutions), -1)
-    return Messages(np.concatenate([fixed.down, derivatives[:, :sizes[0]].reshape(-1, *fixed.down.shape[1:])]),
-                    np.concatenate([fixed.up, derivatives[:, sizes[0]:].reshape(-1, *fixed.up.shape[1:])]))
+    return Messages(
+        np.concatenate([fixed.down, derivatives[:, : sizes[0]].reshape(-1, *fixed.down.shape[1:])]),
+        np.concatenate([fixed.up, derivatives[:, sizes[0] :].reshape(-1, *fixed.up.shape[1:])]),
+    )
 
 
 def reward_weights(horizon: int, discount: float, average: bool) -> np.ndarray:
@@ -327,8 +345,9 @@ def reward_weights(horizon: int, discount: float, average: bool) -> np.ndarray:
     return np.full(horizon, 1 / horizon) if average else discount ** np.arange(horizon)
 
 
-def value_and_gradient(model: Model, theta: np.ndarray, weights: np.ndarray, settings: Settings,
-                       gradient: bool = True) -> tuple[float, np.ndarray, int]:
+def value_and_gradient(
+    model: Model, theta: np.ndarray, weights: np.ndarray, settings: Settings, gradient: bool = True
+) -> tuple[float, np.ndarray, int]:
     """The LBP value V(theta) and its DP gradient (zeros if not asked for), and the sweeps LBP took."""
     tables = model.tables(theta, gradient)
     iterate = gradient and settings.derivative == "iterate"
@@ -342,9 +361,10 @@ def value_and_gradient(model: Model, theta: np.ndarray, weights: np.ndarray, set
 
 # ---- acting ---------------------------------------------------------------------------------------
 
+
 def act(model: Model, theta: np.ndarray, observations: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """Sample every machine's action from pi_theta(. | sigma_k(s)) for a batch of states."""
-    rows = np.asarray(observations, dtype=int)[:, model.sigma] @ model.radix                 # (B, n)
+    rows = np.asarray(observations, dtype=int)[:, model.sigma] @ model.radix  # (B, n)
     logits = np.concatenate([np.zeros(rows.shape + (1,)), theta.reshape(model.shape)[rows]], axis=-1)
     pi = np.exp(logits - logits.max(-1, keepdims=True))
     cumulative = np.cumsum(pi / pi.sum(-1, keepdims=True), axis=-1)
@@ -353,7 +373,10 @@ def act(model: Model, theta: np.ndarray, observations: np.ndarray, rng: np.rando
 
 # ---- learning -------------------------------------------------------------------------------------
 
-def learn(session: rlbench.Session, settings: Settings, rng: np.random.Generator) -> tuple[Model, np.ndarray, list[dict]]:
+
+def learn(
+    session: rlbench.Session, settings: Settings, rng: np.random.Generator
+) -> tuple[Model, np.ndarray, list[dict]]:
     """Optimise theta on the DP gradient; returns the model, theta and one history row per iteration."""
     model = Model(session.factored(), settings.policy)
     horizon = settings.horizon or session.horizon
@@ -364,15 +387,26 @@ def learn(session: rlbench.Session, settings: Settings, rng: np.random.Generator
     started = time.perf_counter()
 
     def record(theta, value, gradient):
-        row = {"iteration": len(history), "seconds": time.perf_counter() - started, "approximate_value": value,
-               "gradient_norm": float(np.linalg.norm(gradient)), "theta": theta.tolist()}
-        if settings.checkpoint_every and row["iteration"] % settings.checkpoint_every == 0 \
-                and session.checkpoint_cost <= session.remaining:
-            policy = lambda observations, episodes, step: act(model, theta, observations, rng)  # noqa: E731
+        row = {
+            "iteration": len(history),
+            "seconds": time.perf_counter() - started,
+            "approximate_value": value,
+            "gradient_norm": float(np.linalg.norm(gradient)),
+            "theta": theta.tolist(),
+        }
+        if (
+            settings.checkpoint_every
+            and row["iteration"] % settings.checkpoint_every == 0
+            and session.checkpoint_cost <= session.remaining
+        ):
+            policy = lambda observations, episodes, step: act(model, theta, observations, rng)
             row["server_score"] = session.evaluate_batch(policy, checkpoint=True)["score"]
         history.append(row)
-        print(f"iteration {row['iteration']}: V_LBP = {value:.4f}, |grad| = {row['gradient_norm']:.3g}"
-              + (f", server {row['server_score']:.4f}" if "server_score" in row else ""), file=sys.stderr)
+        print(
+            f"iteration {row['iteration']}: V_LBP = {value:.4f}, |grad| = {row['gradient_norm']:.3g}"
+            + (f", server {row['server_score']:.4f}" if "server_score" in row else ""),
+            file=sys.stderr,
+        )
 
     if settings.optimiser == "ascent":
         for _ in range(settings.iterations):
@@ -382,15 +416,21 @@ def learn(session: rlbench.Session, settings: Settings, rng: np.random.Generator
         value, gradient, _ = value_and_gradient(model, theta, weights, settings)
         record(theta.copy(), value, gradient)
     else:
+
         def negative(x):
             value, gradient, _ = value_and_gradient(model, x, weights, settings)
             return -value / model.n, -gradient / model.n
 
         value, gradient, _ = value_and_gradient(model, theta, weights, settings)
         record(theta.copy(), value, gradient)
-        theta = scipy.optimize.minimize(negative, theta, jac=True, method="CG" if settings.optimiser == "cg" else "L-BFGS-B",
-                                        options={"maxiter": settings.iterations},
-                                        callback=lambda x: record(x.copy(), *value_and_gradient(model, x, weights, settings)[:2])).x
+        theta = scipy.optimize.minimize(
+            negative,
+            theta,
+            jac=True,
+            method="CG" if settings.optimiser == "cg" else "L-BFGS-B",
+            options={"maxiter": settings.iterations},
+            callback=lambda x: record(x.copy(), *value_and_gradient(model, x, weights, settings)[:2]),
+        ).x
     return model, theta, history
 
 
@@ -402,8 +442,10 @@ def main(settings: Settings) -> None:
             fail(f"needs the explicit access model of a factored problem, not {session.access}")
         model, theta, history = learn(session, settings, rng)
         record = session.evaluate_batch(lambda observations, episodes, step: act(model, theta, observations, rng))
-    print(f"derivative propagation, {settings.policy} policy: V_LBP = {history[-1]['approximate_value']:.4f} "
-          f"after {len(history) - 1} iterations; server score {record['score']:.4f} on {record['problem']}")
+    print(
+        f"derivative propagation, {settings.policy} policy: V_LBP = {history[-1]['approximate_value']:.4f} "
+        f"after {len(history) - 1} iterations; server score {record['score']:.4f} on {record['problem']}"
+    )
 
 
 if __name__ == "__main__":

@@ -54,8 +54,21 @@ EXACT_SIZES = (8, 10)
 
 
 def serve(access: str) -> list[str]:
-    return [sys.executable, "-m", "rlbench_server", "serve", "sysadmin-ring-v1", "--kwargs", json.dumps({"n": N}),
-            "--access", access, "--budget", str(BATCH * BATCHES * (HORIZON + 1)), "--eval-secret", "cd" * 32]
+    return [
+        sys.executable,
+        "-m",
+        "rlbench_server",
+        "serve",
+        "sysadmin-ring-v1",
+        "--kwargs",
+        json.dumps({"n": N}),
+        "--access",
+        access,
+        "--budget",
+        str(BATCH * BATCHES * (HORIZON + 1)),
+        "--eval-secret",
+        "cd" * 32,
+    ]
 
 
 def dp_estimate() -> dict:
@@ -74,11 +87,21 @@ def exact_per_machine() -> dict:
     """V / n and dV/dtheta / n by brute force on small rings."""
     rows = {}
     for n in EXACT_SIZES:
-        command = [sys.executable, "-m", "rlbench_server", "serve", "sysadmin-ring-v1", "--kwargs", json.dumps({"n": n})]
+        command = [
+            sys.executable,
+            "-m",
+            "rlbench_server",
+            "serve",
+            "sysadmin-ring-v1",
+            "--kwargs",
+            json.dumps({"n": n}),
+        ]
         with rlbench.spawn(command, access="explicit") as session:
             factored = session.factored()
-        rows[n] = {"value": exact_value(factored, THETA, "local", HORIZON, DISCOUNT) / n,
-                   "gradient": (exact_gradient(factored, THETA, "local", HORIZON, DISCOUNT) / n).tolist()}
+        rows[n] = {
+            "value": exact_value(factored, THETA, "local", HORIZON, DISCOUNT) / n,
+            "gradient": (exact_gradient(factored, THETA, "local", HORIZON, DISCOUNT) / n).tolist(),
+        }
     return rows
 
 
@@ -93,22 +116,29 @@ def monte_carlo(model: Model) -> list[dict]:
             states, _ = session.start_batch(seeds=seeds)
             scores, rewards = [], []
             for t in range(HORIZON):
-                rows_t = np.asarray(states, dtype=int)[:, model.sigma] @ model.radix          # theta row per machine
+                rows_t = np.asarray(states, dtype=int)[:, model.sigma] @ model.radix  # theta row per machine
                 actions = act(model, THETA, states, rng)
                 reboot = 1 / (1 + np.exp(-THETA[rows_t]))
                 # d log pi(a_k | s) / d theta[r] = [row_k = r] (a_k - pi(reboot | s)), summed over machines.
                 scores.append(np.stack([((rows_t == r) * (actions - reboot)).sum(1) for r in range(THETA.size)], 1))
                 states, _, reward, _ = session.sample_batch(states, actions, seeds + t + 1)
-                rewards.append(DISCOUNT ** t * reward)
-            to_go = np.cumsum(np.array(rewards)[::-1], axis=0)[::-1]                          # sum_{t' >= t}, (T, B)
+                rewards.append(DISCOUNT**t * reward)
+            to_go = np.cumsum(np.array(rewards)[::-1], axis=0)[::-1]  # sum_{t' >= t}, (T, B)
             unbaselined.append((np.array(scores) * to_go[..., None]).sum(0))
             # Baseline: the mean reward-to-go of the batch's other episodes, independent of this one's actions.
             to_go = to_go - (to_go.sum(1, keepdims=True) - to_go) / (BATCH - 1)
             per_episode.append((np.array(scores) * to_go[..., None]).sum(0))
             estimates, plain = np.concatenate(per_episode), np.concatenate(unbaselined)
-            rows.append({"episodes": len(estimates), "seconds": time.perf_counter() - started,
-                         "mean": estimates.mean(0).tolist(), "ci95_half_width": half_width(estimates).tolist(),
-                         "no_baseline_mean": plain.mean(0).tolist(), "no_baseline_ci95_half_width": half_width(plain).tolist()})
+            rows.append(
+                {
+                    "episodes": len(estimates),
+                    "seconds": time.perf_counter() - started,
+                    "mean": estimates.mean(0).tolist(),
+                    "ci95_half_width": half_width(estimates).tolist(),
+                    "no_baseline_mean": plain.mean(0).tolist(),
+                    "no_baseline_ci95_half_width": half_width(plain).tolist(),
+                }
+            )
     return rows
 
 
@@ -116,27 +146,39 @@ def main() -> None:
     dp, model = dp_estimate()
     exact = exact_per_machine()
     rows = monte_carlo(model)
-    print(f"DP: dV/dtheta = {np.round(dp['gradient'], 3).tolist()} in {dp['seconds']:.2f} s (V_LBP = {dp['value']:.2f})")
+    print(
+        f"DP: dV/dtheta = {np.round(dp['gradient'], 3).tolist()} in {dp['seconds']:.2f} s (V_LBP = {dp['value']:.2f})"
+    )
     for n, reference in exact.items():
-        print(f"exact on a ring of {n}, times {N / n:g}: V = {reference['value'] * N:.2f}, "
-              f"dV/dtheta = {np.round(np.array(reference['gradient']) * N, 3).tolist()}")
-    print("| episodes | seconds | Monte Carlo dV/dtheta[failed] (95% half-width) | dV/dtheta[working] (95% half-width) |")
+        print(
+            f"exact on a ring of {n}, times {N / n:g}: V = {reference['value'] * N:.2f}, "
+            f"dV/dtheta = {np.round(np.array(reference['gradient']) * N, 3).tolist()}"
+        )
+    print(
+        "| episodes | seconds | Monte Carlo dV/dtheta[failed] (95% half-width) | dV/dtheta[working] (95% half-width) |"
+    )
     print("|---|---|---|---|")
     for row in [rows[i] for i in (0, 8, 40, 80, 120, len(rows) - 1)]:
-        print(f"| {row['episodes']} | {row['seconds']:.1f} | {row['mean'][0]:.3f} ({row['ci95_half_width'][0]:.3f}) "
-              f"| {row['mean'][1]:.3f} ({row['ci95_half_width'][1]:.3f}) |")
+        print(
+            f"| {row['episodes']} | {row['seconds']:.1f} | {row['mean'][0]:.3f} ({row['ci95_half_width'][0]:.3f}) "
+            f"| {row['mean'][1]:.3f} ({row['ci95_half_width'][1]:.3f}) |"
+        )
     for row in (rows[0], rows[-1]):
-        print(f"without the baseline, {row['episodes']} episodes: dV/dtheta = "
-              f"{np.round(row['no_baseline_mean'], 3).tolist()} (95% half-widths "
-              f"{np.round(row['no_baseline_ci95_half_width'], 3).tolist()})")
+        print(
+            f"without the baseline, {row['episodes']} episodes: dV/dtheta = "
+            f"{np.round(row['no_baseline_mean'], 3).tolist()} (95% half-widths "
+            f"{np.round(row['no_baseline_ci95_half_width'], 3).tolist()})"
+        )
     (HERE / "results").mkdir(exist_ok=True)
-    (HERE / "results" / "accuracy.json").write_text(json.dumps({"theta": THETA.tolist(), "dp": dp, "exact_per_machine": exact,
-                                                                   "monte_carlo": rows}, indent=1))
+    (HERE / "results" / "accuracy.json").write_text(
+        json.dumps({"theta": THETA.tolist(), "dp": dp, "exact_per_machine": exact, "monte_carlo": rows}, indent=1)
+    )
     plot(dp, N * np.array(exact[max(EXACT_SIZES)]["gradient"]), rows)
 
 
 def plot(dp: dict, exact: np.ndarray, rows: list[dict]) -> None:
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -146,10 +188,18 @@ def plot(dp: dict, exact: np.ndarray, rows: list[dict]) -> None:
     figure, axis = plt.subplots(figsize=(6, 4))
     axis.plot(seconds, mean, "-", color="C0", label="Monte Carlo (likelihood ratio), running mean")
     axis.fill_between(seconds, mean - error, mean + error, color="C0", alpha=0.2, label="its 95% interval")
-    axis.plot([dp["seconds"], seconds[-1]], [dp["gradient"][PARTIAL]] * 2, ":", color="C3", lw=2,
-              label=f"Derivative Propagation ({dp['seconds']:.2f} s)")
+    axis.plot(
+        [dp["seconds"], seconds[-1]],
+        [dp["gradient"][PARTIAL]] * 2,
+        ":",
+        color="C3",
+        lw=2,
+        label=f"Derivative Propagation ({dp['seconds']:.2f} s)",
+    )
     axis.plot(dp["seconds"], dp["gradient"][PARTIAL], "o", color="C3")
-    axis.axhline(exact[PARTIAL], color="k", lw=0.8, label=f"exact (brute force on a ring of {max(EXACT_SIZES)}, scaled)")
+    axis.axhline(
+        exact[PARTIAL], color="k", lw=0.8, label=f"exact (brute force on a ring of {max(EXACT_SIZES)}, scaled)"
+    )
     axis.set_xscale("log")
     axis.set_xlabel("seconds")
     axis.set_ylabel("dV / dtheta[failed]")

@@ -42,8 +42,21 @@ RUNS = {
 
 
 def serve(episodes: int = EPISODES) -> list[str]:
-    return [sys.executable, "-m", "rlbench_server", "serve", "sysadmin-ring-v1", "--kwargs", json.dumps({"n": N}),
-            "--budget", "0", "--episodes", str(episodes), "--eval-secret", SECRET]
+    return [
+        sys.executable,
+        "-m",
+        "rlbench_server",
+        "serve",
+        "sysadmin-ring-v1",
+        "--kwargs",
+        json.dumps({"n": N}),
+        "--budget",
+        "0",
+        "--episodes",
+        str(episodes),
+        "--eval-secret",
+        SECRET,
+    ]
 
 
 def server_score(model, theta: np.ndarray, seed: int, episodes: int = EPISODES) -> dict:
@@ -68,11 +81,15 @@ def main() -> None:
         print("|---|---|---|---|---|")
         for i in scored:
             row, server = history[i], history[i]["server"]
-            print(f"| {i} | {row['seconds']:.1f} | {row['approximate_value']:.2f} | {server['score']:.2f} "
-                  f"({server['ci95'][0]:.2f}, {server['ci95'][1]:.2f}) | {row['approximate_value'] - server['score']:+.2f} |")
-        print(f"last iterate on {FINAL_EPISODES} episodes: server score {final['score']:.2f} "
-              f"({final['ci95'][0]:.2f}, {final['ci95'][1]:.2f}), V_LBP - server "
-              f"{history[-1]['approximate_value'] - final['score']:+.2f}; theta {np.round(history[-1]['theta'], 2).tolist()}")
+            print(
+                f"| {i} | {row['seconds']:.1f} | {row['approximate_value']:.2f} | {server['score']:.2f} "
+                f"({server['ci95'][0]:.2f}, {server['ci95'][1]:.2f}) | {row['approximate_value'] - server['score']:+.2f} |"
+            )
+        print(
+            f"last iterate on {FINAL_EPISODES} episodes: server score {final['score']:.2f} "
+            f"({final['ci95'][0]:.2f}, {final['ci95'][1]:.2f}), V_LBP - server "
+            f"{history[-1]['approximate_value'] - final['score']:+.2f}; theta {np.round(history[-1]['theta'], 2).tolist()}"
+        )
     (HERE / "results").mkdir(exist_ok=True)
     (HERE / "results" / "learning.json").write_text(json.dumps(results, indent=1))
     plot(results)
@@ -80,6 +97,7 @@ def main() -> None:
 
 def plot(results: dict) -> None:
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -89,13 +107,25 @@ def plot(results: dict) -> None:
         for axis in axes[:, column]:
             for (name, run), colour in zip([(k, v) for k, v in results.items() if optimiser in k], ("C0", "C3")):
                 history = run["history"]
-                axis.plot([r["iteration"] for r in history], [r["approximate_value"] for r in history], ":", color=colour,
-                          label=f"{name.split(',')[0]}: DP (LBP) value")
+                axis.plot(
+                    [r["iteration"] for r in history],
+                    [r["approximate_value"] for r in history],
+                    ":",
+                    color=colour,
+                    label=f"{name.split(',')[0]}: DP (LBP) value",
+                )
                 scored = [r for r in history if "server" in r]
                 score = np.array([r["server"]["score"] for r in scored])
-                axis.errorbar([r["iteration"] for r in scored], score,
-                              yerr=np.abs(np.array([r["server"]["ci95"] for r in scored]).T - score),
-                              fmt="--o", ms=3, color=colour, capsize=2, label=f"{name.split(',')[0]}: server score")
+                axis.errorbar(
+                    [r["iteration"] for r in scored],
+                    score,
+                    yerr=np.abs(np.array([r["server"]["ci95"] for r in scored]).T - score),
+                    fmt="--o",
+                    ms=3,
+                    color=colour,
+                    capsize=2,
+                    label=f"{name.split(',')[0]}: server score",
+                )
             axis.set_xlabel("iteration")
             axis.grid(alpha=0.3)
         axes[0, column].set_title(f"SysAdmin ring of {N}, {optimiser}")

@@ -57,11 +57,18 @@ def main() -> None:
         slope, intercept = np.polyfit(np.log([r["n"] for r in rows]), np.log([r["seconds"] for r in rows]), 1)
         per_machine, overhead = np.polyfit([r["n"] for r in rows], [r["seconds"] for r in rows], 1)
         last = np.log(rows[-1]["seconds"] / rows[-2]["seconds"]) / np.log(rows[-1]["n"] / rows[-2]["n"])
-        results[policy] = {"rows": rows, "exponent": slope, "intercept": intercept, "last_doubling_exponent": last,
-                           "linear_fit": {"seconds_per_machine": per_machine, "overhead_seconds": overhead}}
-        print(f"\n{policy} policy ({len(theta)} parameters): fitted exponent {slope:.2f} "
-              f"({last:.2f} from {rows[-2]['n']} to {rows[-1]['n']}); "
-              f"linear fit {overhead:.3f} s + {1000 * per_machine:.2f} ms per machine")
+        results[policy] = {
+            "rows": rows,
+            "exponent": slope,
+            "intercept": intercept,
+            "last_doubling_exponent": last,
+            "linear_fit": {"seconds_per_machine": per_machine, "overhead_seconds": overhead},
+        }
+        print(
+            f"\n{policy} policy ({len(theta)} parameters): fitted exponent {slope:.2f} "
+            f"({last:.2f} from {rows[-2]['n']} to {rows[-1]['n']}); "
+            f"linear fit {overhead:.3f} s + {1000 * per_machine:.2f} ms per machine"
+        )
         print("| machines | CPU seconds per gradient | LBP sweeps | V_LBP / n |")
         print("|---|---|---|---|")
         for r in rows:
@@ -73,13 +80,16 @@ def main() -> None:
 
 def plot(results: dict) -> None:
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     figure, axis = plt.subplots(figsize=(5.5, 4))
     for policy, result in results.items():
         n = np.array([r["n"] for r in result["rows"]])
-        axis.loglog(n, [r["seconds"] for r in result["rows"]], "o-", label=f"{policy} (exponent {result['exponent']:.2f})")
+        axis.loglog(
+            n, [r["seconds"] for r in result["rows"]], "o-", label=f"{policy} (exponent {result['exponent']:.2f})"
+        )
         axis.loglog(n, np.exp(result["intercept"]) * n ** result["exponent"], ":", color="grey")
     axis.set_xlabel("machines on the ring")
     axis.set_ylabel(f"CPU seconds per DP gradient (T = {HORIZON})")

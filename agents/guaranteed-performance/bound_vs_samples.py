@@ -24,8 +24,9 @@ import subprocess
 import sys
 from pathlib import Path
 
-import rlbench
 from robust_value_iteration import Model, backward_induction, nominal_set
+
+import rlbench
 
 HERE = Path(__file__).resolve().parent
 SECRET = "ab" * 32
@@ -37,9 +38,30 @@ BUDGETS = [500, 2_000, 5_000, 20_000]
 
 def run(problem: tuple[str, str], access: str, budget: int, agent: list[str], seed: int = 0) -> tuple[dict, str]:
     """The result record and the agent's own output of one `rlbench run`."""
-    command = [sys.executable, "-m", "rlbench_server", "run", "--problem", problem[0], "--kwargs", problem[1],
-               "--access", access, "--budget", str(budget), "--episodes", "1000", "--seed", str(seed),
-               "--eval-secret", SECRET, "--json", "--", sys.executable, *agent]
+    command = [
+        sys.executable,
+        "-m",
+        "rlbench_server",
+        "run",
+        "--problem",
+        problem[0],
+        "--kwargs",
+        problem[1],
+        "--access",
+        access,
+        "--budget",
+        str(budget),
+        "--episodes",
+        "1000",
+        "--seed",
+        str(seed),
+        "--eval-secret",
+        SECRET,
+        "--json",
+        "--",
+        sys.executable,
+        *agent,
+    ]
     result = subprocess.run(command, capture_output=True, text=True, check=True)
     return json.loads(result.stdout), result.stderr
 
@@ -65,15 +87,21 @@ def main() -> None:
         print("| samples per (s, a) | budget | guaranteed lower bound | server score of the robust policy | optimum |")
         print("|---|---|---|---|---|")
         for n in SAMPLES_PER_PAIR:
-            record, output = run(problem, "generative", n * (pairs + 1),
-                                 [str(HERE / "guaranteed_performance.py"), "--samples-per-pair", str(n)])
+            record, output = run(
+                problem,
+                "generative",
+                n * (pairs + 1),
+                [str(HERE / "guaranteed_performance.py"), "--samples-per-pair", str(n)],
+            )
             bound = float(re.search(r"expected return is >= (\S+)", output).group(1))
             print(f"| {n:,} | {record['samples_used']:,} | {bound:.4f} | {score(record)} | {best:.4f} |", flush=True)
     for name, problem in problems:
         best, _ = optimum(problem)
         print(f"\nMBIE on the {name} (reset), delta = 0.05:\n")
-        print("| budget | episodes | optimistic value | score, optimistic policy | score, robust policy "
-              "| score, random agent | optimum |")
+        print(
+            "| budget | episodes | optimistic value | score, optimistic policy | score, robust policy "
+            "| score, random agent | optimum |"
+        )
         print("|---|---|---|---|---|---|---|")
         for budget in BUDGETS:
             cells = []
@@ -82,8 +110,11 @@ def main() -> None:
                 cells.append(score(record))
             episodes, value = re.search(r"mbie: (\d+) episodes.*optimistic value (\S+)", output).groups()
             random, _ = run(problem, "reset", budget, [str(HERE.parent / "random" / "random_agent.py")])
-            print(f"| {budget:,} | {episodes} | {float(value):.4f} | {cells[0]} | {cells[1]} | {score(random)} "
-                  f"| {best:.4f} |", flush=True)
+            print(
+                f"| {budget:,} | {episodes} | {float(value):.4f} | {cells[0]} | {cells[1]} | {score(random)} "
+                f"| {best:.4f} |",
+                flush=True,
+            )
 
 
 def spread(runs: int) -> None:
@@ -91,14 +122,23 @@ def spread(runs: int) -> None:
     for name, problem in (("slippery chain (horizon 20)", CHAIN), ("3x3 random maze, cell sensor", MAZE)):
         best, _ = optimum(problem)
         print(f"\nMBIE on the {name} (reset), delta = 0.05, server seeds 0-{runs - 1}, mean [min, max]:\n")
-        print("| budget | score, optimistic policy | score, robust policy | score, random agent "
-              "| optimistic above random | optimum |")
+        print(
+            "| budget | score, optimistic policy | score, robust policy | score, random agent "
+            "| optimistic above random | optimum |"
+        )
         print("|---|---|---|---|---|---|")
         for budget in BUDGETS:
-            scores = {final: [run(problem, "reset", budget, [str(HERE / "mbie.py"), "--final", final], seed)[0]["score"]
-                              for seed in range(runs)] for final in ("optimistic", "robust")}
-            scores["random"] = [run(problem, "reset", budget, [str(HERE.parent / "random" / "random_agent.py")],
-                                    seed)[0]["score"] for seed in range(runs)]
+            scores = {
+                final: [
+                    run(problem, "reset", budget, [str(HERE / "mbie.py"), "--final", final], seed)[0]["score"]
+                    for seed in range(runs)
+                ]
+                for final in ("optimistic", "robust")
+            }
+            scores["random"] = [
+                run(problem, "reset", budget, [str(HERE.parent / "random" / "random_agent.py")], seed)[0]["score"]
+                for seed in range(runs)
+            ]
             cells = [f"{sum(v) / runs:.3f} [{min(v):.3f}, {max(v):.3f}]" for v in scores.values()]
             above = sum(o > r for o, r in zip(scores["optimistic"], scores["random"]))
             print(f"| {budget:,} | {' | '.join(cells)} | {above} of {runs} | {best:.4f} |", flush=True)

@@ -37,10 +37,10 @@ import argparse
 from dataclasses import dataclass
 
 import numpy as np
+from robust_value_iteration import Model, act, backward_induction, kl_set, kl_worst_case
 
 import rlbench
 from rlbench.spaces import Discrete
-from robust_value_iteration import Model, act, backward_induction, kl_set, kl_worst_case
 
 
 @dataclass
@@ -80,6 +80,7 @@ def events(num_states: int, num_actions: int, reward_range: tuple[float, float])
 @dataclass
 class Counts:
     """What the samples say about a fully observed tabular problem."""
+
     transitions: np.ndarray  # N[s, a, s']
     reward_sums: np.ndarray  # sum of the rewards seen at (s, a)
     starts: np.ndarray  # start draws per state
@@ -87,9 +88,14 @@ class Counts:
     terminal: np.ndarray  # states seen to end an episode
 
     @classmethod
-    def empty(cls, num_states: int, num_actions: int) -> "Counts":
-        return cls(np.zeros((num_states, num_actions, num_states)), np.zeros((num_states, num_actions)),
-                   np.zeros(num_states), np.zeros(num_states, bool), np.zeros(num_states, bool))
+    def empty(cls, num_states: int, num_actions: int) -> Counts:
+        return cls(
+            np.zeros((num_states, num_actions, num_states)),
+            np.zeros((num_states, num_actions)),
+            np.zeros(num_states),
+            np.zeros(num_states, bool),
+            np.zeros(num_states, bool),
+        )
 
     def add(self, states, actions, next_states, rewards, terminal) -> None:
         np.add.at(self.transitions, (states, actions, next_states), 1)
@@ -98,8 +104,9 @@ class Counts:
         self.terminal[next_states[np.asarray(terminal, bool)]] = True
 
 
-def confidence_model(counts: Counts, reward_range: tuple[float, float], delta: float,
-                     disturber: str) -> tuple[Model, np.ndarray, float]:
+def confidence_model(
+    counts: Counts, reward_range: tuple[float, float], delta: float, disturber: str
+) -> tuple[Model, np.ndarray, float]:
     """The empirical model with each row's radius, and the start's radius, for a per-event delta.
 
     Rewards are moved to the pessimistic ("min") or optimistic ("max") end of their Hoeffding
@@ -136,20 +143,20 @@ def start_bound(start: np.ndarray, value: np.ndarray, radius: float, disturber: 
     `start` is mu_hat over the real states (no phantom): mu may put mass on any of them."""
     sign = 1.0 if disturber == "min" else -1.0
     states = len(start)
-    extreme, _ = kl_worst_case(sign * value[None, :states], start[None, :], np.array([radius]),
-                               "nominal_to_model", np.ones((1, states), bool))
+    extreme, _ = kl_worst_case(
+        sign * value[None, :states], start[None, :], np.array([radius]), "nominal_to_model", np.ones((1, states), bool)
+    )
     return float(sign * extreme[0])
 
 
-def plan_in_set(counts: Counts, reward_range: tuple[float, float], discount: float, horizon: int,
-                delta: float, disturber: str) -> tuple[np.ndarray, float]:
+def plan_in_set(
+    counts: Counts, reward_range: tuple[float, float], discount: float, horizon: int, delta: float, disturber: str
+) -> tuple[np.ndarray, float]:
     """Robust (or optimistic) backward induction on the confidence model, with delta split over
     every event: the policy pi[t, s] (phantom column dropped) and its bound from the start."""
     S, A, _ = counts.transitions.shape
-    model, radius, start_radius = confidence_model(counts, reward_range, delta / events(S, A, reward_range),
-                                                   disturber)
-    policy, value = backward_induction(model, kl_set(model, radius, "nominal_to_model"), discount, horizon,
-                                       disturber)
+    model, radius, start_radius = confidence_model(counts, reward_range, delta / events(S, A, reward_range), disturber)
+    policy, value = backward_induction(model, kl_set(model, radius, "nominal_to_model"), discount, horizon, disturber)
     return policy[:, :S], start_bound(model.start[:S], value, start_radius, disturber)
 
 
@@ -160,9 +167,11 @@ def fully_observed_discrete(session: rlbench.Session, who: str) -> tuple[int, in
     """|S| and |A|, refusing problems whose states and actions are not Discrete or not the observations."""
     spaces = (session.state_space or session.observation_space, session.observation_space, session.action_space)
     if not all(isinstance(space, Discrete) and space.start == 0 for space in spaces) or spaces[0].n != spaces[1].n:
-        raise SystemExit(f"{who}: needs a tabular, fully observed problem (Discrete states from 0 equal to the "
-                         f"Discrete observations, Discrete actions); {session.problem} has states {spaces[0]}, "
-                         f"observations {spaces[1]}, actions {spaces[2]}")
+        raise SystemExit(
+            f"{who}: needs a tabular, fully observed problem (Discrete states from 0 equal to the "
+            f"Discrete observations, Discrete actions); {session.problem} has states {spaces[0]}, "
+            f"observations {spaces[1]}, actions {spaces[2]}"
+        )
     return spaces[0].n, spaces[2].n
 
 
@@ -170,11 +179,13 @@ def draw(session: rlbench.Session, states: np.ndarray, actions: np.ndarray, coun
     """Sample each (states[i], actions[i]) once, in batches the server accepts, into `counts`."""
     step = session.welcome["limits"]["max_batch"]
     for first in range(0, len(states), step):
-        s, a = states[first:first + step], actions[first:first + step]
+        s, a = states[first : first + step], actions[first : first + step]
         batch = session.sample_batch(s, a)
         if not np.array_equal(batch.states, batch.observations):
-            raise SystemExit("guaranteed performance: an observation differs from its state; the problem is not "
-                             "fully observed and a policy on states cannot be evaluated")
+            raise SystemExit(
+                "guaranteed performance: an observation differs from its state; the problem is not "
+                "fully observed and a policy on states cannot be evaluated"
+            )
         counts.add(s, a, batch.states, batch.rewards, batch.terminal)
 
 
@@ -184,8 +195,10 @@ def sample_every_pair(session: rlbench.Session, samples_per_pair: int, who: str)
     S, A = fully_observed_discrete(session, who)
     n = samples_per_pair or session.budget // (S * A + 1)
     if n < 1 or n * (S * A + 1) > session.budget:
-        raise SystemExit(f"{who}: {n} samples of each of the {S * A} pairs and of the start "
-                         f"do not fit in the budget of {session.budget}; it needs at least {S * A + 1}")
+        raise SystemExit(
+            f"{who}: {n} samples of each of the {S * A} pairs and of the start "
+            f"do not fit in the budget of {session.budget}; it needs at least {S * A + 1}"
+        )
     counts = Counts.empty(S, A)
     step = session.welcome["limits"]["max_batch"]
     for first in range(0, n, step):
@@ -201,8 +214,7 @@ def learn(session: rlbench.Session, settings: Settings) -> tuple[np.ndarray, flo
     if not 0 < settings.delta < 1:
         raise SystemExit(f"guaranteed performance: --delta must lie in (0, 1), got {settings.delta}")
     counts, n = sample_every_pair(session, settings.samples_per_pair, "guaranteed performance")
-    policy, bound = plan_in_set(counts, session.reward_range, session.discount, session.horizon,
-                                settings.delta, "min")
+    policy, bound = plan_in_set(counts, session.reward_range, session.discount, session.horizon, settings.delta, "min")
     return policy, bound, n
 
 
@@ -210,8 +222,10 @@ def main(settings: Settings) -> None:
     with rlbench.connect() as session:
         policy, bound, n = learn(session, settings)
         record = session.evaluate_batch(lambda observations, episodes, step: act(policy, step)[observations])
-    print(f"guaranteed performance: n = {n} samples per (s, a); with probability >= {1 - settings.delta:g} "
-          f"(delta = {settings.delta:g}) the robust policy's expected return is >= {bound:.6f}")
+    print(
+        f"guaranteed performance: n = {n} samples per (s, a); with probability >= {1 - settings.delta:g} "
+        f"(delta = {settings.delta:g}) the robust policy's expected return is >= {bound:.6f}"
+    )
     print(f"  server score: {record['score']:.6f} on {record['problem']} ({record['samples_used']} samples used)")
 
 

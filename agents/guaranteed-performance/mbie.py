@@ -40,10 +40,10 @@ import argparse
 from dataclasses import dataclass
 
 import numpy as np
-
-import rlbench
 from guaranteed_performance import Counts, fully_observed_discrete, plan_in_set
 from robust_value_iteration import act
+
+import rlbench
 
 
 @dataclass
@@ -77,8 +77,13 @@ def explore(session: rlbench.Session, settings: Settings) -> tuple[np.ndarray, f
         while not ended and session.remaining:
             action = int(act(policy, t)[observation])
             step = session.step(action)
-            counts.add(np.array([observation]), np.array([action]), np.array([step.observation]),
-                       np.array([step.reward]), np.array([step.terminated]))
+            counts.add(
+                np.array([observation]),
+                np.array([action]),
+                np.array([step.observation]),
+                np.array([step.reward]),
+                np.array([step.terminated]),
+            )
             observation, t = int(step.observation), t + 1
             ended = step.terminated or step.truncated
         episodes += 1
@@ -95,13 +100,18 @@ def main(settings: Settings) -> None:
             raise SystemExit(f"mbie: explores by acting under the reset access model, not {session.access}")
         policy, value, counts, episodes = explore(session, settings)
         if settings.final == "robust":
-            policy, _ = plan_in_set(counts, session.reward_range, session.discount, session.horizon, settings.delta,
-                                    "min")
+            policy, _ = plan_in_set(
+                counts, session.reward_range, session.discount, session.horizon, settings.delta, "min"
+            )
         record = session.evaluate_batch(lambda observations, episodes, step: act(policy, step)[observations])
-    print(f"mbie: {episodes} episodes, {int(counts.transitions.sum())} transitions, "
-          f"{int((counts.transitions.sum(axis=2) > 0).sum())} of {counts.reward_sums.size} pairs tried; "
-          f"optimistic value {value:.6f} (delta = {settings.delta:g})")
-    print(f"  server score of the {settings.final} policy: {record['score']:.6f} on {record['problem']} ({record['samples_used']} samples used)")
+    print(
+        f"mbie: {episodes} episodes, {int(counts.transitions.sum())} transitions, "
+        f"{int((counts.transitions.sum(axis=2) > 0).sum())} of {counts.reward_sums.size} pairs tried; "
+        f"optimistic value {value:.6f} (delta = {settings.delta:g})"
+    )
+    print(
+        f"  server score of the {settings.final} policy: {record['score']:.6f} on {record['problem']} ({record['samples_used']} samples used)"
+    )
 
 
 def parse(arguments: list[str] | None = None) -> Settings:

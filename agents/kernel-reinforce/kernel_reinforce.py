@@ -115,9 +115,13 @@ def check(settings: Settings) -> None:
         fail(f"--mode is batch or online, not {settings.mode!r}")
     if not settings.width > 0:
         fail(f"--width must be positive, not {settings.width}")
-    if not (settings.step_size > 0 and settings.regularisation >= 0 and settings.step_size * settings.regularisation < 1):
-        fail("--step-size must be positive and --regularisation non-negative, with step_size * regularisation < 1 "
-             f"(the shrink factor 1 - alpha lambda must stay in (0, 1]); got {settings.step_size}, {settings.regularisation}")
+    if not (
+        settings.step_size > 0 and settings.regularisation >= 0 and settings.step_size * settings.regularisation < 1
+    ):
+        fail(
+            "--step-size must be positive and --regularisation non-negative, with step_size * regularisation < 1 "
+            f"(the shrink factor 1 - alpha lambda must stay in (0, 1]); got {settings.step_size}, {settings.regularisation}"
+        )
     if settings.episodes_per_step < 1 or settings.gradient_steps < 0 or settings.checkpoint_every < 0:
         fail("--episodes-per-step must be at least 1, --gradient-steps and --checkpoint-every at least 0")
     if not 0 <= settings.eligibility_decay <= 1:
@@ -130,8 +134,9 @@ def check(settings: Settings) -> None:
 
 # ---- the kernel and the observations ----------------------------------------------------------
 
+
 def gaussian(squared_distance: np.ndarray, width: float) -> np.ndarray:
-    return np.exp(-squared_distance / (2 * width ** 2))
+    return np.exp(-squared_distance / (2 * width**2))
 
 
 def kernel_matrix(a: np.ndarray, b: np.ndarray, width: float) -> np.ndarray:
@@ -162,6 +167,7 @@ class Embedding:
 
 # ---- 4.4.1: KD-tree evaluation of sum_i c_i k(x_i, q) ---------------------------------------
 
+
 class KernelTree:
     """A balanced KD-tree over the centres, built level by level: each node splits its points at
     the median of its widest dimension, and caches its bounding box and the sums of its
@@ -172,15 +178,18 @@ class KernelTree:
     def __init__(self, centres: np.ndarray, coefficients: np.ndarray, width: float):
         n, self.width, self.outputs = len(centres), width, coefficients.shape[1]
         self.depth = math.ceil(math.log2(n / LEAF_SIZE)) if n > LEAF_SIZE else 0
-        leaf = math.ceil(n / 2 ** self.depth) if n else 0
-        index = np.arange(leaf * 2 ** self.depth) % max(n, 1)
+        leaf = math.ceil(n / 2**self.depth) if n else 0
+        index = np.arange(leaf * 2**self.depth) % max(n, 1)
         points = centres[index] if n else np.zeros((0, centres.shape[1]))
-        weights = np.where((np.arange(len(index)) < n)[:, None], coefficients[index], 0.0) if n else \
-            np.zeros((0, self.outputs))
+        weights = (
+            np.where((np.arange(len(index)) < n)[:, None], coefficients[index], 0.0)
+            if n
+            else np.zeros((0, self.outputs))
+        )
         self.low, self.high, self.sums, self.absolute = [], [], [], []
         for level in range(self.depth + 1):
-            nodes = points.reshape(2 ** level, -1, points.shape[1])
-            node_weights = weights.reshape(2 ** level, -1, self.outputs)
+            nodes = points.reshape(2**level, -1, points.shape[1])
+            node_weights = weights.reshape(2**level, -1, self.outputs)
             self.low.append(nodes.min(axis=1) if leaf else np.zeros((1, points.shape[1])))
             self.high.append(nodes.max(axis=1) if leaf else np.zeros((1, points.shape[1])))
             self.sums.append(node_weights.sum(axis=1))
@@ -190,8 +199,8 @@ class KernelTree:
                 order = np.take_along_axis(nodes, axis[:, None, None], axis=2)[:, :, 0].argsort(axis=1, kind="stable")
                 points = np.take_along_axis(nodes, order[:, :, None], axis=1).reshape(points.shape)
                 weights = np.take_along_axis(node_weights, order[:, :, None], axis=1).reshape(weights.shape)
-        self.leaf_points = points.reshape(2 ** self.depth, leaf, points.shape[1])
-        self.leaf_weights = weights.reshape(2 ** self.depth, leaf, self.outputs)
+        self.leaf_points = points.reshape(2**self.depth, leaf, points.shape[1])
+        self.leaf_weights = weights.reshape(2**self.depth, leaf, self.outputs)
 
     def __call__(self, queries: np.ndarray, tolerance: float) -> tuple[np.ndarray, np.ndarray]:
         """f at each query, and a bound on each value's error (at most tolerance * sum |c|)."""
@@ -209,7 +218,7 @@ class KernelTree:
             if level < self.depth:
                 which, node = np.repeat(which, 2), (2 * node[:, None] + np.array([0, 1])).ravel()
         for start in range(0, len(which), 4096):  # the leaves left over are summed exactly
-            w, n = which[start:start + 4096], node[start:start + 4096]
+            w, n = which[start : start + 4096], node[start : start + 4096]
             k = gaussian(((self.leaf_points[n] - queries[w][:, None, :]) ** 2).sum(axis=2), self.width)
             _scatter(values, w, np.einsum("pl,plf->pf", k, self.leaf_weights[n]))
         return values, bound
@@ -221,6 +230,7 @@ def _scatter(out: np.ndarray, rows: np.ndarray, values: np.ndarray) -> None:
 
 
 # ---- f = sum_i c_i k(x_i, .) -----------------------------------------------------------------
+
 
 class KernelFunction:
     """f = scale * sum_i c_i k(x_i, .), with c (n, outputs): one column per function (1 for the
@@ -290,6 +300,7 @@ class KernelFunction:
 
 # ---- the policy: (4.5) and (4.6) ------------------------------------------------------------
 
+
 def probabilities(values: np.ndarray, actions: int) -> np.ndarray:
     """pi(. | o) from f(o): logistic for two actions (one function), softmax for more."""
     if actions == 2:
@@ -313,6 +324,7 @@ def sample(values: np.ndarray, actions: int, rng: np.random.Generator) -> np.nda
 
 # ---- a step in function space -----------------------------------------------------------------
 
+
 def move(f: KernelFunction, settings: Settings, indices: np.ndarray, gradient: np.ndarray) -> None:
     """f's step along the functional gradient sum_i gradient_i k(f.centres[indices]_i, .):
     added to those kernels' coefficients (functional), or, naively, the coefficient gradient of
@@ -328,7 +340,7 @@ def credits(rewards: np.ndarray, discount: float, decay: float) -> np.ndarray:
     """sum_{t' >= t} decay^(t'-t) discount^t' r_t' for each t."""
     out, tail = np.zeros(len(rewards)), 0.0
     for t in reversed(range(len(rewards))):
-        tail = discount ** t * rewards[t] + decay * tail
+        tail = discount**t * rewards[t] + decay * tail
         out[t] = tail
     return out
 
@@ -338,15 +350,15 @@ def mean_by_step(series: list[np.ndarray]) -> np.ndarray:
     length = max((len(s) for s in series), default=0)
     total, count = np.zeros(length), np.zeros(length)
     for s in series:
-        total[:len(s)] += s
-        count[:len(s)] += 1
+        total[: len(s)] += s
+        count[: len(s)] += 1
     return total / np.maximum(count, 1)
 
 
 @dataclass
 class Episode:
-    points: np.ndarray   # embedded observations o_t, (T, d)
-    scores: np.ndarray   # g_t, (T, outputs)
+    points: np.ndarray  # embedded observations o_t, (T, d)
+    scores: np.ndarray  # g_t, (T, outputs)
     rewards: np.ndarray  # r_t, (T,)
 
 
@@ -360,8 +372,11 @@ class Agent:
         if not isinstance(space, rlbench.Discrete):
             fail(f"needs Discrete actions, not {space}")
         try:
-            ids = [int(a) for a in settings.actions.split(",")] if settings.actions else \
-                list(range(space.start, space.start + space.n))
+            ids = (
+                [int(a) for a in settings.actions.split(",")]
+                if settings.actions
+                else list(range(space.start, space.start + space.n))
+            )
         except ValueError:
             fail(f"--actions is a comma-separated list of action ids, not {settings.actions!r}")
         if len(set(ids)) != len(ids) or len(ids) < 2 or not all(space.start <= a < space.start + space.n for a in ids):
@@ -375,8 +390,10 @@ class Agent:
             try:
                 self.prior = np.array([float(w) for w in settings.prior.split(",")]).reshape(self.prior.shape)
             except ValueError:
-                fail(f"--prior needs {self.prior.size} comma-separated numbers (observation dimensions x "
-                     f"functions), got {settings.prior!r}")
+                fail(
+                    f"--prior needs {self.prior.size} comma-separated numbers (observation dimensions x "
+                    f"functions), got {settings.prior!r}"
+                )
         self.checkpoints, self.steps = 0, 0
         self.log: list[dict] = []  # per step: the episodes it learned from (their mean return and length)
         self.max_checkpoints = session.welcome["limits"].get("max_checkpoints", 0)
@@ -397,12 +414,18 @@ class Agent:
 
     def checkpoint(self, step: int) -> None:
         every = self.settings.checkpoint_every
-        if every and step % every == 0 and self.checkpoints < self.max_checkpoints \
-                and self.session.checkpoint_cost <= self.session.remaining:
+        if (
+            every
+            and step % every == 0
+            and self.checkpoints < self.max_checkpoints
+            and self.session.checkpoint_cost <= self.session.remaining
+        ):
             record = self.session.evaluate_batch(self.policy, checkpoint=True)
             self.checkpoints += 1
-            print(f"kernel-reinforce: step {step}, {len(self.f)} centres, checkpoint score {record['score']:.4f}",
-                  file=sys.stderr)
+            print(
+                f"kernel-reinforce: step {step}, {len(self.f)} centres, checkpoint score {record['score']:.4f}",
+                file=sys.stderr,
+            )
 
     def end_of_step(self) -> None:
         if self.settings.basis_size:
@@ -433,7 +456,7 @@ class Agent:
             for i in ended[kept[ended]]:
                 path_points, path_scores, rewards = zip(*paths[i])
                 done.append(Episode(np.array(path_points), np.array(path_scores), np.array(rewards)))
-            fresh = ended[:max(count - started, 0)]
+            fresh = ended[: max(count - started, 0)]
             kept[ended], kept[fresh], started = False, True, started + len(fresh)
             observations = step.observations.copy()
             if ended.size and kept.any():
@@ -450,7 +473,7 @@ class Agent:
         credit = [credits(e.rewards, self.session.discount, settings.eligibility_decay) for e in episodes]
         if settings.baseline:
             baseline = mean_by_step(credit)
-            credit = [c - baseline[:len(c)] for c in credit]
+            credit = [c - baseline[: len(c)] for c in credit]
         gradient = np.vstack([c[:, None] * e.scores for c, e in zip(credit, episodes)]) / len(episodes)
         f.shrink(1 - settings.step_size * settings.regularisation)
         indices = f.add(np.vstack([e.points for e in episodes]), np.zeros_like(gradient))
@@ -465,7 +488,7 @@ class Agent:
         past episodes, for the baseline."""
         settings, f, session = self.settings, self.f, self.session
         shrink = 1 - settings.step_size * settings.regularisation
-        baseline = mean_by_step(history[-settings.episodes_per_step:]) if settings.baseline else np.zeros(0)
+        baseline = mean_by_step(history[-settings.episodes_per_step :]) if settings.baseline else np.zeros(0)
         session.afford(1)
         _, observations = session.reset_batch()
         indices, eligibility, points, scores, rewards = [], np.zeros((0, f.coefficients.shape[1])), [], [], []
@@ -476,7 +499,7 @@ class Agent:
             indices.append(f.add(point, np.zeros_like(g))[0])
             eligibility = np.vstack([settings.eligibility_decay * eligibility, g])
             f.shrink(shrink)
-            change = session.discount ** t * step.rewards[0] * eligibility
+            change = session.discount**t * step.rewards[0] * eligibility
             if t < len(baseline):  # the baseline's share of kernel t, known as soon as it is added
                 change[-1] -= baseline[t] * g[0]
             if change.any():
@@ -507,9 +530,14 @@ def learn(session: rlbench.Session, settings: Settings) -> tuple[Agent, dict]:
         except rlbench.BudgetExhausted:
             break  # an unfinished batch or episode is dropped
         steps += 1
-        agent.log.append({"step": steps, "centres": len(agent.f),
-                          "mean_return": float(np.mean([credits(e.rewards, session.discount, 1.0)[0] for e in episodes])),
-                          "mean_length": float(np.mean([len(e.rewards) for e in episodes]))})
+        agent.log.append(
+            {
+                "step": steps,
+                "centres": len(agent.f),
+                "mean_return": float(np.mean([credits(e.rewards, session.discount, 1.0)[0] for e in episodes])),
+                "mean_length": float(np.mean([len(e.rewards) for e in episodes])),
+            }
+        )
         print(f"kernel-reinforce: {agent.log[-1]}", file=sys.stderr)
         agent.checkpoint(steps)
     agent.steps = steps
@@ -525,8 +553,10 @@ def main(settings: Settings) -> None:
     check(settings)
     with rlbench.connect(instances=instances(settings)) as session:
         agent, record = learn(session, settings)
-    print(f"kernel-reinforce ({settings.variant}, {settings.mode}): {agent.steps} steps, {len(agent.f)} centres, "
-          f"server score {record['score']:.4f} on {record['problem']}")
+    print(
+        f"kernel-reinforce ({settings.variant}, {settings.mode}): {agent.steps} steps, {len(agent.f)} centres, "
+        f"server score {record['score']:.4f} on {record['problem']}"
+    )
 
 
 if __name__ == "__main__":

@@ -63,8 +63,9 @@ GRID = 401
 
 PUMP = "0,20"
 """f_0 = 20 v / 0.07: push in the direction of the velocity (the semi-parametric prior of 4.6)."""
-SHARED = Settings(actions="0,2", width=0.03, episodes_per_step=50, regularisation=1e-3, gradient_steps=STEPS,
-                  checkpoint_every=1)
+SHARED = Settings(
+    actions="0,2", width=0.03, episodes_per_step=50, regularisation=1e-3, gradient_steps=STEPS, checkpoint_every=1
+)
 RUNS = {
     "functional, f = 0": replace(SHARED, step_size=30.0, basis_size=1500),
     "functional, pumping prior": replace(SHARED, step_size=30.0, basis_size=1500, prior=PUMP),
@@ -75,9 +76,25 @@ RUNS = {
 
 
 def serve(seed: int, budget: int) -> list[str]:
-    return [sys.executable, "-m", "rlbench_server", "serve", PROBLEM, "--access", "reset", "--budget", str(budget),
-            "--episodes", str(EPISODES), "--checkpoint-episodes", str(CHECKPOINT_EPISODES), "--seed", str(seed),
-            "--eval-secret", SECRET]
+    return [
+        sys.executable,
+        "-m",
+        "rlbench_server",
+        "serve",
+        PROBLEM,
+        "--access",
+        "reset",
+        "--budget",
+        str(budget),
+        "--episodes",
+        str(EPISODES),
+        "--checkpoint-episodes",
+        str(CHECKPOINT_EPISODES),
+        "--seed",
+        str(seed),
+        "--eval-secret",
+        SECRET,
+    ]
 
 
 class TrainingBudget:
@@ -108,6 +125,7 @@ class TrainingBudget:
 
 # ---- the reference: value iteration on a grid ----------------------------------------------------
 
+
 def dynamics(x: np.ndarray, v: np.ndarray, action: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The spec sheet's step, vectorised: (x', v', reward); reward != 0 means the episode ended."""
     v = np.clip(v + 0.001 * (action - 1) - 0.0025 * np.cos(3 * x), -0.07, 0.07)
@@ -137,8 +155,12 @@ class GridValue:
         s = (x - self.xs[i]) / (self.xs[i + 1] - self.xs[i])
         t = (v - self.vs[j]) / (self.vs[j + 1] - self.vs[j])
         grid = self.value
-        return ((1 - s) * (1 - t) * grid[i, j] + s * (1 - t) * grid[i + 1, j] + (1 - s) * t * grid[i, j + 1]
-                + s * t * grid[i + 1, j + 1])
+        return (
+            (1 - s) * (1 - t) * grid[i, j]
+            + s * (1 - t) * grid[i + 1, j]
+            + (1 - s) * t * grid[i, j + 1]
+            + s * t * grid[i + 1, j + 1]
+        )
 
     def backup(self, successor) -> np.ndarray:
         x, v, reward = successor
@@ -165,11 +187,16 @@ def references() -> dict:
 
 
 def summary(record: dict) -> dict:
-    return {"score": record["score"], "ci95": record["ci95"], "samples_used": record["samples_used"],
-            "checkpoints": [c["score"] for c in record.get("checkpoints", [])]}
+    return {
+        "score": record["score"],
+        "ci95": record["ci95"],
+        "samples_used": record["samples_used"],
+        "checkpoints": [c["score"] for c in record.get("checkpoints", [])],
+    }
 
 
 # ---- the runs -------------------------------------------------------------------------------------
+
 
 def run(settings: Settings, seed: int) -> tuple[Agent, dict]:
     settings = replace(settings, seed=seed)
@@ -186,6 +213,7 @@ def run(settings: Settings, seed: int) -> tuple[Agent, dict]:
 
 def plot_curves(results: dict, optimal: float, path: Path) -> None:
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -199,8 +227,11 @@ def plot_curves(results: dict, optimal: float, path: Path) -> None:
     axes.axhline(optimal, color="black", linestyle="--", linewidth=1, label=f"value iteration ({optimal:.3f})")
     axes.set_xlabel("gradient steps (50 episodes each)")
     axes.set_ylabel("server score (discounted return)")
-    axes.set_title(f"{PROBLEM}: checkpoints (10 episodes; faint: each seed, bold: their mean)\n"
-                   "and each seed's final evaluation (squares, 100 episodes)", fontsize=8)
+    axes.set_title(
+        f"{PROBLEM}: checkpoints (10 episodes; faint: each seed, bold: their mean)\n"
+        "and each seed's final evaluation (squares, 100 episodes)",
+        fontsize=8,
+    )
     axes.legend(fontsize=7, loc="lower right")
     figure.tight_layout()
     figure.savefig(path, dpi=130)
@@ -216,6 +247,7 @@ def mean_curve(runs: list[dict]) -> tuple[np.ndarray, np.ndarray]:
 def plot_policy(agents: dict, grid: GridValue, path: Path) -> None:
     """Thesis Fig. 4.3: the probability of the forward action over (x, v), and where f lives."""
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -242,9 +274,12 @@ def plot_policy(agents: dict, grid: GridValue, path: Path) -> None:
         optimal = grid.greedy(observations).reshape(x.shape)
         axes.contour(xs, vs, (optimal == 2).T.astype(float), levels=[0.5], colors="black", linewidths=0.8)
         axes.plot(*trajectory(agent, -0.5), color="lime", linewidth=1)
-        axes.set(xlabel="x", ylabel="v",
-                 title=f"{name}: the learned kernel part of f ({len(agent.f)} centres);\n"
-                       "black: where value iteration pushes forward; green: the most probable path from x = -0.5")
+        axes.set(
+            xlabel="x",
+            ylabel="v",
+            title=f"{name}: the learned kernel part of f ({len(agent.f)} centres);\n"
+            "black: where value iteration pushes forward; green: the most probable path from x = -0.5",
+        )
         axes.title.set_fontsize(7)
     figure.tight_layout()
     figure.savefig(path, dpi=130)
@@ -264,10 +299,13 @@ def trajectory(agent: Agent, x0: float) -> tuple[np.ndarray, np.ndarray]:
 
 def report(name: str, seed: int, result: dict) -> None:
     lengths = " ".join(f"{step['mean_length']:.0f}" for step in result["steps"])
-    print(f"{name}, seed {seed}: final {result['score']:.4f} after {len(result['steps'])} steps and "
-          f"{result['training_samples']:,} + {result['checkpoint_samples']:,} (checkpoints) samples, "
-          f"checkpoints {' '.join(f'{s:.3f}' for s in result['checkpoints'])}, "
-          f"episode lengths {lengths} ({result['seconds']} s)", flush=True)
+    print(
+        f"{name}, seed {seed}: final {result['score']:.4f} after {len(result['steps'])} steps and "
+        f"{result['training_samples']:,} + {result['checkpoint_samples']:,} (checkpoints) samples, "
+        f"checkpoints {' '.join(f'{s:.3f}' for s in result['checkpoints'])}, "
+        f"episode lengths {lengths} ({result['seconds']} s)",
+        flush=True,
+    )
 
 
 def naive_seeds(seeds: list[int], out: Path) -> None:
@@ -282,8 +320,13 @@ def naive_seeds(seeds: list[int], out: Path) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--naive-seeds", type=int, nargs="+", metavar="SEED",
-                        help="run only the naive variant at alpha 1, on these seeds")
+    parser.add_argument(
+        "--naive-seeds",
+        type=int,
+        nargs="+",
+        metavar="SEED",
+        help="run only the naive variant at alpha 1, on these seeds",
+    )
     options = parser.parse_args()
     out = HERE / "results"
     out.mkdir(exist_ok=True)
@@ -296,8 +339,10 @@ def main() -> None:
     for name, r in reference["scored"].items():
         print(f"| {name} | {r['score']:.4f} | [{r['ci95'][0]:.4f}, {r['ci95'][1]:.4f}] |")
     for size, g in reference["grids"].items():
-        print(f"value iteration on {size} x {size}: {g['sweeps']} sweeps, mean V over the start states "
-              f"{g['value_at_start']:.4f}")
+        print(
+            f"value iteration on {size} x {size}: {g['sweeps']} sweeps, mean V over the start states "
+            f"{g['value_at_start']:.4f}"
+        )
     results, agents = {}, {}
     for name, settings in RUNS.items():
         results[name] = []
@@ -307,20 +352,34 @@ def main() -> None:
             agents.setdefault(name, agent)  # seed 0's policy goes in the figure
             report(name, seed, result)
     shown = (0, 1, 2, 3, 5, 10)
-    print("\n| run | checkpoint scores after " + " | ".join(map(str, shown)) + " steps | final score (100 episodes) "
-          "| of optimal | episode length, last step | samples: training + checkpoints |")
+    print(
+        "\n| run | checkpoint scores after " + " | ".join(map(str, shown)) + " steps | final score (100 episodes) "
+        "| of optimal | episode length, last step | samples: training + checkpoints |"
+    )
     print("|---|" + "---|" * (len(shown) + 4))
     for name, runs in results.items():
         curve, seeds = mean_curve(runs)
         final = [r["score"] for r in runs]
-        print(f"| {name} | " + " | ".join("" if k >= len(curve) else f"{curve[k]:.3f}" if seeds[k] == len(runs)
-                                          else f"{curve[k]:.3f} ({seeds[k]} of {len(runs)})" for k in shown)
-              + f" | {np.mean(final):.4f} ({', '.join(f'{s:.3f}' for s in final)}) | {np.mean(final) / optimal:.0%} "
-              f"| {np.mean([r['steps'][-1]['mean_length'] for r in runs]):.0f} "
-              f"| {np.mean([r['training_samples'] for r in runs]):,.0f} "
-              f"+ {np.mean([r['checkpoint_samples'] for r in runs]):,.0f} |")
-    saved = {"reference": {k: v for k, v in reference.items() if k != "grid"},
-             "settings": {name: asdict(s) for name, s in RUNS.items()}, "runs": results}
+        print(
+            f"| {name} | "
+            + " | ".join(
+                ""
+                if k >= len(curve)
+                else f"{curve[k]:.3f}"
+                if seeds[k] == len(runs)
+                else f"{curve[k]:.3f} ({seeds[k]} of {len(runs)})"
+                for k in shown
+            )
+            + f" | {np.mean(final):.4f} ({', '.join(f'{s:.3f}' for s in final)}) | {np.mean(final) / optimal:.0%} "
+            f"| {np.mean([r['steps'][-1]['mean_length'] for r in runs]):.0f} "
+            f"| {np.mean([r['training_samples'] for r in runs]):,.0f} "
+            f"+ {np.mean([r['checkpoint_samples'] for r in runs]):,.0f} |"
+        )
+    saved = {
+        "reference": {k: v for k, v in reference.items() if k != "grid"},
+        "settings": {name: asdict(s) for name, s in RUNS.items()},
+        "runs": results,
+    }
     (out / "case_study.json").write_text(json.dumps(saved, indent=1))
     plot_curves(results, optimal, out / "learning_curves.png")
     plot_policy(agents, reference["grid"], out / "fig4_3_policy.png")

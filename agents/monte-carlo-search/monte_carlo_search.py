@@ -75,8 +75,9 @@ class Outcome:
 def episode_seeds(seed: int, episodes: np.ndarray, horizon: int) -> np.ndarray:
     """Seeds [i, t] for episode numbers `episodes`: column 0 draws the start, column t + 1 step t.
     Equal episode numbers get equal seeds, whichever candidate plays them (common random numbers)."""
-    table = {k: np.random.SeedSequence([seed, int(k)]).generate_state(horizon + 1, np.uint64)
-             for k in np.unique(episodes)}
+    table = {
+        k: np.random.SeedSequence([seed, int(k)]).generate_state(horizon + 1, np.uint64) for k in np.unique(episodes)
+    }
     return np.stack([table[k] for k in episodes])
 
 
@@ -93,10 +94,9 @@ def simulate(session, act, who, episodes, seed):
         if len(running) == 0:
             break
         acted[observations] = True
-        batch = session.sample_batch(states, act(who[running], observations),
-                                     seeds[running, t + 1] if seeded else None)
+        batch = session.sample_batch(states, act(who[running], observations), seeds[running, t + 1] if seeded else None)
         spent += len(running)
-        returns[running] += session.discount ** t * batch.rewards
+        returns[running] += session.discount**t * batch.rewards
         going = ~batch.terminal
         running, states, observations = running[going], batch.states[going], batch.observations[going]
     return returns, acted, spent
@@ -177,8 +177,9 @@ def race(session, policies, settings: Settings, spent: int = 0) -> Outcome:
     if settings.race not in ("hoeffding", "none"):
         raise ValueError(f"race must be 'hoeffding' or 'none', not {settings.race!r}")
     n, rounds, crn = len(policies), settings.max_rounds, session.access == "seeded-generative"
-    width = (session.reward_range[1] - session.reward_range[0]) * sum(session.discount ** t
-                                                                       for t in range(session.horizon))
+    width = (session.reward_range[1] - session.reward_range[0]) * sum(
+        session.discount**t for t in range(session.horizon)
+    )
     returns = np.zeros((n, settings.episodes_per_round * rounds))
     alive, m = np.arange(n), 0  # survivors all played episodes 0 .. m-1
     played = np.zeros(n, dtype=np.int64)
@@ -199,8 +200,11 @@ def race(session, policies, settings: Settings, spent: int = 0) -> Outcome:
 
 def search(session, settings: Settings) -> Outcome:
     """Probe, draw the candidates, keep as many as the budget can race, race them."""
-    if not (isinstance(session.observation_space, Discrete) and isinstance(session.action_space, Discrete)
-            and session.observation_space.start == session.action_space.start == 0):
+    if not (
+        isinstance(session.observation_space, Discrete)
+        and isinstance(session.action_space, Discrete)
+        and session.observation_space.start == session.action_space.start == 0
+    ):
         raise SystemExit("monte-carlo-search needs Discrete observations and actions numbered from 0")
     # Two streams, so that the candidates are the same under every access model, whatever the probe drew.
     probing, drawing = (np.random.default_rng([settings.seed, stream]) for stream in (0, 1))
@@ -208,6 +212,7 @@ def search(session, settings: Settings) -> Outcome:
     k = min(settings.probe_episodes, affordable(session, session.budget) // 10)
     acted, spent = np.ones(observations, bool), 0
     if k:  # a random walk sees more observations than any one map would
+
         def uniform(who, seen):
             return probing.integers(actions, size=len(seen))
 
@@ -227,9 +232,11 @@ def main(settings: Settings) -> None:
     with rlbench.connect(instances=settings.instances if access == "reset" else 1) as session:
         outcome = search(session, settings)
         record = session.evaluate_batch(lambda observations, episodes, step: outcome.policy[observations])
-    print(f"monte-carlo-search ({session.access}, race {settings.race}): server score {record['score']:.4f} "
-          f"on {record['problem']}; {outcome.candidates} candidates, {outcome.survivors} survivors, "
-          f"{record['samples_used']} samples used; policy {outcome.policy.tolist()}")
+    print(
+        f"monte-carlo-search ({session.access}, race {settings.race}): server score {record['score']:.4f} "
+        f"on {record['problem']}; {outcome.candidates} candidates, {outcome.survivors} survivors, "
+        f"{record['samples_used']} samples used; policy {outcome.policy.tolist()}"
+    )
 
 
 if __name__ == "__main__":

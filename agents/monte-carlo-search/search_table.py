@@ -30,16 +30,21 @@ import numpy as np
 import rlbench
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "psdp"))
-from maze_table import policy_values  # noqa: E402
-from psdp import Model  # noqa: E402
+from maze_table import policy_values
+from psdp import Model
 
 AGENT = Path(__file__).with_name("monte_carlo_search.py")
 SERVER = [sys.executable, "-m", "rlbench_server"]
 SECRET = "ab" * 32
-MAZES = {"hallway-maze-v1": (5_000_000, []),  # problem: budget, agent options
-         "mccallum-maze-v1": (12_000_000, ["--max-policies", "128", "--max-rounds", "40"])}
-TRACKS = [("kakade-two-state-v1", "reset", 20_000), ("kakade-two-state-v1", "generative", 200_000),
-          ("mccallum-maze-v1", "reset", 50_000)]
+MAZES = {
+    "hallway-maze-v1": (5_000_000, []),  # problem: budget, agent options
+    "mccallum-maze-v1": (12_000_000, ["--max-policies", "128", "--max-rounds", "40"]),
+}
+TRACKS = [
+    ("kakade-two-state-v1", "reset", 20_000),
+    ("kakade-two-state-v1", "generative", 200_000),
+    ("mccallum-maze-v1", "reset", 50_000),
+]
 
 
 def exact_values(problem: str, policies: np.ndarray) -> np.ndarray:
@@ -47,15 +52,37 @@ def exact_values(problem: str, policies: np.ndarray) -> np.ndarray:
     exactly on the explicit tables by agents/psdp's policy evaluation."""
     with rlbench.spawn([*SERVER, "serve", problem], access="explicit") as session:
         model, discount, horizon = Model.from_tables(session.tables()), session.discount, session.horizon
-    return np.array([model.start @ policy_values(model, np.tile(policy, (horizon, 1)), discount)
-                     for policy in policies])
+    return np.array(
+        [model.start @ policy_values(model, np.tile(policy, (horizon, 1)), discount) for policy in policies]
+    )
 
 
 def measure(problem: str, access: str, budget: int, options: list[str], seed: int = 0) -> tuple[dict, float, int, int]:
     """One run: the server's record, the chosen map's exact value, the candidates and the survivors."""
-    result = subprocess.run([*SERVER, "run", "--problem", problem, "--access", access, "--budget", str(budget),
-                             "--seed", str(seed), "--eval-secret", SECRET, "--json", "--", sys.executable, str(AGENT),
-                             *options], capture_output=True, text=True, check=True)
+    result = subprocess.run(
+        [
+            *SERVER,
+            "run",
+            "--problem",
+            problem,
+            "--access",
+            access,
+            "--budget",
+            str(budget),
+            "--seed",
+            str(seed),
+            "--eval-secret",
+            SECRET,
+            "--json",
+            "--",
+            sys.executable,
+            str(AGENT),
+            *options,
+        ],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
     record = json.loads(result.stdout)
     line = re.search(r"(\d+) candidates, (\d+) survivors.*policy (\[.*\])", result.stderr)
     return record, exact_values(problem, np.array([json.loads(line[3])]))[0], int(line[1]), int(line[2])
@@ -65,8 +92,10 @@ def row(problem: str, access: str, budget: int, options: list[str]) -> str:
     """One run, as a table row: server score, the chosen map's exact value, samples, candidates, survivors."""
     record, value, candidates, survivors = measure(problem, access, budget, options)
     low, high = record["ci95"]
-    return (f"| {problem} | {access} | {' '.join(options)} | {record['score']:.2f} [{low:.1f}, {high:.1f}] "
-            f"| {value:.2f} | {record['samples_used']:,} of {budget:,} | {candidates} | {survivors} |")
+    return (
+        f"| {problem} | {access} | {' '.join(options)} | {record['score']:.2f} [{low:.1f}, {high:.1f}] "
+        f"| {value:.2f} | {record['samples_used']:,} of {budget:,} | {candidates} | {survivors} |"
+    )
 
 
 BEST = {"hallway-maze-v1": -101.0, "mccallum-maze-v1": -121.0}
@@ -75,30 +104,42 @@ BEST = {"hallway-maze-v1": -101.0, "mccallum-maze-v1": -121.0}
 
 def spread(runs: int) -> None:
     print(f"--seed 0 .. {runs - 1}: mean [min, max] over {runs} runs")
-    print("| problem | access | options | samples used | survivors | exact value of the chosen map | optimal maps chosen |")
+    print(
+        "| problem | access | options | samples used | survivors | exact value of the chosen map | optimal maps chosen |"
+    )
     print("|---|---|---|---|---|---|---|")
-    cases = [(problem, access, budget, [*options, "--race", "hoeffding"])
-             for (problem, (budget, options)), access in itertools.product(MAZES.items(), ["seeded-generative", "generative"])]
+    cases = [
+        (problem, access, budget, [*options, "--race", "hoeffding"])
+        for (problem, (budget, options)), access in itertools.product(
+            MAZES.items(), ["seeded-generative", "generative"]
+        )
+    ]
     cases += [(problem, access, budget, []) for problem, access, budget in TRACKS if problem in BEST]
     for problem, access, budget, options in cases:
         runs_ = [measure(problem, access, budget, options, seed) for seed in range(runs)]
         used = np.array([record["samples_used"] for record, *_ in runs_])
         survivors = np.array([r[3] for r in runs_])
         values = np.array([r[1] for r in runs_])
-        print(f"| {problem} | {access} | {' '.join(options)} | {used.mean():,.0f} [{used.min():,}, {used.max():,}] "
-              f"| {survivors.mean():.1f} [{survivors.min()}, {survivors.max()}] "
-              f"| {values.mean():.2f} [{values.min():.2f}, {values.max():.2f}] "
-              f"| {np.sum(np.isclose(values, BEST[problem]))} of {runs} |", flush=True)
+        print(
+            f"| {problem} | {access} | {' '.join(options)} | {used.mean():,.0f} [{used.min():,}, {used.max():,}] "
+            f"| {survivors.mean():.1f} [{survivors.min()}, {survivors.max()}] "
+            f"| {values.mean():.2f} [{values.min():.2f}, {values.max():.2f}] "
+            f"| {np.sum(np.isclose(values, BEST[problem]))} of {runs} |",
+            flush=True,
+        )
 
 
 def main() -> None:
     for problem, observations in [("hallway-maze-v1", 4), ("mccallum-maze-v1", 7)]:
         every = np.array(list(itertools.product(range(4), repeat=observations)))
         print(f"{problem}: the best stationary deterministic map is worth {exact_values(problem, every).max():.2f}")
-    print("| problem | access | options | server score [95% CI] | exact value | samples used | candidates | survivors |")
+    print(
+        "| problem | access | options | server score [95% CI] | exact value | samples used | candidates | survivors |"
+    )
     print("|---|---|---|---|---|---|---|---|")
     for (problem, (budget, options)), access, race in itertools.product(
-            MAZES.items(), ["seeded-generative", "generative"], ["hoeffding", "none"]):
+        MAZES.items(), ["seeded-generative", "generative"], ["hoeffding", "none"]
+    ):
         print(row(problem, access, budget, [*options, "--race", race]), flush=True)
     for problem, access, budget in TRACKS:
         print(row(problem, access, budget, []), flush=True)
@@ -112,20 +153,31 @@ def best_candidates(runs: int) -> None:
 
     def no_race(session, policies, settings, spent=0):  # keep the candidates, race nothing
         captured["policies"] = policies
-        return mcs.Outcome(policies[0], len(policies), len(policies), np.zeros(len(policies)),
-                           np.zeros(len(policies), dtype=np.int64), spent)
+        return mcs.Outcome(
+            policies[0],
+            len(policies),
+            len(policies),
+            np.zeros(len(policies)),
+            np.zeros(len(policies), dtype=np.int64),
+            spent,
+        )
 
     mcs.race = no_race
     problem, (maze_budget, _) = "mccallum-maze-v1", MAZES["mccallum-maze-v1"]
-    cases = [(access, maze_budget, {"max_policies": 128, "max_rounds": 40}) for access in ("seeded-generative", "generative")]
+    cases = [
+        (access, maze_budget, {"max_policies": 128, "max_rounds": 40}) for access in ("seeded-generative", "generative")
+    ]
     cases += [(access, budget, {}) for track, access, budget in TRACKS if track == problem]
     print(f"{problem}: the best candidate's exact value (and how many candidates are optimal), --seed 0 .. {runs - 1}")
     for access, budget, options in cases:
         cells = []
         for seed in range(runs):
             settings = mcs.Settings(seed=seed, **options)
-            with rlbench.spawn([*SERVER, "serve", problem, "--budget", str(budget), "--seed", str(seed), "--eval-secret",
-                                SECRET], access=access, instances=settings.instances if access == "reset" else 1) as session:
+            with rlbench.spawn(
+                [*SERVER, "serve", problem, "--budget", str(budget), "--seed", str(seed), "--eval-secret", SECRET],
+                access=access,
+                instances=settings.instances if access == "reset" else 1,
+            ) as session:
                 mcs.search(session, settings)
             values = exact_values(problem, captured["policies"])
             cells.append(f"{values.max():.2f} ({np.sum(np.isclose(values, BEST[problem]))} of {len(values)})")

@@ -45,7 +45,7 @@ from rlbench.spaces import Discrete
 try:
     from reinforce import EpisodeSampler, Features, Policy, reinforce_delta, softmax, step_baseline
 except ImportError:  # pragma: no cover - an installation problem, not a run-time one
-    raise SystemExit("natural-policy-gradient builds on the reinforce agent: pip install -e agents/reinforce")
+    raise SystemExit("natural-policy-gradient builds on the reinforce agent: pip install -e agents/reinforce") from None
 
 METRICS = ("finite-horizon", "start-state", "average")
 ESTIMATORS = ("expected", "compatible", "path")
@@ -93,34 +93,42 @@ class Settings:
 
 # ---- the explicit model: exact J, grad J and G -----------------------------------------------------
 
+
 @dataclass
 class Model:
     """A tabular POMDP from the explicit tables (dense arrays)."""
 
     transition: np.ndarray  # P(s' | s, a), [S, A, S]
-    reward: np.ndarray      # R(s, a), [S, A]
-    start: np.ndarray       # [S]
-    terminal: np.ndarray    # [S] bool: entering one ends the episode
-    observe: np.ndarray     # p(o | s), [S, O]
+    reward: np.ndarray  # R(s, a), [S, A]
+    start: np.ndarray  # [S]
+    terminal: np.ndarray  # [S] bool: entering one ends the episode
+    observe: np.ndarray  # p(o | s), [S, O]
     discount: float
     horizon: int
 
     @classmethod
-    def from_tables(cls, tables: rlbench.Tables, discount: float, horizon: int) -> "Model":
+    def from_tables(cls, tables: rlbench.Tables, discount: float, horizon: int) -> Model:
         s, a, o = tables.num_states, tables.num_actions, tables.num_observations
         transition, observe, start = np.zeros((s, a, s)), np.zeros((s, o)), np.zeros(s)
         t, ob = tables.transition, tables.observation
         np.add.at(transition, (t["state"], t["action"], t["next_state"]), t["probability"])
         np.add.at(observe, (ob["state"], ob["observation"]), ob["probability"])
         np.add.at(start, tables.start["state"], tables.start["probability"])
-        return cls(transition, np.asarray(tables.reward, dtype=float), start, np.asarray(tables.terminal, dtype=bool),
-                   observe, discount, horizon)
+        return cls(
+            transition,
+            np.asarray(tables.reward, dtype=float),
+            start,
+            np.asarray(tables.terminal, dtype=bool),
+            observe,
+            discount,
+            horizon,
+        )
 
 
 class Exact(NamedTuple):
-    value: float            # J
-    gradient: np.ndarray    # grad J, [n]
-    fisher: np.ndarray      # G, [n, n]
+    value: float  # J
+    gradient: np.ndarray  # grad J, [n]
+    fisher: np.ndarray  # G, [n, n]
 
 
 def log_linear(basis: np.ndarray, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -144,16 +152,16 @@ def finite_horizon(model: Model, pi: np.ndarray, psi: np.ndarray, metric: str = 
     (3.2; Q_t the action value with H - t steps to go, which a memoryless policy makes a function
     of the state), and G = sum_t w_t E_{o_t}[G_o] with w_t = 1 (Algorithm 3) or gamma^t (5.3.2)."""
     horizon, gamma = model.horizon, model.discount
-    acting = model.observe @ pi                                 # pi(a | s) = sum_o p(o|s) pi(a|o)
-    going = model.transition * ~model.terminal                  # an entered terminal state ends it
+    acting = model.observe @ pi  # pi(a | s) = sum_o p(o|s) pi(a|o)
+    going = model.transition * ~model.terminal  # an entered terminal state ends it
     q = np.zeros((horizon + 1, *model.reward.shape))
     for t in reversed(range(horizon)):
         q[t] = model.reward + gamma * going @ (acting * q[t + 1]).sum(axis=1)
     g_o, here = policy_fisher(pi, psi), model.start.copy()
     gradient, fisher = np.zeros(psi.shape[-1]), np.zeros((psi.shape[-1],) * 2)
     for t in range(horizon):
-        gradient += gamma ** t * np.einsum("s,so,oa,oan,sa->n", here, model.observe, pi, psi, q[t])
-        fisher += (gamma ** t if metric == "start-state" else 1.0) * np.einsum("o,onm->nm", here @ model.observe, g_o)
+        gradient += gamma**t * np.einsum("s,so,oa,oan,sa->n", here, model.observe, pi, psi, q[t])
+        fisher += (gamma**t if metric == "start-state" else 1.0) * np.einsum("o,onm->nm", here @ model.observe, g_o)
         here = np.einsum("s,sa,sat->t", here, acting, going)
     return Exact(float(model.start @ (acting * q[0]).sum(axis=1)), gradient, fisher)
 
@@ -175,7 +183,7 @@ def differential(model: Model, pi: np.ndarray) -> tuple[np.ndarray, float, np.nd
     entering a terminal state restarts from the start distribution (the truncation at H is ignored)."""
     acting = model.observe @ pi
     ended = (model.transition * model.terminal).sum(axis=2, keepdims=True)
-    restarting = model.transition * ~model.terminal + ended * model.start   # [S, A, S]
+    restarting = model.transition * ~model.terminal + ended * model.start  # [S, A, S]
     chain = np.einsum("sa,sat->st", acting, restarting)
     d = stationary(chain)
     r = (acting * model.reward).sum(axis=1)
@@ -213,6 +221,7 @@ def exact_compatible(model: Model, basis: np.ndarray, theta: np.ndarray) -> np.n
 
 # ---- the natural step -------------------------------------------------------------------------------
 
+
 def natural_direction(gradient: np.ndarray, fisher: np.ndarray, ridge: float) -> np.ndarray:
     """d = (G + ridge * mean(diag G) * I)^-1 grad J."""
     scale = max(float(np.mean(np.diag(fisher))), 1e-300)
@@ -233,6 +242,7 @@ def step_size(direction: np.ndarray, fisher: np.ndarray, rule: str, learning_rat
 
 # ---- the reset model: the metric from sampled episodes ------------------------------------------------
 
+
 def time_weights(length: int, metric: str, discount: float) -> np.ndarray:
     return discount ** np.arange(length) if metric == "start-state" else np.ones(length)
 
@@ -248,8 +258,9 @@ def path_fisher(psi: np.ndarray, weights: np.ndarray) -> np.ndarray:
 
 def observation_fisher(phi: np.ndarray, probabilities: np.ndarray) -> np.ndarray:
     """G_o of the softmax policy at each row: E_a[psi psi^T] = (phi phi^T) kron (diag pi - pi pi^T), [T, n, n]."""
-    spread = np.einsum("ta,ab->tab", probabilities, np.eye(probabilities.shape[1])) \
-        - np.einsum("ta,tb->tab", probabilities, probabilities)
+    spread = np.einsum("ta,ab->tab", probabilities, np.eye(probabilities.shape[1])) - np.einsum(
+        "ta,tb->tab", probabilities, probabilities
+    )
     outer = np.einsum("tf,tg,tab->tfagb", phi, phi, spread)
     n = phi.shape[1] * probabilities.shape[1]
     return outer.reshape(len(phi), n, n)
@@ -282,18 +293,19 @@ def compatible_weights(episodes, metric: str, discount: float, baseline: np.ndar
         psi = episode.scores().reshape(len(episode.rewards), -1)
         credit = np.cumsum((discount ** np.arange(len(psi)) * episode.rewards)[::-1])[::-1]
         if baseline is not None:
-            credit = credit - baseline[:len(psi)]
+            credit = credit - baseline[: len(psi)]
         w = time_weights(len(psi), metric, discount)
         rows.append(psi), targets.append(credit / w), weights.append(w)
     rows, targets, weights = np.vstack(rows), np.concatenate(targets), np.concatenate(weights) / len(episodes)
     root = np.sqrt(weights)
-    gram_scale = max(float(np.mean((rows ** 2 * weights[:, None]).sum(axis=0))), 1e-300)
+    gram_scale = max(float(np.mean((rows**2 * weights[:, None]).sum(axis=0))), 1e-300)
     damping = np.sqrt(ridge * gram_scale) * np.eye(rows.shape[1])
     system = np.vstack([rows * root[:, None], damping])
     return np.linalg.lstsq(system, np.r_[targets * root, np.zeros(rows.shape[1])], rcond=None)[0]
 
 
 # ---- the agent ---------------------------------------------------------------------------------------
+
 
 def explicit_ascent(session: rlbench.Session, settings: Settings) -> tuple[np.ndarray, str]:
     """Natural gradient ascent on the tabular softmax W[o, a], every quantity exact from the tables."""
@@ -312,8 +324,10 @@ def explicit_ascent(session: rlbench.Session, settings: Settings) -> tuple[np.nd
 def sampled_ascent(session: rlbench.Session, policy: Policy, settings: Settings, rng) -> str:
     """Natural gradient ascent from episodes under the reset model, until the budget runs out."""
     if settings.metric == "average":
-        raise SystemExit("natural-policy-gradient: the average-reward metric needs the explicit model; "
-                         "under reset use finite-horizon or start-state")
+        raise SystemExit(
+            "natural-policy-gradient: the average-reward metric needs the explicit model; "
+            "under reset use finite-horizon or start-state"
+        )
     horizon = min(settings.horizon or session.horizon, session.horizon)
     sampler = EpisodeSampler(session, policy, horizon, rng)
     baseline, updates = None, 0
@@ -338,12 +352,19 @@ def sampled_ascent(session: rlbench.Session, policy: Policy, settings: Settings,
 def check(settings: Settings) -> None:
     for name, allowed in (("metric", METRICS), ("estimator", ESTIMATORS), ("step", STEPS)):
         if getattr(settings, name) not in allowed:
-            raise SystemExit(f"natural-policy-gradient: --{name} is one of {', '.join(allowed)}, "
-                             f"not {getattr(settings, name)!r}")
-    if min(settings.iterations, settings.episodes_per_update, settings.instances) < 1 or settings.horizon < 0 \
-            or settings.learning_rate <= 0 or settings.ridge < 0:
-        raise SystemExit("natural-policy-gradient: --iterations, --episodes-per-update, --instances and "
-                         "--learning-rate must be positive, --horizon and --ridge at least 0")
+            raise SystemExit(
+                f"natural-policy-gradient: --{name} is one of {', '.join(allowed)}, not {getattr(settings, name)!r}"
+            )
+    if (
+        min(settings.iterations, settings.episodes_per_update, settings.instances) < 1
+        or settings.horizon < 0
+        or settings.learning_rate <= 0
+        or settings.ridge < 0
+    ):
+        raise SystemExit(
+            "natural-policy-gradient: --iterations, --episodes-per-update, --instances and "
+            "--learning-rate must be positive, --horizon and --ridge at least 0"
+        )
 
 
 def main(settings: Settings) -> None:
@@ -364,7 +385,8 @@ def main(settings: Settings) -> None:
             raise SystemExit(f"natural-policy-gradient: runs under the explicit or reset model, not {session.access}")
         start = session.action_space.start
         record = session.evaluate_batch(
-            lambda observations, episodes, step: policy.act(observations, rng, settings.greedy_evaluation) + start)
+            lambda observations, episodes, step: policy.act(observations, rng, settings.greedy_evaluation) + start
+        )
     print(f"{summary}: server score {record['score']:.4f} on {record['problem']}")
 
 

@@ -27,8 +27,12 @@ AGENT_COMMANDS = {
     "reinforce": [sys.executable, str(AGENTS / "reinforce/reinforce.py"), *NO_CHECKPOINTS],
     "random": [sys.executable, str(AGENTS / "random/random_agent.py")],
 }
-CASES = [("kakade-two-state-v1", 5_000), ("kakade-two-state-v1", 10_000), ("kakade-two-state-v1", 20_000),
-         ("mccallum-maze-v1", 50_000)]
+CASES = [
+    ("kakade-two-state-v1", 5_000),
+    ("kakade-two-state-v1", 10_000),
+    ("kakade-two-state-v1", 20_000),
+    ("mccallum-maze-v1", 50_000),
+]
 ESTIMATORS = ("expected", "path", "compatible")
 
 
@@ -36,8 +40,10 @@ def budgets() -> None:
     print("| problem | budget | " + " | ".join(AGENT_COMMANDS) + " |")
     print("|---|---|" + "---|" * len(AGENT_COMMANDS))
     for problem, budget in CASES:
-        cells = [summary([server_score(problem, "reset", budget, command, seed) for seed in SEEDS])
-                 for command in AGENT_COMMANDS.values()]
+        cells = [
+            summary([server_score(problem, "reset", budget, command, seed) for seed in SEEDS])
+            for command in AGENT_COMMANDS.values()
+        ]
         print(f"| {problem} (reset) | {budget:,} | " + " | ".join(cells) + " |", flush=True)
 
 
@@ -45,16 +51,20 @@ def explicit() -> None:
     print("| problem | exact natural gradient (explicit, 200 steps) |")
     print("|---|---|")
     for problem in ("kakade-two-state-v1", "mccallum-maze-v1"):
-        print(f"| {problem} | {summary([server_score(problem, 'explicit', 0, NPG, seed) for seed in SEEDS])} |",
-              flush=True)
+        print(
+            f"| {problem} | {summary([server_score(problem, 'explicit', 0, NPG, seed) for seed in SEEDS])} |",
+            flush=True,
+        )
 
 
 def estimators() -> None:
     """The three estimates of G, otherwise at the defaults, on McCallum's maze (reset, 50,000 samples)."""
     print("| problem | budget | " + " | ".join(f"--estimator {e}" for e in ESTIMATORS) + " |")
     print("|---|---|" + "---|" * len(ESTIMATORS))
-    cells = [summary([server_score("mccallum-maze-v1", "reset", 50_000, NPG + ["--estimator", e], seed)
-                      for seed in SEEDS]) for e in ESTIMATORS]
+    cells = [
+        summary([server_score("mccallum-maze-v1", "reset", 50_000, NPG + ["--estimator", e], seed) for seed in SEEDS])
+        for e in ESTIMATORS
+    ]
     print("| mccallum-maze-v1 (reset) | 50,000 | " + " | ".join(cells) + " |", flush=True)
 
 

@@ -29,10 +29,10 @@ from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
-
-import rlbench
 from natural_policy_gradient import STEPS
 from tetris_gradient import GRADIENTS, Settings, learn
+
+import rlbench
 
 HERE = Path(__file__).resolve().parent
 EVAL_SECRET = "00" * 32
@@ -43,22 +43,36 @@ def serve_command(seed: int) -> list[str]:
     cli = shutil.which("rlbench", path=os.path.dirname(sys.executable)) or shutil.which("rlbench")
     if cli is None:
         raise SystemExit("reproduce_tetris: the `rlbench` command is not installed (make install)")
-    return [cli, "serve", "tetris-v1", "--access", "reset", "--budget", str(10 ** 12), "--seed", str(seed),
-            "--eval-secret", EVAL_SECRET]
+    return [
+        cli,
+        "serve",
+        "tetris-v1",
+        "--access",
+        "reset",
+        "--budget",
+        str(10**12),
+        "--seed",
+        str(seed),
+        "--eval-secret",
+        EVAL_SECRET,
+    ]
 
 
 def run(settings: Settings) -> list[dict]:
     """The checkpoints of one learning run: iteration, samples, server score and its ci95."""
     with rlbench.spawn(serve_command(settings.seed), access="reset", instances=settings.instances) as session:
         _, checkpoints = learn(session, settings, np.random.default_rng(settings.seed))
-    return [{key: c[key] for key in ("iteration", "samples_used", "score", "ci95", "training_lines")}
-            for c in checkpoints]
+    return [
+        {key: c[key] for key in ("iteration", "samples_used", "score", "ci95", "training_lines")} for c in checkpoints
+    ]
 
 
 def table(results: dict) -> str:
     """Markdown: per checkpoint iteration, mean (min to max) over seeds of each gradient's score."""
-    lines = ["| iteration | " + " | ".join(f"{g} gradient: lines per game" for g in GRADIENTS) + " |",
-             "|---|" + "---|" * len(GRADIENTS)]
+    lines = [
+        "| iteration | " + " | ".join(f"{g} gradient: lines per game" for g in GRADIENTS) + " |",
+        "|---|" + "---|" * len(GRADIENTS),
+    ]
     iterations = [c["iteration"] for c in next(iter(results[GRADIENTS[0]].values()))]
     for k, iteration in enumerate(iterations):
         cells = []
@@ -72,10 +86,13 @@ def table(results: dict) -> str:
 def plot(results: dict, path: Path, rule: str) -> None:
     try:
         import matplotlib
+
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
     except ImportError:
-        raise SystemExit("reproduce_tetris: the plot needs matplotlib (pip install matplotlib), or pass --no-plot")
+        raise SystemExit(
+            "reproduce_tetris: the plot needs matplotlib (pip install matplotlib), or pass --no-plot"
+        ) from None
     figure, axis = plt.subplots(figsize=(7, 4.5))
     for gradient, colour in zip(GRADIENTS, ("C0", "C3")):
         runs = list(results[gradient].values())
@@ -83,10 +100,19 @@ def plot(results: dict, path: Path, rule: str) -> None:
         scores = np.array([[c["score"] for c in r] for r in runs])
         for row in scores:
             axis.plot(iterations, row, color=colour, lw=0.8, alpha=0.35)
-        axis.plot(iterations, scores.mean(axis=0), color=colour, lw=2.5,
-                  label=f"{gradient} gradient (mean of {len(runs)} seeds)")
-    axis.set(xlabel="iteration (16 games each)", ylabel="lines per game (server checkpoint, 10 games)",
-             title=f"Tetris (tetris-v1): natural vs standard policy gradient\n{rule}", ylim=(0, None))
+        axis.plot(
+            iterations,
+            scores.mean(axis=0),
+            color=colour,
+            lw=2.5,
+            label=f"{gradient} gradient (mean of {len(runs)} seeds)",
+        )
+    axis.set(
+        xlabel="iteration (16 games each)",
+        ylabel="lines per game (server checkpoint, 10 games)",
+        title=f"Tetris (tetris-v1): natural vs standard policy gradient\n{rule}",
+        ylim=(0, None),
+    )
     axis.legend()
     figure.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -106,20 +132,39 @@ def main() -> None:
     options = parser.parse_args()
     if min(options.iterations, options.checkpoint_every, options.learning_rate) <= 0:
         raise SystemExit("reproduce_tetris: --iterations, --checkpoint-every and --learning-rate must be positive")
-    base = Settings(iterations=options.iterations, checkpoint_every=options.checkpoint_every, step=options.step,
-                    learning_rate=options.learning_rate)
+    base = Settings(
+        iterations=options.iterations,
+        checkpoint_every=options.checkpoint_every,
+        step=options.step,
+        learning_rate=options.learning_rate,
+    )
     results, started = {gradient: {} for gradient in GRADIENTS}, time.time()
     for seed in options.seeds:
         for gradient in GRADIENTS:
             results[gradient][str(seed)] = run(replace(base, gradient=gradient, seed=seed))
             last = results[gradient][str(seed)][-1]
-            print(f"seed {seed}, {gradient}: {last['score']:.1f} lines per game at iteration {last['iteration']} "
-                  f"({last['samples_used']} samples; {time.time() - started:.0f} s so far)", flush=True)
+            print(
+                f"seed {seed}, {gradient}: {last['score']:.1f} lines per game at iteration {last['iteration']} "
+                f"({last['samples_used']} samples; {time.time() - started:.0f} s so far)",
+                flush=True,
+            )
     options.out.mkdir(parents=True, exist_ok=True)
     settings = {key: value for key, value in asdict(base).items() if key not in ("gradient", "seed")}
-    (options.out / f"{options.name}.json").write_text(json.dumps(
-        {"problem": "tetris-v1", "access": "reset", "eval_secret": EVAL_SECRET, "seeds": options.seeds,
-         "settings": settings, "seconds": round(time.time() - started), "runs": results}, indent=1) + "\n")
+    (options.out / f"{options.name}.json").write_text(
+        json.dumps(
+            {
+                "problem": "tetris-v1",
+                "access": "reset",
+                "eval_secret": EVAL_SECRET,
+                "seeds": options.seeds,
+                "settings": settings,
+                "seconds": round(time.time() - started),
+                "runs": results,
+            },
+            indent=1,
+        )
+        + "\n"
+    )
     print(table(results))
     print(f"wrote {options.out / options.name}.json")
     if not options.no_plot:

@@ -26,14 +26,14 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from natural_policy_gradient import Model, average_reward, log_linear, natural_direction, step_size
 
 import rlbench
-from natural_policy_gradient import Model, average_reward, log_linear, natural_direction, step_size
 
 HERE = Path(__file__).resolve().parent
 LAMBDAS = (1.0, 0.5, 2.0)
-START = (0.8, 0.2)          # P(stay | s=0), P(stay | s=1)
-ETA = 0.1                   # the step of every rule below
+START = (0.8, 0.2)  # P(stay | s=0), P(stay | s=1)
+ETA = 0.1  # the step of every rule below
 TARGETS = (1.9, 1.99)
 RULES = ("fixed", "euclidean", "metric")
 
@@ -67,8 +67,8 @@ def log_odds(basis: np.ndarray, theta: np.ndarray) -> np.ndarray:
 
 @dataclass
 class Run:
-    values: np.ndarray    # J at iterations 0, 1, ...
-    odds: np.ndarray      # log-odds [iterations + 1, 2]
+    values: np.ndarray  # J at iterations 0, 1, ...
+    odds: np.ndarray  # log-odds [iterations + 1, 2]
 
     def first(self, target: float) -> int | None:
         """The first iteration whose J reaches `target` (None if it never does)."""
@@ -76,8 +76,15 @@ class Run:
         return int(hits[0]) if len(hits) else None
 
 
-def ascend(model: Model, scale: float, method: str, rule: str, iterations: int, stop_at: float | None = None,
-           start: tuple[float, float] = START) -> Run:
+def ascend(
+    model: Model,
+    scale: float,
+    method: str,
+    rule: str,
+    iterations: int,
+    stop_at: float | None = None,
+    start: tuple[float, float] = START,
+) -> Run:
     """`iterations` steps of the standard ("grad") or natural ("nat") gradient of the average reward."""
     basis, theta = lambda_basis(scale), start_theta(scale, start)
     values, odds = [], []
@@ -105,16 +112,21 @@ def count_table(model: Model, limit: int) -> list[tuple[str, str, float, list[in
 def plots(model: Model, out: Path, iterations: int) -> list[Path]:
     try:
         import matplotlib
+
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
     except ImportError:
-        raise SystemExit("reproduce_two_state: the plots need matplotlib (pip install matplotlib)")
+        raise SystemExit("reproduce_two_state: the plots need matplotlib (pip install matplotlib)") from None
     out.mkdir(parents=True, exist_ok=True)
     colours = dict(zip(LAMBDAS, ("C0", "C1", "C2")))
     # A run stops once J is within 1e-4 of the optimum 2 (past it the policy saturates and G becomes
     # singular); its curve then stays flat.
-    runs = {(m, r, s): ascend(model, s, m, r, iterations, stop_at=2 - 1e-4) for m in ("grad", "nat")
-            for r in ("fixed", "euclidean") for s in LAMBDAS}
+    runs = {
+        (m, r, s): ascend(model, s, m, r, iterations, stop_at=2 - 1e-4)
+        for m in ("grad", "nat")
+        for r in ("fixed", "euclidean")
+        for s in LAMBDAS
+    }
     written = []
 
     figure, axis = plt.subplots(figsize=(6, 5))
@@ -122,20 +134,31 @@ def plots(model: Model, out: Path, iterations: int) -> list[Path]:
         odds = runs["grad", "fixed", s].odds
         axis.plot(odds[:, 0], odds[:, 1], color=colours[s], label=f"grad, lambda = {s:g}")
     axis.plot(*runs["grad", "fixed", 1.0].odds[0], "ko", label="start")
-    axis.set(xlabel="log p(stay|s=0) / p(switch|s=0)", ylabel="log p(stay|s=1) / p(switch|s=1)",
-             title=f"Fig. 5.2: standard gradient, fixed step {ETA}, {iterations} iterations")
+    axis.set(
+        xlabel="log p(stay|s=0) / p(switch|s=0)",
+        ylabel="log p(stay|s=1) / p(switch|s=1)",
+        title=f"Fig. 5.2: standard gradient, fixed step {ETA}, {iterations} iterations",
+    )
     axis.legend()
     written.append(_save(figure, out / "fig5_2_log_odds.png"))
 
     figure, axes = plt.subplots(1, 2, figsize=(12, 4.5), sharey=True)
     for axis, rule in zip(axes, ("fixed", "euclidean")):
         for s in LAMBDAS:
-            flat = [np.pad(runs[m, rule, s].values, (0, iterations + 1 - len(runs[m, rule, s].values)), mode="edge")
-                    for m in ("grad", "nat")]
+            flat = [
+                np.pad(runs[m, rule, s].values, (0, iterations + 1 - len(runs[m, rule, s].values)), mode="edge")
+                for m in ("grad", "nat")
+            ]
             axis.plot(np.arange(1, iterations + 2), flat[0], color=colours[s], ls="--", label=f"grad, lambda = {s:g}")
             name = "nat" if s == 1.0 else "scaled (nat)"
-            axis.plot(np.arange(1, iterations + 2), flat[1], color=colours[s], lw=4 - s, alpha=0.7,
-                      label=f"{name}, lambda = {s:g}")
+            axis.plot(
+                np.arange(1, iterations + 2),
+                flat[1],
+                color=colours[s],
+                lw=4 - s,
+                alpha=0.7,
+                label=f"{name}, lambda = {s:g}",
+            )
         axis.set(xscale="log", xlabel="iteration + 1", title=f"step rule: {rule}, eta = {ETA}")
         axis.legend(fontsize=8, loc="lower right")
     axes[0].set_ylabel("J (average reward)")
@@ -146,11 +169,21 @@ def plots(model: Model, out: Path, iterations: int) -> list[Path]:
     for s in LAMBDAS:
         axis.plot(*runs["grad", "fixed", s].odds.T, color=colours[s], ls="--", label=f"grad, lambda = {s:g}")
         axis.plot(*runs["nat", "fixed", s].odds.T, color=colours[s], lw=4 - s, alpha=0.7, label=f"nat, lambda = {s:g}")
-        axis.plot(*runs["nat", "euclidean", s].odds.T, ".", color=colours[s], ms=3,
-                  label=f"scaled (nat, euclidean step), lambda = {s:g}")
+        axis.plot(
+            *runs["nat", "euclidean", s].odds.T,
+            ".",
+            color=colours[s],
+            ms=3,
+            label=f"scaled (nat, euclidean step), lambda = {s:g}",
+        )
     axis.plot(*runs["grad", "fixed", 1.0].odds[0], "ko")
-    axis.set(xlabel="log p(stay|s=0) / p(switch|s=0)", ylabel="log p(stay|s=1) / p(switch|s=1)",
-             xlim=(-12, 12), ylim=(-12, 12), title="Fig. 5.6: paths through policy space")
+    axis.set(
+        xlabel="log p(stay|s=0) / p(switch|s=0)",
+        ylabel="log p(stay|s=1) / p(switch|s=1)",
+        xlim=(-12, 12),
+        ylim=(-12, 12),
+        title="Fig. 5.6: paths through policy space",
+    )
     axis.legend(fontsize=7)
     written.append(_save(figure, out / "fig5_6_paths.png"))
     return written
@@ -168,9 +201,14 @@ def main() -> None:
     parser.add_argument("--iterations", type=int, default=5000, help="iterations drawn in the figures")
     parser.add_argument("--out", type=Path, default=HERE / "results", help="folder of the PNGs")
     parser.add_argument("--no-plots", action="store_true")
-    parser.add_argument("--plateau", type=int, default=0, metavar="N",
-                        help="also run the standard gradient (fixed step) N iterations where it stalls: lambda = 2, "
-                             "and lambda = 1 from P(stay|1) = 0.1 (about a minute per 100,000)")
+    parser.add_argument(
+        "--plateau",
+        type=int,
+        default=0,
+        metavar="N",
+        help="also run the standard gradient (fixed step) N iterations where it stalls: lambda = 2, "
+        "and lambda = 1 from P(stay|1) = 0.1 (about a minute per 100,000)",
+    )
     options = parser.parse_args()
     if options.limit < 1 or options.iterations < 1 or options.plateau < 0:
         raise SystemExit("reproduce_two_state: --limit and --iterations must be positive")
@@ -181,14 +219,19 @@ def main() -> None:
     rows = count_table(model, options.limit)
     for rule in RULES:
         for method in ("grad", "nat"):
-            cells = [" / ".join("-" if c is None else str(c) for c in counts)
-                     for r, m, _, counts in rows if (r, m) == (rule, method)]
+            cells = [
+                " / ".join("-" if c is None else str(c) for c in counts)
+                for r, m, _, counts in rows
+                if (r, m) == (rule, method)
+            ]
             print(f"{rule:10} {method:6} " + " ".join(f"{cell:>16}" for cell in cells))
     plateaus = [(2.0, START), (1.0, (0.8, 0.1))] if options.plateau else []
     for scale, start in plateaus:
         run = ascend(model, scale, "grad", "fixed", options.plateau, stop_at=max(TARGETS), start=start)
-        print(f"grad, fixed, lambda = {scale:g}, start P(stay|0), P(stay|1) = {start}: after {len(run.values) - 1} "
-              f"iterations J = {run.values[-1]:.6f}, log-odds ({run.odds[-1][0]:.2f}, {run.odds[-1][1]:.2f})")
+        print(
+            f"grad, fixed, lambda = {scale:g}, start P(stay|0), P(stay|1) = {start}: after {len(run.values) - 1} "
+            f"iterations J = {run.values[-1]:.6f}, log-odds ({run.odds[-1][0]:.2f}, {run.odds[-1][1]:.2f})"
+        )
     if not options.no_plots:
         for path in plots(model, options.out, options.iterations):
             print(f"wrote {path}")

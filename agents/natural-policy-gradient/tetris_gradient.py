@@ -41,17 +41,16 @@ import os
 from dataclasses import dataclass
 
 import numpy as np
+from natural_policy_gradient import STEPS, natural_direction, step_size
+from reinforce import draw, reinforce_delta, softmax, step_baseline
 
 import rlbench
 from rlbench.settings import parse_settings
-from natural_policy_gradient import STEPS, natural_direction, step_size
-from reinforce import draw, reinforce_delta, softmax, step_baseline
 
 WIDTH, HEIGHT = 10, 20
 ACTIONS = 4 * WIDTH
 """Action 10 * rotation + column (tetris-v1's spec sheet)."""
-SPAWN_SHAPES = (("####",), ("##", "##"), (".#.", "###"), (".##", "##."), ("##.", ".##"), ("#..", "###"),
-                ("..#", "###"))
+SPAWN_SHAPES = (("####",), ("##", "##"), (".#.", "###"), (".##", "##."), ("##.", ".##"), ("#..", "###"), ("..#", "###"))
 """Rotation 0 of the pieces I, O, T, S, Z, J, L (ids 0..6), row 0 on top."""
 FEATURES = 22
 GRADIENTS = ("natural", "standard")
@@ -86,6 +85,7 @@ class Settings:
 
 # ---- afterstates: tetris-v1's spec sheet --------------------------------------------------------------
 
+
 def placement_tables() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """For piece p and action a, each of the 4 cells' board column COLUMN[p, a, k] and its height
     above the bottom of the piece's bounding box RAISE[p, a, k]; and the box's height TALL[p, a].
@@ -118,9 +118,9 @@ def afterstates(boards: np.ndarray, pieces: np.ndarray) -> tuple[np.ndarray, np.
     """Every action's board after dropping the piece and clearing full rows ([N, 40, 20, 10]), the
     lines it clears and whether it fits ([N, 40]). A piece that does not fit leaves the board as it was."""
     n = len(boards)
-    columns, raised = COLUMN[pieces], RAISE[pieces]                                     # [N, 40, 4]
+    columns, raised = COLUMN[pieces], RAISE[pieces]  # [N, 40, 4]
     heights = np.take_along_axis(column_heights(boards), columns.reshape(n, -1), axis=1).reshape(columns.shape)
-    base = (heights - raised).max(axis=-1)               # rows under the piece's box once it lands
+    base = (heights - raised).max(axis=-1)  # rows under the piece's box once it lands
     fits = base + TALL[pieces] <= HEIGHT
     after = np.repeat(boards[:, None], ACTIONS, axis=1)
     i, a = np.nonzero(fits)
@@ -139,20 +139,23 @@ def features(boards: np.ndarray) -> np.ndarray:
     filled cell anywhere above it in its column (tetris-features-v1's definition)."""
     heights = column_heights(boards)
     holes = (heights - boards.sum(axis=-2)).sum(axis=-1, keepdims=True)
-    return np.concatenate([heights, np.abs(np.diff(heights, axis=-1)), heights.max(axis=-1, keepdims=True),
-                           holes, np.ones_like(holes)], axis=-1).astype(float)
+    return np.concatenate(
+        [heights, np.abs(np.diff(heights, axis=-1)), heights.max(axis=-1, keepdims=True), holes, np.ones_like(holes)],
+        axis=-1,
+    ).astype(float)
 
 
 def placements(observations: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """phi(s, a) for every action ([N, 40, 22]) and which actions fit ([N, 40]), from tetris-v1's
     observations (200 cells row-major, row 0 on top, then the piece id)."""
     observations = np.asarray(observations)
-    boards = observations[:, :WIDTH * HEIGHT].reshape(-1, HEIGHT, WIDTH).astype(bool)
+    boards = observations[:, : WIDTH * HEIGHT].reshape(-1, HEIGHT, WIDTH).astype(bool)
     after, _, fits = afterstates(boards, observations[:, -1].astype(int))
     return features(after), fits
 
 
 # ---- the Gibbs policy ---------------------------------------------------------------------------------
+
 
 def gibbs(phi: np.ndarray, fits: np.ndarray, theta: np.ndarray) -> np.ndarray:
     """pi(a | s) ∝ exp(theta . phi(s, a)) over the placements that fit (all, if none does).
@@ -241,6 +244,7 @@ class Player:
 
 # ---- learning -----------------------------------------------------------------------------------------
 
+
 def average_metric(games: list[Game]) -> np.ndarray:
     """Theorem 5.3.1's G = E_d[G_s], the mean of G_s over every state the games visited."""
     return sum(game.fisher for game in games) / sum(len(game.rewards) for game in games)
@@ -258,6 +262,7 @@ def evaluation_policy(theta: np.ndarray, settings: Settings, rng: np.random.Gene
     def act(observations, episodes, step):
         pi = gibbs(*placements(observations), theta)
         return pi.argmax(axis=1) if settings.greedy_evaluation else draw(pi, rng)
+
     return act
 
 
@@ -268,9 +273,12 @@ def learn(session: rlbench.Session, settings: Settings, rng: np.random.Generator
     player, baseline, checkpoints = Player(session, rng), None, []
     iteration, lines = 0, None
     while True:
-        if settings.checkpoint_every and iteration % settings.checkpoint_every == 0 \
-                and len(checkpoints) < session.welcome["limits"]["max_checkpoints"] \
-                and session.checkpoint_cost <= session.remaining:
+        if (
+            settings.checkpoint_every
+            and iteration % settings.checkpoint_every == 0
+            and len(checkpoints) < session.welcome["limits"]["max_checkpoints"]
+            and session.checkpoint_cost <= session.remaining
+        ):
             record = session.evaluate_batch(evaluation_policy(theta, settings, rng), checkpoint=True)
             checkpoints.append({**record, "iteration": iteration, "training_lines": lines})
         if iteration == settings.iterations > 0:
@@ -289,25 +297,37 @@ def learn(session: rlbench.Session, settings: Settings, rng: np.random.Generator
 
 def check(settings: Settings) -> None:
     if settings.gradient not in GRADIENTS or settings.step not in STEPS:
-        raise SystemExit(f"tetris-gradient: --gradient is one of {', '.join(GRADIENTS)} and --step one of {', '.join(STEPS)}")
-    if min(settings.episodes_per_update, settings.instances) < 1 or settings.learning_rate <= 0 \
-            or min(settings.iterations, settings.checkpoint_every, settings.ridge) < 0:
-        raise SystemExit("tetris-gradient: --episodes-per-update, --instances and --learning-rate must be positive, "
-                         "--iterations, --checkpoint-every and --ridge at least 0")
+        raise SystemExit(
+            f"tetris-gradient: --gradient is one of {', '.join(GRADIENTS)} and --step one of {', '.join(STEPS)}"
+        )
+    if (
+        min(settings.episodes_per_update, settings.instances) < 1
+        or settings.learning_rate <= 0
+        or min(settings.iterations, settings.checkpoint_every, settings.ridge) < 0
+    ):
+        raise SystemExit(
+            "tetris-gradient: --episodes-per-update, --instances and --learning-rate must be positive, "
+            "--iterations, --checkpoint-every and --ridge at least 0"
+        )
 
 
 def main(settings: Settings) -> None:
     check(settings)
     rng = np.random.default_rng(settings.seed)
     with rlbench.connect(instances=settings.instances) as session:
-        if session.access != "reset" or session.action_space != rlbench.spaces.Discrete(ACTIONS) \
-                or session.observation_space.shape != (WIDTH * HEIGHT + 1,):
+        if (
+            session.access != "reset"
+            or session.action_space != rlbench.spaces.Discrete(ACTIONS)
+            or session.observation_space.shape != (WIDTH * HEIGHT + 1,)
+        ):
             raise SystemExit("tetris-gradient: plays tetris-v1 under the reset model")
         theta, checkpoints = learn(session, settings, rng)
         record = session.evaluate_batch(evaluation_policy(theta, settings, rng))
     curve = ", ".join(f"{c['iteration']}: {c['score']:.1f}" for c in checkpoints)
-    print(f"{settings.gradient} gradient, checkpoints (iteration: lines) {curve or 'none'}; "
-          f"server score {record['score']:.2f} lines on {record['problem']}")
+    print(
+        f"{settings.gradient} gradient, checkpoints (iteration: lines) {curve or 'none'}; "
+        f"server score {record['score']:.2f} lines on {record['problem']}"
+    )
 
 
 if __name__ == "__main__":

@@ -95,7 +95,7 @@ class Features:
         x = (np.asarray(observations, dtype=float).reshape(len(observations), -1) - self.scale[0]) / self.scale[1]
         if self.size == x.shape[1] + 1:  # no centres: linear in the observation, 2x - 1 in [-1, 1]
             return np.hstack([2 * x - 1, np.ones((len(x), 1))])
-        bumps = np.exp(-((x[:, None, :] - self.centres) ** 2).sum(-1) / (2 * self.width ** 2))
+        bumps = np.exp(-((x[:, None, :] - self.centres) ** 2).sum(-1) / (2 * self.width**2))
         return np.hstack([bumps, np.ones((len(x), 1))])
 
 
@@ -112,6 +112,7 @@ class Policy:
 
 # ---- the learners: (phi of the n states, Q estimates [n, A], the policy at t+1) -> W_t ------------
 
+
 def tabular(phi: np.ndarray, q: np.ndarray, regularisation: float, later: np.ndarray) -> np.ndarray:
     advantage = phi.T @ (q - q.min(axis=1, keepdims=True))  # summed advantage per [observation, action]
     weights = np.eye(q.shape[1])[advantage.argmax(axis=1)]
@@ -127,15 +128,16 @@ def weighted_logistic_loss(flat: np.ndarray, phi: np.ndarray, advantage: np.ndar
     scores = phi @ weights
     log_p = scores - np.logaddexp.reduce(scores, axis=1, keepdims=True)
     scale = advantage.sum() or 1.0
-    loss = -(advantage * log_p).sum() / scale + regularisation * (flat ** 2).sum() / 2
+    loss = -(advantage * log_p).sum() / scale + regularisation * (flat**2).sum() / 2
     residual = np.exp(log_p) * advantage.sum(axis=1, keepdims=True) - advantage
     return loss, (phi.T @ residual).ravel() / scale + regularisation * flat
 
 
 def logistic(phi: np.ndarray, q: np.ndarray, regularisation: float, later: np.ndarray) -> np.ndarray:
     advantage = q - q.min(axis=1, keepdims=True)
-    result = minimize(weighted_logistic_loss, later.ravel(), args=(phi, advantage, regularisation), jac=True,
-                      method="L-BFGS-B")
+    result = minimize(
+        weighted_logistic_loss, later.ravel(), args=(phi, advantage, regularisation), jac=True, method="L-BFGS-B"
+    )
     return result.x.reshape(later.shape)
 
 
@@ -150,6 +152,7 @@ LEARNERS = {"tabular": tabular, "logistic": logistic, "regression": regression}
 
 
 # ---- the generative model ------------------------------------------------------------------
+
 
 class Simulator:
     """Batched rollouts through `start` and `sample`, counting the samples they cost."""
@@ -170,13 +173,16 @@ class Simulator:
             visited.append((states[alive], observations[alive]))
             if not alive.any():
                 continue
-            actions = (self.session.action_space.sample(self.rng, int(alive.sum())) if policy is None
-                       else policy.act(t, observations[alive]))
+            actions = (
+                self.session.action_space.sample(self.rng, int(alive.sum()))
+                if policy is None
+                else policy.act(t, observations[alive])
+            )
             batch = self.session.sample_batch(states[alive], actions)
             self.samples += len(actions)
             states, observations = states.copy(), observations.copy()
             states[alive], observations[alive] = batch.states, batch.observations
-            total[alive] += self.session.discount ** t * batch.rewards
+            total[alive] += self.session.discount**t * batch.rewards
             alive[alive] = ~batch.terminal
         return visited, float(total.mean())
 
@@ -186,7 +192,7 @@ class Simulator:
         pairs = n * rollouts  # each (state, rollout) is tried with every action, on shared seeds
         index = np.tile(np.repeat(np.arange(n), rollouts), actions)
         first = np.repeat(np.arange(actions), pairs)
-        seeds = self.rng.integers(2 ** 63, size=pairs) if self.seeded else None
+        seeds = self.rng.integers(2**63, size=pairs) if self.seeded else None
         states, observations = states[index], observations[index]
         alive, total = np.ones(len(index), dtype=bool), np.zeros(len(index))
         for k in range(horizon - t):
@@ -198,13 +204,14 @@ class Simulator:
             self.samples += len(acting)
             states, observations = states.copy(), observations.copy()
             states[alive], observations[alive] = batch.states, batch.observations
-            total[alive] += self.session.discount ** k * batch.rewards
+            total[alive] += self.session.discount**k * batch.rewards
             alive[alive] = ~batch.terminal
         return total.reshape(actions, n, rollouts).mean(axis=2).T
 
 
-def psdp_pass(simulator: Simulator, features: Features, mu: list, settings: Settings, horizon: int,
-              allowance: int) -> Policy:
+def psdp_pass(
+    simulator: Simulator, features: Features, mu: list, settings: Settings, horizon: int, allowance: int
+) -> Policy:
     """One backward sweep, t = T-1, ..., 0, on the baseline states mu[t], spending at most
     `allowance` samples when n is spread over the budget."""
     learner = LEARNERS[settings.learner]
@@ -227,8 +234,9 @@ def psdp_pass(simulator: Simulator, features: Features, mu: list, settings: Sett
 
 def main(settings: Settings) -> None:
     if settings.learner not in LEARNERS or settings.baseline not in ("random-walk", "uniform"):
-        raise SystemExit(f"psdp-generative: the learner is one of {sorted(LEARNERS)}, "
-                         "the baseline random-walk or uniform")
+        raise SystemExit(
+            f"psdp-generative: the learner is one of {sorted(LEARNERS)}, the baseline random-walk or uniform"
+        )
     with rlbench.connect() as session:
         if session.access not in ("generative", "seeded-generative"):
             raise SystemExit("psdp-generative needs the generative or seeded-generative access model")
@@ -240,21 +248,33 @@ def main(settings: Settings) -> None:
         forward_cost = settings.baseline_rollouts * (horizon + 1)  # one Monte-Carlo roll-forward, at most
         forwards = (settings.baseline == "random-walk") + (settings.iterations if settings.iterations > 1 else 0)
         if session.budget <= forwards * forward_cost:
-            raise SystemExit(f"psdp-generative: a budget of {session.budget} samples cannot pay for the roll-forwards "
-                             f"of mu and of the passes' values; lower --baseline-rollouts or --iterations")
+            raise SystemExit(
+                f"psdp-generative: a budget of {session.budget} samples cannot pay for the roll-forwards "
+                f"of mu and of the passes' values; lower --baseline-rollouts or --iterations"
+            )
         if settings.baseline == "uniform":
             if session.state_space != session.observation_space:
                 raise SystemExit("psdp-generative: the uniform baseline needs observations that are the states")
-            mu = [(states, states) for states in
-                  (session.state_space.sample(simulator.rng, settings.baseline_rollouts) for _ in range(horizon))]
+            mu = [
+                (states, states)
+                for states in (
+                    session.state_space.sample(simulator.rng, settings.baseline_rollouts) for _ in range(horizon)
+                )
+            ]
         else:
             mu, _ = simulator.forward(None, settings.baseline_rollouts, horizon)
         best, best_value, passes = None, None, 0
         for passes in range(1, settings.iterations + 1):
             left = settings.iterations - passes + 1
             reserve = left * forward_cost if settings.iterations > 1 else 0
-            policy = psdp_pass(simulator, features, mu, settings, horizon,
-                               allowance=(session.budget - simulator.samples - reserve) // left)
+            policy = psdp_pass(
+                simulator,
+                features,
+                mu,
+                settings,
+                horizon,
+                allowance=(session.budget - simulator.samples - reserve) // left,
+            )
             if settings.iterations == 1:
                 best = policy
                 break
@@ -263,9 +283,11 @@ def main(settings: Settings) -> None:
                 break
             best, best_value = policy, value
         record = session.evaluate_batch(lambda observations, episodes, step: best.act(step, observations))
-    print(f"psdp-generative ({settings.learner}, n={settings.states_per_step or 'spread'}, m={settings.rollouts_per_action}, "
-          f"{passes} passes): Monte-Carlo value {best_value}, {simulator.samples} samples, "
-          f"server score {record['score']:.4f} on {record['problem']}")
+    print(
+        f"psdp-generative ({settings.learner}, n={settings.states_per_step or 'spread'}, m={settings.rollouts_per_action}, "
+        f"{passes} passes): Monte-Carlo value {best_value}, {simulator.samples} samples, "
+        f"server score {record['score']:.4f} on {record['problem']}"
+    )
 
 
 if __name__ == "__main__":

@@ -31,20 +31,63 @@ CASES = [
     ("random-maze-v1", "{}", "generative", ["--learner", "tabular", "--iterations", "3"], [1_000_000]),
     ("mccallum-maze-v1", "{}", "generative", ["--learner", "tabular"], [300_000, 1_000_000]),
     ("mccallum-maze-v1", "{}", "generative", ["--learner", "tabular", "--iterations", "4"], [1_000_000]),
-    ("mountain-car-v1", "{}", "generative", ["--learner", "regression", "--baseline", "uniform"],
-     [300_000, 1_000_000, 3_000_000]),
-    ("mountain-car-v1", "{}", "generative", ["--learner", "logistic", "--baseline", "uniform",
-                                             "--centres-per-dimension", "0"], [1_000_000]),
-    ("mountain-car-v1", "{}", "generative", ["--learner", "regression", "--baseline", "uniform",
-                                             "--centres-per-dimension", "9", "--states-per-step", "200"], [8_000_000]),
+    (
+        "mountain-car-v1",
+        "{}",
+        "generative",
+        ["--learner", "regression", "--baseline", "uniform"],
+        [300_000, 1_000_000, 3_000_000],
+    ),
+    (
+        "mountain-car-v1",
+        "{}",
+        "generative",
+        ["--learner", "logistic", "--baseline", "uniform", "--centres-per-dimension", "0"],
+        [1_000_000],
+    ),
+    (
+        "mountain-car-v1",
+        "{}",
+        "generative",
+        [
+            "--learner",
+            "regression",
+            "--baseline",
+            "uniform",
+            "--centres-per-dimension",
+            "9",
+            "--states-per-step",
+            "200",
+        ],
+        [8_000_000],
+    ),
 ]
 
 
-def run(problem: str, kwargs: str, access: str, agent: list[str], budget: int, seed: int = 0,
-        secret: str | None = None) -> dict:
-    command = [sys.executable, "-m", "rlbench_server", "run", "--problem", problem, "--kwargs", kwargs, "--access",
-               access, "--budget", str(budget), "--seed", str(seed), *(["--eval-secret", secret] if secret else []),
-               "--json", "--", sys.executable, *agent]
+def run(
+    problem: str, kwargs: str, access: str, agent: list[str], budget: int, seed: int = 0, secret: str | None = None
+) -> dict:
+    command = [
+        sys.executable,
+        "-m",
+        "rlbench_server",
+        "run",
+        "--problem",
+        problem,
+        "--kwargs",
+        kwargs,
+        "--access",
+        access,
+        "--budget",
+        str(budget),
+        "--seed",
+        str(seed),
+        *(["--eval-secret", secret] if secret else []),
+        "--json",
+        "--",
+        sys.executable,
+        *agent,
+    ]
     return json.loads(subprocess.run(command, capture_output=True, text=True, check=True).stdout)
 
 
@@ -60,8 +103,10 @@ REFERENCES = [
 
 
 def row(problem: str, agent: str, budget: str, record: dict) -> str:
-    return (f"| {problem} | {agent} | {budget} | {record['samples_used']:,} | {record['score']:.2f} "
-            f"| [{record['ci95'][0]:.2f}, {record['ci95'][1]:.2f}] |")
+    return (
+        f"| {problem} | {agent} | {budget} | {record['samples_used']:,} | {record['score']:.2f} "
+        f"| [{record['ci95'][0]:.2f}, {record['ci95'][1]:.2f}] |"
+    )
 
 
 def main() -> None:
@@ -72,8 +117,15 @@ def main() -> None:
             record = run(problem, kwargs, access, [str(HERE / "psdp_generative.py"), *options], budget)
             print(row(problem, f"psdp-generative {' '.join(options)}", f"{budget:,}", record), flush=True)
     for problem, access, command in REFERENCES:
-        print(row(problem, f"{Path(command[0]).stem} {' '.join(command[1:])} ({access})", "",
-                  run(problem, "{}", access, command, 0 if access == "explicit" else 1)), flush=True)
+        print(
+            row(
+                problem,
+                f"{Path(command[0]).stem} {' '.join(command[1:])} ({access})",
+                "",
+                run(problem, "{}", access, command, 0 if access == "explicit" else 1),
+            ),
+            flush=True,
+        )
 
 
 def spread(runs: int) -> None:
@@ -84,13 +136,26 @@ def spread(runs: int) -> None:
         if not problem.endswith("maze-v1"):
             continue
         for budget in budgets:
-            records = [run(problem, kwargs, access, [str(HERE / "psdp_generative.py"), *options], budget, seed=k,
-                           secret=f"{k:02x}" * 32) for k in range(runs)]
+            records = [
+                run(
+                    problem,
+                    kwargs,
+                    access,
+                    [str(HERE / "psdp_generative.py"), *options],
+                    budget,
+                    seed=k,
+                    secret=f"{k:02x}" * 32,
+                )
+                for k in range(runs)
+            ]
             scores = [record["score"] for record in records]
             used = statistics.median(record["samples_used"] for record in records)
-            print(f"| {problem} | psdp-generative {' '.join(options)} | {budget:,} | {runs} | {statistics.mean(scores):.2f} "
-                  f"| {statistics.stdev(scores):.2f} | {min(scores):.2f} | {statistics.median(scores):.2f} "
-                  f"| {max(scores):.2f} | {used:,.0f} |", flush=True)
+            print(
+                f"| {problem} | psdp-generative {' '.join(options)} | {budget:,} | {runs} | {statistics.mean(scores):.2f} "
+                f"| {statistics.stdev(scores):.2f} | {min(scores):.2f} | {statistics.median(scores):.2f} "
+                f"| {max(scores):.2f} | {used:,.0f} |",
+                flush=True,
+            )
 
 
 if __name__ == "__main__":

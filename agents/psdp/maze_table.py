@@ -22,9 +22,9 @@ from collections import Counter
 from pathlib import Path
 
 import numpy as np
+from psdp import Model, iterated_psdp, psdp, uniform_baseline
 
 import rlbench
-from psdp import Model, iterated_psdp, psdp, uniform_baseline
 
 HERE = Path(__file__).resolve().parent
 MAZES = {"hallway-maze-v1": (21, 21), "mccallum-maze-v1": (55, 48), "sutton-maze-v1": (412, 412)}
@@ -43,9 +43,26 @@ def policy_values(model: Model, policy: np.ndarray, discount: float) -> np.ndarr
 
 def server_total(maze: str, baseline: str, start_cells: int) -> tuple[float, float]:
     """The server's total over the start cells for psdp.py's policy, and the half-width of its 95% interval."""
-    command = [sys.executable, "-m", "rlbench_server", "run", "--problem", maze, "--access", "explicit",
-               "--episodes", str(EPISODES), "--seed", "0", "--json", "--",
-               sys.executable, str(HERE / "psdp.py"), "--baseline", baseline]
+    command = [
+        sys.executable,
+        "-m",
+        "rlbench_server",
+        "run",
+        "--problem",
+        maze,
+        "--access",
+        "explicit",
+        "--episodes",
+        str(EPISODES),
+        "--seed",
+        "0",
+        "--json",
+        "--",
+        sys.executable,
+        str(HERE / "psdp.py"),
+        "--baseline",
+        baseline,
+    ]
     record = json.loads(subprocess.run(command, capture_output=True, text=True, check=True).stdout)
     return -record["score"] * start_cells, (record["ci95"][1] - record["ci95"][0]) / 2 * start_cells
 
@@ -85,13 +102,17 @@ def ties(maze: str) -> None:
     with rlbench.spawn([*SERVER, maze], access="explicit") as session:
         model, discount, horizon = Model.from_tables(session.tables()), session.discount, session.horizon
     for name, counts in zip(("mu uniform", "mu iterated"), random_tie_totals(model, discount, horizon)):
-        print(f"{maze}, {name}, T = {horizon}, random ties, total: runs  "
-              + "  ".join(f"{total}: {runs}" for total, runs in sorted(counts.items())))
+        print(
+            f"{maze}, {name}, T = {horizon}, random ties, total: runs  "
+            + "  ".join(f"{total}: {runs}" for total, runs in sorted(counts.items()))
+        )
 
 
 def main() -> None:
-    print("| maze | start cells | thesis, mu uniform | thesis, mu iterated | server, mu uniform | server, mu iterated "
-          "| exact from the tables |")
+    print(
+        "| maze | start cells | thesis, mu uniform | thesis, mu iterated | server, mu uniform | server, mu iterated "
+        "| exact from the tables |"
+    )
     print("|---|---|---|---|---|---|---|")
     for maze, thesis in MAZES.items():
         with rlbench.spawn([*SERVER, maze], access="explicit") as session:
@@ -100,10 +121,14 @@ def main() -> None:
         uniform, _ = psdp(model, uniform_baseline(model, horizon), discount)
         iterated, _, _ = iterated_psdp(model, discount, horizon, 100)
         exact = [-policy_values(model, policy, discount)[cells].sum() for policy in (uniform, iterated)]
-        measured = [f"{total:.1f} ± {half:.1f}" for total, half in
-                    (server_total(maze, baseline, len(cells)) for baseline in ("uniform", "iterated"))]
-        print(f"| {maze} | {len(cells)} | {thesis[0]} | {thesis[1]} | {measured[0]} | {measured[1]} "
-              f"| {exact[0]:.0f} / {exact[1]:.0f} |")
+        measured = [
+            f"{total:.1f} ± {half:.1f}"
+            for total, half in (server_total(maze, baseline, len(cells)) for baseline in ("uniform", "iterated"))
+        ]
+        print(
+            f"| {maze} | {len(cells)} | {thesis[0]} | {thesis[1]} | {measured[0]} | {measured[1]} "
+            f"| {exact[0]:.0f} / {exact[1]:.0f} |"
+        )
     print(f"\nServer figures: {EPISODES} evaluation episodes each, fresh secret seeds, ± the 95% interval.")
 
 

@@ -46,7 +46,7 @@ class Model:
     continues: np.ndarray  # 1 where entering s' does not end the episode
 
     @classmethod
-    def from_tables(cls, tables: rlbench.Tables) -> "Model":
+    def from_tables(cls, tables: rlbench.Tables) -> Model:
         S, A, O = tables.num_states, tables.num_actions, tables.num_observations
         transition = np.zeros((S, A, S))
         t = tables.transition
@@ -56,8 +56,13 @@ class Model:
         np.add.at(observation, (o["state"], o["observation"]), o["probability"])
         start = np.zeros(S)
         np.add.at(start, tables.start["state"], tables.start["probability"])
-        return cls(transition, observation, np.asarray(tables.reward, dtype=np.float64), start,
-                   (~np.asarray(tables.terminal)).astype(np.float64))
+        return cls(
+            transition,
+            observation,
+            np.asarray(tables.reward, dtype=np.float64),
+            start,
+            (~np.asarray(tables.terminal)).astype(np.float64),
+        )
 
 
 Ties = "str | np.random.Generator"
@@ -103,8 +108,9 @@ def uniform_baseline(model: Model, horizon: int) -> np.ndarray:
     return np.tile(alive, (horizon, 1))
 
 
-def iterated_psdp(model: Model, discount: float, horizon: int, max_iterations: int,
-                  ties: Ties = "lowest") -> tuple[np.ndarray, float, int]:
+def iterated_psdp(
+    model: Model, discount: float, horizon: int, max_iterations: int, ties: Ties = "lowest"
+) -> tuple[np.ndarray, float, int]:
     """Algorithm 12 from a uniform mu: the best policy, its start value, and the PSDP passes made."""
     mu, best_policy, best_value = uniform_baseline(model, horizon), None, -np.inf
     for iteration in range(1, max_iterations + 1):
@@ -126,8 +132,10 @@ def main(settings: Settings) -> None:
         else:
             policy, planned, passes = iterated_psdp(model, session.discount, session.horizon, settings.max_iterations)
         record = session.evaluate_batch(lambda observations, episodes, step: policy[step, observations])
-    print(f"psdp ({settings.baseline} mu, {passes} passes): planned value {planned:.6f}, "
-          f"server score {record['score']:.6f} on {record['problem']}")
+    print(
+        f"psdp ({settings.baseline} mu, {passes} passes): planned value {planned:.6f}, "
+        f"server score {record['score']:.6f} on {record['problem']}"
+    )
 
 
 if __name__ == "__main__":

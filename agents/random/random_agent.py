@@ -28,7 +28,8 @@ def main(settings: Settings) -> None:
             for _ in range(session.budget // session.instances):
                 session.step_batch(session.action_space.sample(rng, session.instances))
         record = session.evaluate_batch(
-            lambda observations, episodes, step: session.action_space.sample(rng, len(episodes)))
+            lambda observations, episodes, step: session.action_space.sample(rng, len(episodes))
+        )
     print(f"random agent: server score {record['score']:.4f} on {record['problem']}")
 
 

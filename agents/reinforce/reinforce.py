@@ -89,15 +89,20 @@ class Features:
             self.size = space.n
             return
         if not (isinstance(space, Box) and np.all(np.isfinite(space.low)) and np.all(np.isfinite(space.high))):
-            raise SystemExit(f"reinforce: no features for the observation space {space} "
-                             "(a Discrete space or a bounded Box is needed)")
+            raise SystemExit(
+                f"reinforce: no features for the observation space {space} "
+                "(a Discrete space or a bounded Box is needed)"
+            )
         if centres_per_dimension < 0:
             raise SystemExit("reinforce: --centres-per-dimension must be 0 or more")
         low, high = space.low.ravel().astype(float), space.high.ravel().astype(float)
         self.low, self.width = low, np.where(high > low, high - low, 1.0)
         grid = np.linspace(0.0, 1.0, centres_per_dimension)
-        self.centres = (np.stack(np.meshgrid(*[grid] * len(low), indexing="ij"), -1).reshape(-1, len(low))
-                        if centres_per_dimension else None)
+        self.centres = (
+            np.stack(np.meshgrid(*[grid] * len(low), indexing="ij"), -1).reshape(-1, len(low))
+            if centres_per_dimension
+            else None
+        )
         self.bump = 1.0 / max(centres_per_dimension - 1, 1)
         self.size = (len(low) if self.centres is None else len(self.centres)) + 1
 
@@ -107,7 +112,7 @@ class Features:
         x = (np.asarray(observations, dtype=float).reshape(len(observations), -1) - self.low) / self.width
         if self.centres is None:
             return np.hstack([2 * x - 1, np.ones((len(x), 1))])
-        bumps = np.exp(-((x[:, None, :] - self.centres) ** 2).sum(-1) / (2 * self.bump ** 2))
+        bumps = np.exp(-((x[:, None, :] - self.centres) ** 2).sum(-1) / (2 * self.bump**2))
         return np.hstack([bumps, np.ones((len(x), 1))])
 
 
@@ -140,18 +145,19 @@ class Policy:
 def draw(probabilities: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """One action index per row of action probabilities."""
     cumulative = probabilities.cumsum(axis=1)
-    return np.minimum((cumulative < rng.random((len(probabilities), 1)) * cumulative[:, -1:]).sum(axis=1),
-                      probabilities.shape[1] - 1)
+    return np.minimum(
+        (cumulative < rng.random((len(probabilities), 1)) * cumulative[:, -1:]).sum(axis=1), probabilities.shape[1] - 1
+    )
 
 
 @dataclass
 class Episode:
     """One episode as the policy lived it: enough to compute every score term afterwards."""
 
-    phi: np.ndarray            # phi(o_t), [T, F]
-    actions: np.ndarray        # a_t as indices 0 .. A-1, [T]
+    phi: np.ndarray  # phi(o_t), [T, F]
+    actions: np.ndarray  # a_t as indices 0 .. A-1, [T]
     probabilities: np.ndarray  # pi(. | o_t) under the weights that acted, [T, A]
-    rewards: np.ndarray        # r_t, [T]
+    rewards: np.ndarray  # r_t, [T]
 
     def scores(self) -> np.ndarray:
         return scores(self.phi, self.actions, self.probabilities)
@@ -230,7 +236,7 @@ def reinforce_delta(episode: Episode, discount: float, trace_decay: float, basel
         z = trace_decay * z + psi[t]
         delta += reward * z
     if baseline is not None:
-        delta -= np.tensordot(baseline[:len(psi)], psi, axes=1)
+        delta -= np.tensordot(baseline[: len(psi)], psi, axes=1)
     return delta
 
 
@@ -240,7 +246,7 @@ def step_baseline(episodes: list[Episode], discount: float, trace_decay: float, 
     b = np.zeros(horizon)
     for episode in episodes:
         w = weighted_rewards(episode, discount)
-        b[:len(w)] += w
+        b[: len(w)] += w
     b /= max(len(episodes), 1)
     credit = np.zeros(horizon + 1)
     for t in reversed(range(horizon)):
@@ -276,12 +282,16 @@ def reinforce(session: rlbench.Session, policy: Policy, settings: Settings, rng:
 def take_checkpoint(session, policy: Policy, settings: Settings, rng, taken: int) -> int:
     """A checkpoint evaluation once the samples used pass the next of `checkpoints` even marks, if
     the budget can still pay for one; 1 if taken."""
-    if taken >= settings.checkpoints or session.used < (taken + 1) * session.budget // (settings.checkpoints + 1) \
-            or session.checkpoint_cost > session.remaining:
+    if (
+        taken >= settings.checkpoints
+        or session.used < (taken + 1) * session.budget // (settings.checkpoints + 1)
+        or session.checkpoint_cost > session.remaining
+    ):
         return 0
     try:
-        session.evaluate_batch(lambda observations, *_: evaluation_actions(session, policy, settings, rng, observations),
-                               checkpoint=True)
+        session.evaluate_batch(
+            lambda observations, *_: evaluation_actions(session, policy, settings, rng, observations), checkpoint=True
+        )
     except rlbench.LimitExceeded:
         settings.checkpoints = taken  # the server allows no more; train on
         return 0
@@ -291,7 +301,7 @@ def take_checkpoint(session, policy: Policy, settings: Settings, rng, taken: int
 def gpomdp(session: rlbench.Session, policy: Policy, settings: Settings, rng: np.random.Generator) -> str:
     """GPOMDP / OLPOMDP along each instance's single life, for the life's whole length."""
     n = session.instances
-    beta = (session.discount if settings.trace_decay < 0 else settings.trace_decay)
+    beta = session.discount if settings.trace_decay < 0 else settings.trace_decay
     observations = np.array(session.initial_observations)
     z = np.zeros((n, *policy.weights.shape))
     delta = np.zeros(policy.weights.shape)
@@ -325,8 +335,10 @@ def check(settings: Settings) -> None:
     bad += [name for name in ("learning_rate",) if settings.learning_rate <= 0]
     bad += [name for name in ("horizon", "checkpoints") if getattr(settings, name) < 0]
     if bad:
-        raise SystemExit(f"reinforce: {', '.join('--' + n.replace('_', '-') for n in bad)} out of range: the learning "
-                         "rate and the counts must be positive, --horizon and --checkpoints at least 0")
+        raise SystemExit(
+            f"reinforce: {', '.join('--' + n.replace('_', '-') for n in bad)} out of range: the learning "
+            "rate and the counts must be positive, --horizon and --checkpoints at least 0"
+        )
     if settings.trace_decay > 1:
         raise SystemExit("reinforce: --trace-decay (beta) must be at most 1")
 
@@ -345,7 +357,8 @@ def main(settings: Settings) -> None:
         else:
             raise SystemExit(f"reinforce: runs under the reset or trace access model, not {session.access}")
         record = session.evaluate_batch(
-            lambda observations, episodes, step: evaluation_actions(session, policy, settings, rng, observations))
+            lambda observations, episodes, step: evaluation_actions(session, policy, settings, rng, observations)
+        )
     print(f"{summary}: server score {record['score']:.4f} on {record['problem']}")
 
 

@@ -29,8 +29,27 @@ CASES = [  # (problem, access, budget): the tracks two-state-reset, mccallum-maz
 
 def server_score(problem: str, access: str, budget: int, command: list[str], seed: int) -> float:
     """One `rlbench run`: the score the server wrote."""
-    run = [sys.executable, "-m", "rlbench_server", "run", "--problem", problem, "--access", access, "--budget",
-           str(budget), "--episodes", "100", "--seed", str(seed), "--eval-secret", SECRET, "--json", "--", *command]
+    run = [
+        sys.executable,
+        "-m",
+        "rlbench_server",
+        "run",
+        "--problem",
+        problem,
+        "--access",
+        access,
+        "--budget",
+        str(budget),
+        "--episodes",
+        "100",
+        "--seed",
+        str(seed),
+        "--eval-secret",
+        SECRET,
+        "--json",
+        "--",
+        *command,
+    ]
     return json.loads(subprocess.run(run, capture_output=True, text=True, check=True).stdout)["score"]
 
 
@@ -40,17 +59,22 @@ def summary(scores: list[float]) -> str:
 
 
 def main() -> None:
-    agents = {"random": [sys.executable, str(AGENTS / "random/random_agent.py")],
-              "reinforce": [sys.executable, str(HERE / "reinforce.py"), *NO_CHECKPOINTS]}
+    agents = {
+        "random": [sys.executable, str(AGENTS / "random/random_agent.py")],
+        "reinforce": [sys.executable, str(HERE / "reinforce.py"), *NO_CHECKPOINTS],
+    }
     c_agent = AGENTS / "reinforce-c/build/reinforce"
     if c_agent.exists():
         agents["reinforce-c"] = [str(c_agent), *NO_CHECKPOINTS]
     print("| problem | access | budget | " + " | ".join(agents) + " |")
     print("|---|---|---|" + "---|" * len(agents))
     for problem, access, budget in CASES:
-        cells = [summary([server_score(problem, access, budget, command, seed) for seed in SEEDS])
-                 if not (name == "reinforce-c" and access == "trace") else "(reset only)"
-                 for name, command in agents.items()]
+        cells = [
+            summary([server_score(problem, access, budget, command, seed) for seed in SEEDS])
+            if not (name == "reinforce-c" and access == "trace")
+            else "(reset only)"
+            for name, command in agents.items()
+        ]
         print(f"| {problem} | {access} | {budget:,} | " + " | ".join(cells) + " |", flush=True)
 
 

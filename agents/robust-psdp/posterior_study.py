@@ -41,18 +41,36 @@ SECRET = "a5" * 32
 
 
 def serve(access: str, *options: str) -> list[str]:
-    return [sys.executable, "-m", "rlbench_server", "serve", PROBLEM, "--kwargs", KWARGS, "--eval-secret", SECRET,
-            "--access", access, *options]
+    return [
+        sys.executable,
+        "-m",
+        "rlbench_server",
+        "serve",
+        PROBLEM,
+        "--kwargs",
+        KWARGS,
+        "--eval-secret",
+        SECRET,
+        "--access",
+        access,
+        *options,
+    ]
 
 
-def returns(models: np.ndarray, reward: np.ndarray, continues: np.ndarray, start: np.ndarray, policy: np.ndarray,
-            discount: float) -> np.ndarray:
+def returns(
+    models: np.ndarray,
+    reward: np.ndarray,
+    continues: np.ndarray,
+    start: np.ndarray,
+    policy: np.ndarray,
+    discount: float,
+) -> np.ndarray:
     """The exact expected return of the non-stationary `policy` in each model, from `start`: the
     probability of being in s and still running, pushed forward step by step."""
     S = len(start)
     here, total = np.broadcast_to(start, (len(models), S)).copy(), np.zeros(len(models))
     for t in range(len(policy)):
-        total += discount ** t * (here * reward[np.arange(S), policy[t]]).sum(axis=1)
+        total += discount**t * (here * reward[np.arange(S), policy[t]]).sum(axis=1)
         here = np.einsum("ms,msj->mj", here, models[:, np.arange(S), policy[t]]) * continues
     return total
 
@@ -70,20 +88,27 @@ def main() -> None:
     true_start = np.zeros(tables.num_states)
     np.add.at(true_start, tables.start["state"], tables.start["probability"])
     print(f"{len(seeds)} data sets (server seeds 0-{len(seeds) - 1}), means:\n")
-    print("| n per (s, a) | planner | posterior-expected return | its 10% quantile | true return | server score |\n"
-          "|---|---|---|---|---|---|")
+    print(
+        "| n per (s, a) | planner | posterior-expected return | its 10% quantile | true return | server score |\n"
+        "|---|---|---|---|---|---|"
+    )
     paired = []
     for n in SAMPLES:
         rows = {"robust PSDP": [], "certainty equivalence": []}
         for seed in seeds:
-            for name, settings in (("robust PSDP", Settings(models=MODELS, samples_per_pair=n, seed=seed)),
-                                   ("certainty equivalence", Settings(mean=True, samples_per_pair=n, seed=seed))):
+            for name, settings in (
+                ("robust PSDP", Settings(models=MODELS, samples_per_pair=n, seed=seed)),
+                ("certainty equivalence", Settings(mean=True, samples_per_pair=n, seed=seed)),
+            ):
                 budget = n * (tables.num_states * tables.num_actions + 1)
-                with rlbench.spawn(serve("generative", "--budget", str(budget), "--seed", str(seed),
-                                         "--episodes", str(EPISODES)), access="generative") as session:
+                with rlbench.spawn(
+                    serve("generative", "--budget", str(budget), "--seed", str(seed), "--episodes", str(EPISODES)),
+                    access="generative",
+                ) as session:
                     policy, posterior = learn(session, settings)
                     record = session.evaluate_batch(
-                        lambda observations, episodes, step: policy[min(step, horizon - 1)][observations])
+                        lambda observations, episodes, step, policy=policy: policy[min(step, horizon - 1)][observations]
+                    )
                 held_out = posterior.draw(HELD_OUT, np.random.default_rng(10_000 + seed))
                 continues = (~posterior.counts.terminal).astype(float)
                 judged = returns(held_out, posterior.reward(), continues, posterior.start(), policy, discount)
@@ -95,10 +120,14 @@ def main() -> None:
         difference = np.array(rows["robust PSDP"])[:, 2] - np.array(rows["certainty equivalence"])[:, 2]
         paired.append((n, difference))
     print("\nTrue return, robust PSDP minus certainty equivalence, on the same data set:\n")
-    print("| n per (s, a) | robust higher | equal | robust lower | mean difference | min | max |\n|---|---|---|---|---|---|---|")
+    print(
+        "| n per (s, a) | robust higher | equal | robust lower | mean difference | min | max |\n|---|---|---|---|---|---|---|"
+    )
     for n, difference in paired:
-        print(f"| {n} | {np.sum(difference > 1e-9)} | {np.sum(np.abs(difference) <= 1e-9)} | {np.sum(difference < -1e-9)} "
-              f"| {difference.mean():+.3f} | {difference.min():+.3f} | {difference.max():+.3f} |")
+        print(
+            f"| {n} | {np.sum(difference > 1e-9)} | {np.sum(np.abs(difference) <= 1e-9)} | {np.sum(difference < -1e-9)} "
+            f"| {difference.mean():+.3f} | {difference.min():+.3f} | {difference.max():+.3f} |"
+        )
 
 
 if __name__ == "__main__":

@@ -30,9 +30,9 @@ import os
 from dataclasses import dataclass
 
 import numpy as np
+from guaranteed_performance import Counts, sample_every_pair
 
 import rlbench
-from guaranteed_performance import Counts, sample_every_pair
 from rlbench.settings import parse_settings
 
 
@@ -83,8 +83,9 @@ class Posterior:
         return self.counts.starts / self.counts.starts.sum()
 
 
-def psdp_pass(models: np.ndarray, reward: np.ndarray, continues: np.ndarray, mu: np.ndarray,
-              discount: float) -> tuple[np.ndarray, np.ndarray]:
+def psdp_pass(
+    models: np.ndarray, reward: np.ndarray, continues: np.ndarray, mu: np.ndarray, discount: float
+) -> tuple[np.ndarray, np.ndarray]:
     """One backward pass over all models at once: the policy pi[t, s] and V_0(s | m_i)."""
     horizon, (count, S, _, _) = len(mu), models.shape
     policy, value = np.zeros((horizon, S), dtype=np.int64), np.zeros((count, S))
@@ -95,8 +96,9 @@ def psdp_pass(models: np.ndarray, reward: np.ndarray, continues: np.ndarray, mu:
     return policy, value
 
 
-def state_distributions(models: np.ndarray, policy: np.ndarray, start: np.ndarray, continues: np.ndarray,
-                        exploration: float) -> np.ndarray:
+def state_distributions(
+    models: np.ndarray, policy: np.ndarray, start: np.ndarray, continues: np.ndarray, exploration: float
+) -> np.ndarray:
     """mu_t(s | m_i) of `policy` in every model, mixed with `exploration` of the uniform one."""
     horizon, (count, S, _, _) = len(policy), models.shape
     here, mu = np.broadcast_to(start, (count, S)).copy(), np.zeros((horizon, count, S))
@@ -107,8 +109,15 @@ def state_distributions(models: np.ndarray, policy: np.ndarray, start: np.ndarra
     return mu
 
 
-def robust_psdp(models: np.ndarray, reward: np.ndarray, continues: np.ndarray, start: np.ndarray,
-                discount: float, horizon: int, settings: Settings) -> tuple[np.ndarray, np.ndarray]:
+def robust_psdp(
+    models: np.ndarray,
+    reward: np.ndarray,
+    continues: np.ndarray,
+    start: np.ndarray,
+    discount: float,
+    horizon: int,
+    settings: Settings,
+) -> tuple[np.ndarray, np.ndarray]:
     """Iterated robust Monte-Carlo PSDP: the policy and its value V_0(s | m_i) in every model."""
     mu = np.full((horizon, len(models), len(start)), 1.0 / len(start))
     for _ in range(settings.iterations):
@@ -120,23 +129,26 @@ def robust_psdp(models: np.ndarray, reward: np.ndarray, continues: np.ndarray, s
 def learn(session: rlbench.Session, settings: Settings) -> tuple[np.ndarray, Posterior]:
     """Sample every pair, then plan on the posterior: the policy pi[t, s] and the posterior."""
     if settings.models < 1 or settings.iterations < 1 or settings.prior <= 0 or not 0 < settings.exploration <= 1:
-        raise SystemExit("robust-psdp: --models and --iterations must be at least 1, --prior positive and "
-                         "--exploration in (0, 1]")
+        raise SystemExit(
+            "robust-psdp: --models and --iterations must be at least 1, --prior positive and --exploration in (0, 1]"
+        )
     counts, _ = sample_every_pair(session, settings.samples_per_pair, "robust-psdp")
     posterior = Posterior(counts, settings.prior)
     rng = np.random.default_rng(settings.seed)
     models = posterior.mean() if settings.mean else posterior.draw(settings.models, rng)
     continues = (~counts.terminal).astype(float)
-    policy, _ = robust_psdp(models, posterior.reward(), continues, posterior.start(), session.discount,
-                            session.horizon, settings)
+    policy, _ = robust_psdp(
+        models, posterior.reward(), continues, posterior.start(), session.discount, session.horizon, settings
+    )
     return policy, posterior
 
 
 def main(settings: Settings) -> None:
     with rlbench.connect() as session:
         policy, _ = learn(session, settings)
-        record = session.evaluate_batch(lambda observations, episodes, step: policy[min(step, len(policy) - 1)][
-            observations])
+        record = session.evaluate_batch(
+            lambda observations, episodes, step: policy[min(step, len(policy) - 1)][observations]
+        )
     kind = "posterior mean (certainty equivalence)" if settings.mean else f"{settings.models} posterior models"
     print(f"robust-psdp on {kind}: server score {record['score']:.4f} on {record['problem']}")
 

@@ -21,9 +21,8 @@ from __future__ import annotations
 import time
 
 import numpy as np
-from scipy.optimize import linprog, minimize
-
 import robust_value_iteration as rvi
+from scipy.optimize import linprog, minimize
 
 SIZES = (50, 100, 200, 400, 800, 1600, 3200, 6400)
 ACTIONS, BRANCHING, HORIZON, DISCOUNT = 4, 10, 20, 0.95
@@ -39,18 +38,26 @@ def random_mdp(states: int, seed: int) -> rvi.Model:
     next_state = np.argsort(rng.random((rows, states)), axis=1)[:, :BRANCHING]
     nominal = rng.dirichlet(np.ones(BRANCHING), size=rows)
     listed = np.ones((rows, BRANCHING), dtype=bool)
-    return rvi.Model(reward=rng.random((states, ACTIONS)), continues=np.ones(states), start=np.full(states, 1 / states),
-                     next_state=next_state, nominal=nominal, listed=listed,
-                     entry=np.arange(rows * BRANCHING).reshape(rows, -1))
+    return rvi.Model(
+        reward=rng.random((states, ACTIONS)),
+        continues=np.ones(states),
+        start=np.full(states, 1 / states),
+        next_state=next_state,
+        nominal=nominal,
+        listed=listed,
+        entry=np.arange(rows * BRANCHING).reshape(rows, -1),
+    )
 
 
 def the_sets(model: rvi.Model) -> dict[str, rvi.UncertaintySet]:
     rows = len(model.nominal)
     low, high = np.clip(model.nominal - VARIATION, 0, 1), np.clip(model.nominal + VARIATION, 0, 1)
-    return {"plain": rvi.nominal_set(model),
-            "interval": rvi.UncertaintySet("interval", model.nominal, model.listed, low=low, high=high),
-            "KL(N||P)": rvi.kl_set(model, np.full(rows, RADIUS), "nominal_to_model"),
-            "KL(P||N)": rvi.kl_set(model, np.full(rows, RADIUS), "model_to_nominal")}
+    return {
+        "plain": rvi.nominal_set(model),
+        "interval": rvi.UncertaintySet("interval", model.nominal, model.listed, low=low, high=high),
+        "KL(N||P)": rvi.kl_set(model, np.full(rows, RADIUS), "nominal_to_model"),
+        "KL(P||N)": rvi.kl_set(model, np.full(rows, RADIUS), "model_to_nominal"),
+    }
 
 
 def best_time(model: rvi.Model, chosen: rvi.UncertaintySet) -> float:
@@ -85,25 +92,40 @@ def generic_seconds_per_row(model: rvi.Model, sets: dict) -> dict[str, float]:
     interval = sets["interval"]
     start = time.perf_counter()
     for row in range(GENERIC_ROWS):
-        linprog(values[row], A_eq=np.ones((1, BRANCHING)), b_eq=[1.0],
-                bounds=list(zip(interval.low[row], interval.high[row])))
+        linprog(
+            values[row],
+            A_eq=np.ones((1, BRANCHING)),
+            b_eq=[1.0],
+            bounds=list(zip(interval.low[row], interval.high[row])),
+        )
     lp = (time.perf_counter() - start) / GENERIC_ROWS
     start = time.perf_counter()
     for row in range(GENERIC_ROWS):
         q = model.nominal[row]
-        minimize(lambda p, v=values[row]: p @ v, q, method="SLSQP", bounds=[(1e-12, 1)] * BRANCHING,
-                 constraints=[{"type": "eq", "fun": lambda p: p.sum() - 1},
-                              {"type": "ineq", "fun": lambda p, q=q: RADIUS - q @ np.log(q / p)}])
+        minimize(
+            lambda p, v=values[row]: p @ v,
+            q,
+            method="SLSQP",
+            bounds=[(1e-12, 1)] * BRANCHING,
+            constraints=[
+                {"type": "eq", "fun": lambda p: p.sum() - 1},
+                {"type": "ineq", "fun": lambda p, q=q: RADIUS - q @ np.log(q / p)},
+            ],
+        )
     slsqp = (time.perf_counter() - start) / GENERIC_ROWS
     return {"linprog": lp, "SLSQP": slsqp}
 
 
 def main() -> None:
     names = ("plain", "interval", "KL(N||P)", "KL(P||N)")
-    print(f"H = {HORIZON} backups, A = {ACTIONS}, {BRANCHING} next states per row, gamma = {DISCOUNT}; microseconds "
-          f"per (s, a) row and backup (best of {REPEATS} runs), and the ratio to plain value iteration\n")
-    print("| states | " + " | ".join(names) + " | interval / plain | KL(N||P) / plain | KL(P||N) / plain "
-          "| divergence evaluations per row, KL(N||P) / KL(P||N) |")
+    print(
+        f"H = {HORIZON} backups, A = {ACTIONS}, {BRANCHING} next states per row, gamma = {DISCOUNT}; microseconds "
+        f"per (s, a) row and backup (best of {REPEATS} runs), and the ratio to plain value iteration\n"
+    )
+    print(
+        "| states | " + " | ".join(names) + " | interval / plain | KL(N||P) / plain | KL(P||N) / plain "
+        "| divergence evaluations per row, KL(N||P) / KL(P||N) |"
+    )
     print("|---" * 9 + "|")
     generic = None
     for seed, states in enumerate(SIZES):
@@ -112,16 +134,22 @@ def main() -> None:
         seconds = {name: best_time(model, sets[name]) for name in names}
         evaluations = [divergence_evaluations(model, sets[name]) for name in ("KL(N||P)", "KL(P||N)")]
         per_row = 1e6 / HORIZON / len(model.nominal)
-        print(f"| {states} | " + " | ".join(f"{seconds[name] * per_row:.2f}" for name in names) + " | "
-              + " | ".join(f"{seconds[name] / seconds['plain']:.1f}" for name in names[1:])
-              + f" | {evaluations[0]:.1f} / {evaluations[1]:.1f} |")
+        print(
+            f"| {states} | "
+            + " | ".join(f"{seconds[name] * per_row:.2f}" for name in names)
+            + " | "
+            + " | ".join(f"{seconds[name] / seconds['plain']:.1f}" for name in names[1:])
+            + f" | {evaluations[0]:.1f} / {evaluations[1]:.1f} |"
+        )
         if states == SIZES[-1]:
             generic = generic_seconds_per_row(model, sets)
             plain_per_row = seconds["plain"] / HORIZON / len(model.nominal)
-    print(f"\nGeneric solvers, one row at a time ({GENERIC_ROWS} rows of the {SIZES[-1]}-state MDP): linprog "
-          f"{generic['linprog'] * 1e3:.2f} ms per row, SLSQP {generic['SLSQP'] * 1e3:.2f} ms per row; plain value "
-          f"iteration {plain_per_row * 1e6:.3f} us per row (ratios {generic['linprog'] / plain_per_row:.0f} and "
-          f"{generic['SLSQP'] / plain_per_row:.0f}).")
+    print(
+        f"\nGeneric solvers, one row at a time ({GENERIC_ROWS} rows of the {SIZES[-1]}-state MDP): linprog "
+        f"{generic['linprog'] * 1e3:.2f} ms per row, SLSQP {generic['SLSQP'] * 1e3:.2f} ms per row; plain value "
+        f"iteration {plain_per_row * 1e6:.3f} us per row (ratios {generic['linprog'] / plain_per_row:.0f} and "
+        f"{generic['SLSQP'] / plain_per_row:.0f})."
+    )
 
 
 if __name__ == "__main__":

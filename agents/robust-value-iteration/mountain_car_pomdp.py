@@ -38,9 +38,9 @@ import matplotlib
 import numpy as np
 
 matplotlib.use("Agg")  # files only, no display
-import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.pyplot as plt
 
-import rlbench  # noqa: E402
+import rlbench
 
 HERE = Path(__file__).resolve().parent
 PROBLEM = "mountain-car-pomdp-extended-v1"
@@ -58,8 +58,21 @@ CHECKS = 10
 """Fresh states per cell flown to check each planned value."""
 EPISODES = 1000
 SECRET = "95" * 32
-SERVER = [sys.executable, "-m", "rlbench_server", "serve", PROBLEM, "--budget", str(10**9), "--eval-secret", SECRET,
-          "--episodes", str(EPISODES), "--seed", "0"]
+SERVER = [
+    sys.executable,
+    "-m",
+    "rlbench_server",
+    "serve",
+    PROBLEM,
+    "--budget",
+    str(10**9),
+    "--eval-secret",
+    SECRET,
+    "--episodes",
+    str(EPISODES),
+    "--seed",
+    "0",
+]
 
 
 def states_in_cells(rng: np.random.Generator, per_cell: int, split: int = 1) -> tuple[np.ndarray, np.ndarray]:
@@ -67,7 +80,7 @@ def states_in_cells(rng: np.random.Generator, per_cell: int, split: int = 1) -> 
     (per_cell / split^2 each), and each one's cell 20 i + j."""
     cells = np.repeat(np.arange(BINS * BINS), per_cell)
     i, j = np.divmod(cells, BINS)
-    sub_i, sub_j = np.divmod(np.arange(len(cells)) % per_cell // (per_cell // split ** 2), split)
+    sub_i, sub_j = np.divmod(np.arange(len(cells)) % per_cell // (per_cell // split**2), split)
     u = (np.stack([sub_i, sub_j], axis=1) + rng.random((len(cells), 2))) / split
     positions = POSITION_EDGES[i] + u[:, 0] * (POSITION_EDGES[i + 1] - POSITION_EDGES[i])
     velocities = VELOCITY_EDGES[j] + u[:, 1] * (VELOCITY_EDGES[j + 1] - VELOCITY_EDGES[j])
@@ -77,9 +90,13 @@ def states_in_cells(rng: np.random.Generator, per_cell: int, split: int = 1) -> 
 def sample_in_chunks(session: rlbench.Session, states: np.ndarray, actions: np.ndarray):
     """`sample_batch` within the server's max_batch."""
     size = session.welcome["limits"]["max_batch"]
-    parts = [session.sample_batch(states[k:k + size], actions[k:k + size]) for k in range(0, len(states), size)]
-    return (np.concatenate([p.states for p in parts]), np.concatenate([p.observations for p in parts]),
-            np.concatenate([p.rewards for p in parts]), np.concatenate([p.terminal for p in parts]))
+    parts = [session.sample_batch(states[k : k + size], actions[k : k + size]) for k in range(0, len(states), size)]
+    return (
+        np.concatenate([p.states for p in parts]),
+        np.concatenate([p.observations for p in parts]),
+        np.concatenate([p.rewards for p in parts]),
+        np.concatenate([p.terminal for p in parts]),
+    )
 
 
 def learn_model(session: rlbench.Session, rng: np.random.Generator):
@@ -91,8 +108,11 @@ def learn_model(session: rlbench.Session, rng: np.random.Generator):
     chosen = np.tile(np.arange(actions), len(states) // actions)
     _, cells, rewards, terminal = sample_in_chunks(session, states, chosen)
     shape = (BINS * BINS, SAMPLES, actions)
-    return (rewards.reshape(shape).transpose(0, 2, 1), cells.reshape(shape).transpose(0, 2, 1),
-            terminal.reshape(shape).transpose(0, 2, 1))
+    return (
+        rewards.reshape(shape).transpose(0, 2, 1),
+        cells.reshape(shape).transpose(0, 2, 1),
+        terminal.reshape(shape).transpose(0, 2, 1),
+    )
 
 
 def plan(rewards: np.ndarray, next_cells: np.ndarray, terminal: np.ndarray, horizon: int, split: int):
@@ -117,7 +137,9 @@ def fly(session: rlbench.Session, policy: np.ndarray, rng: np.random.Generator, 
         index = np.flatnonzero(running)
         if not index.size:
             break
-        next_states, next_cells, rewards, terminal = sample_in_chunks(session, states[index], policy[observations[index]])
+        next_states, next_cells, rewards, terminal = sample_in_chunks(
+            session, states[index], policy[observations[index]]
+        )
         returns[index] += rewards
         states[index], observations[index] = next_states, next_cells
         running[index[terminal]] = False
@@ -141,12 +163,23 @@ def name(split: int) -> str:
 
 def draw(results: dict, path: Path) -> None:
     ce, robust = results[name(1)], results[name(SHOWN)]
-    panels = [(f"{name(1)}: planned value - simulated return\n(> 0: the MDP promises more than it delivers)",
-               np.array(ce["planned"]) - np.array(ce["simulated"]), "RdBu_r"),
-              (f"{name(SHOWN)}: planned value - simulated return\n(<= 0: a lower bound)",
-               np.array(robust["planned"]) - np.array(robust["simulated"]), "RdBu_r"),
-              (f"simulated return, {name(SHOWN)} - {name(1)}\n(> 0: the robust controller does better)",
-               np.array(robust["simulated"]) - np.array(ce["simulated"]), "PiYG")]
+    panels = [
+        (
+            f"{name(1)}: planned value - simulated return\n(> 0: the MDP promises more than it delivers)",
+            np.array(ce["planned"]) - np.array(ce["simulated"]),
+            "RdBu_r",
+        ),
+        (
+            f"{name(SHOWN)}: planned value - simulated return\n(<= 0: a lower bound)",
+            np.array(robust["planned"]) - np.array(robust["simulated"]),
+            "RdBu_r",
+        ),
+        (
+            f"simulated return, {name(SHOWN)} - {name(1)}\n(> 0: the robust controller does better)",
+            np.array(robust["simulated"]) - np.array(ce["simulated"]),
+            "PiYG",
+        ),
+    ]
     figure, axes = plt.subplots(1, 3, figsize=(15, 4.6))
     for axis, (title, values, colours) in zip(axes, panels):
         limit = max(np.abs(values).max(), 1e-9)
@@ -154,8 +187,11 @@ def draw(results: dict, path: Path) -> None:
         figure.colorbar(image, ax=axis, fraction=0.046, label="steps")
         axis.set(xlabel="position x", ylabel="velocity v", title=title)
         axis.title.set_fontsize(9)
-    figure.suptitle(f"{PROBLEM}: per sensor cell, the mean over {CHECKS} states flown by the server's dynamics "
-                    f"(model: {SAMPLES} samples per cell and action)", fontsize=9)
+    figure.suptitle(
+        f"{PROBLEM}: per sensor cell, the mean over {CHECKS} states flown by the server's dynamics "
+        f"(model: {SAMPLES} samples per cell and action)",
+        fontsize=9,
+    )
     figure.tight_layout()
     figure.savefig(path, dpi=120)
 
@@ -169,18 +205,28 @@ def main() -> None:
         for split in SUBDIVISIONS:
             policy, planned = plan(*model, horizon, split)
             returns, _ = fly(session, policy, rng, horizon)
-            results[name(split)] = {"policy": policy.tolist(), "planned": planned.tolist(),
-                                    "simulated": returns.mean(axis=1).tolist(), "worst": returns.min(axis=1).tolist()}
+            results[name(split)] = {
+                "policy": policy.tolist(),
+                "planned": planned.tolist(),
+                "simulated": returns.mean(axis=1).tolist(),
+                "worst": returns.min(axis=1).tolist(),
+            }
     for r in results.values():
         r["server"] = server_score(np.array(r["policy"]))
     print(f"| {PROBLEM} | " + " | ".join(results) + " |\n|---|" + "---|" * len(results))
-    rows = {"server score from the start states": [], "mean planned value over the cells": [],
-            "mean simulated return over the cells": [], "cells whose planned value exceeds their mean return": [],
-            "largest overestimate of a cell's mean return (steps)": [], "cells never reaching the top": []}
+    rows = {
+        "server score from the start states": [],
+        "mean planned value over the cells": [],
+        "mean simulated return over the cells": [],
+        "cells whose planned value exceeds their mean return": [],
+        "largest overestimate of a cell's mean return (steps)": [],
+        "cells never reaching the top": [],
+    }
     for r in results.values():
         planned, simulated = np.array(r["planned"]), np.array(r["simulated"])
         rows["server score from the start states"].append(
-            f"{r['server']['score']:.1f} [{r['server']['ci95'][0]:.1f}, {r['server']['ci95'][1]:.1f}]")
+            f"{r['server']['score']:.1f} [{r['server']['ci95'][0]:.1f}, {r['server']['ci95'][1]:.1f}]"
+        )
         rows["mean planned value over the cells"].append(f"{planned.mean():.1f}")
         rows["mean simulated return over the cells"].append(f"{simulated.mean():.1f}")
         rows["cells whose planned value exceeds their mean return"].append(f"{int((planned > simulated + 1e-9).sum())}")
@@ -189,12 +235,15 @@ def main() -> None:
     for label, values in rows.items():
         print(f"| {label} | " + " | ".join(values) + " |")
     better = np.array(results[name(SHOWN)]["simulated"]) - np.array(results[name(1)]["simulated"])
-    print(f"\n{name(SHOWN)} flies better than {name(1)} in {int((better > 0.5).sum())} cells and worse in "
-          f"{int((better < -0.5).sum())} (by more than half a step on the mean of {CHECKS} states)")
+    print(
+        f"\n{name(SHOWN)} flies better than {name(1)} in {int((better > 0.5).sum())} cells and worse in "
+        f"{int((better < -0.5).sum())} (by more than half a step on the mean of {CHECKS} states)"
+    )
     out = HERE / "results"
     out.mkdir(exist_ok=True)
-    (out / "mountain_car_pomdp.json").write_text(json.dumps(
-        {"problem": PROBLEM, "samples_per_cell_and_action": SAMPLES, "checks_per_cell": CHECKS, **results}))
+    (out / "mountain_car_pomdp.json").write_text(
+        json.dumps({"problem": PROBLEM, "samples_per_cell_and_action": SAMPLES, "checks_per_cell": CHECKS, **results})
+    )
     draw(results, out / "fig9_4_mountain_car_pomdp.png")
 
 

@@ -26,12 +26,12 @@ import matplotlib
 import numpy as np
 
 matplotlib.use("Agg")  # files only, no display
-import matplotlib.pyplot as plt  # noqa: E402
-from matplotlib.patches import Circle, Rectangle  # noqa: E402
+import matplotlib.pyplot as plt
+from matplotlib.patches import Circle, Rectangle
+from robust_value_iteration import Model, Settings, backward_induction, nominal_set, uncertainty_set
 
-import rlbench  # noqa: E402
-from rlbench_problems.robust_path import LAYOUT, MOVES  # noqa: E402
-from robust_value_iteration import Model, Settings, backward_induction, nominal_set, uncertainty_set  # noqa: E402
+import rlbench
+from rlbench_problems.robust_path import LAYOUT, MOVES
 
 HERE = Path(__file__).resolve().parent
 PROBLEM = "robust-path-planning-v1"
@@ -102,18 +102,38 @@ def berth(model: Model, grid: Grid, policies: dict) -> str:
             cells = still_path(model, grid, policy, robot, obstacle)
             gaps[name].append(min(max(abs(r - obstacle[0]), abs(c - obstacle[1])) for r, c in cells[1:]))
     nominal, robust = np.array(gaps["nominal"]), np.array(gaps["robust"])
-    return (f"over the {len(nominal)} cells an obstacle may stand still on, the closest approach (Chebyshev cells) "
-            f"averages {nominal.mean():.2f} for the nominal path and {robust.mean():.2f} for the robust one; "
-            f"the robust path keeps farther on {(robust > nominal).sum()}, closer on {(robust < nominal).sum()}, "
-            f"equal on {(robust == nominal).sum()}")
+    return (
+        f"over the {len(nominal)} cells an obstacle may stand still on, the closest approach (Chebyshev cells) "
+        f"averages {nominal.mean():.2f} for the nominal path and {robust.mean():.2f} for the robust one; "
+        f"the robust path keeps farther on {(robust > nominal).sum()}, closer on {(robust < nominal).sum()}, "
+        f"equal on {(robust == nominal).sum()}"
+    )
 
 
 def server_score(*agent_options: str, kwargs: str | None = None) -> tuple[float, float]:
     """The server's score of the agent run with these options, and the half-width of its 95% interval."""
-    command = [sys.executable, "-m", "rlbench_server", "run", "--problem", PROBLEM, "--access", "explicit",
-               "--episodes", str(EPISODES), "--seed", "0", "--eval-secret", SECRET, "--json",
-               *(["--kwargs", kwargs] if kwargs else []), "--",
-               sys.executable, str(HERE / "robust_value_iteration.py"), *agent_options]
+    command = [
+        sys.executable,
+        "-m",
+        "rlbench_server",
+        "run",
+        "--problem",
+        PROBLEM,
+        "--access",
+        "explicit",
+        "--episodes",
+        str(EPISODES),
+        "--seed",
+        "0",
+        "--eval-secret",
+        SECRET,
+        "--json",
+        *(["--kwargs", kwargs] if kwargs else []),
+        "--",
+        sys.executable,
+        str(HERE / "robust_value_iteration.py"),
+        *agent_options,
+    ]
     record = json.loads(subprocess.run(command, capture_output=True, text=True, check=True).stdout)
     return record["score"], (record["ci95"][1] - record["ci95"][0]) / 2
 
@@ -129,16 +149,25 @@ def draw_paths(model, grid, policies, path: Path) -> None:
                 if cell in (obstacle, grid.find("G")):
                     continue
                 dr, dc = MOVES[policy[0, grid.state(cell, obstacle)]]
-                axis.arrow(cell[1] - 0.25 * dc, cell[0] - 0.25 * dr, 0.5 * dc, 0.5 * dr, width=0.02,
-                           head_width=0.15, length_includes_head=True, color="0.55")
+                axis.arrow(
+                    cell[1] - 0.25 * dc,
+                    cell[0] - 0.25 * dr,
+                    0.5 * dc,
+                    0.5 * dr,
+                    width=0.02,
+                    head_width=0.15,
+                    length_includes_head=True,
+                    color="0.55",
+                )
             cells = still_path(model, grid, policy, robot_start, obstacle)
             axis.plot([c for _, c in cells], [r for r, _ in cells], "-o", color="tab:blue", lw=2.5, ms=4)
             axis.add_patch(Circle(obstacle[::-1], 0.35, color="tab:red", alpha=0.8))
             axis.add_patch(Circle(robot_start[::-1], 0.3, color="black"))
             axis.add_patch(Circle(grid.find("G")[::-1], 0.3, color="tab:green"))
             axis.set_title(f"{name} plan, obstacle at {obstacle}: {len(cells) - 1} steps")
-    figure.suptitle("pi_0 (arrows) and the path while the obstacle stays still (blue); robot black, obstacle red, "
-                    "goal green")
+    figure.suptitle(
+        "pi_0 (arrows) and the path while the obstacle stays still (blue); robot black, obstacle red, goal green"
+    )
     figure.tight_layout()
     figure.savefig(path, dpi=120)
     plt.close(figure)
@@ -177,8 +206,11 @@ def main(with_server: bool) -> None:
     _, pursuer, _, _ = load(PURSUER)
     grid = Grid()
     worst = uncertainty_set(model, tables, Settings())
-    sets = {"nominal": nominal_set(model), "robust": worst,
-            "minimax": uncertainty_set(model, tables, Settings(minimax=True))}
+    sets = {
+        "nominal": nominal_set(model),
+        "robust": worst,
+        "minimax": uncertainty_set(model, tables, Settings(minimax=True)),
+    }
     policies, planned = {}, {}
     for name, chosen in sets.items():
         policies[name], planned[name] = backward_induction(model, chosen, discount, horizon)
@@ -186,13 +218,20 @@ def main(with_server: bool) -> None:
     def value(policy, on_model, chosen):
         return float(model.start @ backward_induction(on_model, chosen, discount, horizon, policy=policy)[1])
 
-    print(f"{PROBLEM}: H = {horizon}, gamma = {discount}; values of the start state "
-          f"(server: {EPISODES} episodes, seed 0, fixed secret, ± the 95% interval)\n")
-    print("| plan | planned value | worst case over the set | exact, lazy walk | exact, pursuer "
-          "| server, lazy walk | server, pursuer | walks into the obstacle |")
+    print(
+        f"{PROBLEM}: H = {horizon}, gamma = {discount}; values of the start state "
+        f"(server: {EPISODES} episodes, seed 0, fixed secret, ± the 95% interval)\n"
+    )
+    print(
+        "| plan | planned value | worst case over the set | exact, lazy walk | exact, pursuer "
+        "| server, lazy walk | server, pursuer | walks into the obstacle |"
+    )
     print("|---|---|---|---|---|---|---|---|")
-    options = {"nominal": ["--plan", "nominal"], "robust": ["--plan", "robust"],
-               "minimax": ["--plan", "robust", "--minimax"]}
+    options = {
+        "nominal": ["--plan", "nominal"],
+        "robust": ["--plan", "robust"],
+        "minimax": ["--plan", "robust", "--minimax"],
+    }
     for name, policy in policies.items():
         scores = ["–", "–"]
         if with_server:
@@ -201,16 +240,20 @@ def main(with_server: bool) -> None:
             if name != "nominal":  # plans against the set ignore the nominal model: score them on the pursuer too
                 chased = server_score(*options[name], kwargs=PURSUER)
                 scores[1] = f"{chased[0]:.2f} ± {chased[1]:.2f}"
-        print(f"| {name} | {model.start @ planned[name]:.3f} | {value(policy, model, worst):.3f} "
-              f"| {value(policy, model, sets['nominal']):.3f} | {value(policy, pursuer, nominal_set(pursuer)):.3f} "
-              f"| {scores[0]} | {scores[1]} | {'{} of {}'.format(*walks_into_obstacle(model, grid, policy))} |")
+        print(
+            f"| {name} | {model.start @ planned[name]:.3f} | {value(policy, model, worst):.3f} "
+            f"| {value(policy, model, sets['nominal']):.3f} | {value(policy, pursuer, nominal_set(pursuer)):.3f} "
+            f"| {scores[0]} | {scores[1]} | {'{} of {}'.format(*walks_into_obstacle(model, grid, policy))} |"
+        )
     clairvoyant, clairvoyant_value = backward_induction(pursuer, nominal_set(pursuer), discount, horizon)
     score = server_score("--plan", "nominal", kwargs=PURSUER) if with_server else None
-    print(f"| nominal, planned on the pursuer | {pursuer.start @ clairvoyant_value:.3f} "
-          f"| {value(clairvoyant, model, worst):.3f} | {value(clairvoyant, model, sets['nominal']):.3f} "
-          f"| {pursuer.start @ clairvoyant_value:.3f} | – | "
-          f"{'–' if score is None else f'{score[0]:.2f} ± {score[1]:.2f}'} "
-          f"| {'{} of {}'.format(*walks_into_obstacle(model, grid, clairvoyant))} |")
+    print(
+        f"| nominal, planned on the pursuer | {pursuer.start @ clairvoyant_value:.3f} "
+        f"| {value(clairvoyant, model, worst):.3f} | {value(clairvoyant, model, sets['nominal']):.3f} "
+        f"| {pursuer.start @ clairvoyant_value:.3f} | – | "
+        f"{'–' if score is None else f'{score[0]:.2f} ± {score[1]:.2f}'} "
+        f"| {'{} of {}'.format(*walks_into_obstacle(model, grid, clairvoyant))} |"
+    )
     print(f"\n{berth(model, grid, {'nominal': policies['nominal'], 'robust': policies['robust']})}")
     for obstacle in SHOWN_OBSTACLES:
         for name in ("nominal", "robust"):
@@ -224,6 +267,7 @@ def main(with_server: bool) -> None:
 
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--no-server", action="store_true",
-                        help="skip the server's scores (seconds instead of minutes)")
+    parser.add_argument(
+        "--no-server", action="store_true", help="skip the server's scores (seconds instead of minutes)"
+    )
     main(not parser.parse_args().no_server)

@@ -81,8 +81,9 @@ def interval_worst_case(values: np.ndarray, low: np.ndarray, high: np.ndarray) -
     left = 1.0 - low.sum(axis=1, keepdims=True)
     poured_before = np.cumsum(room, axis=1) - room
     distribution = np.empty_like(values)
-    np.put_along_axis(distribution, order, np.take_along_axis(low, order, axis=1)
-                      + np.clip(left - poured_before, 0.0, room), axis=1)
+    np.put_along_axis(
+        distribution, order, np.take_along_axis(low, order, axis=1) + np.clip(left - poured_before, 0.0, room), axis=1
+    )
     return (distribution * values).sum(axis=1), distribution
 
 
@@ -114,8 +115,9 @@ def _tilted(u: np.ndarray, nominal: np.ndarray, x: np.ndarray, direction: str) -
     return p, divergence
 
 
-def kl_worst_case(values: np.ndarray, nominal: np.ndarray, radius: np.ndarray, direction: str,
-                  allowed: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+def kl_worst_case(
+    values: np.ndarray, nominal: np.ndarray, radius: np.ndarray, direction: str, allowed: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """min_p E_p[values] over a KL ball: KL(q || p) <= radius ("nominal_to_model") or KL(p || q) <= radius.
 
     Lagrange duality (thesis 9.4.1) leaves one multiplier per row, found by a bracketing root
@@ -154,6 +156,7 @@ def kl_worst_case(values: np.ndarray, nominal: np.ndarray, radius: np.ndarray, d
         distribution[rows] = inside
     interior = np.flatnonzero(free & ~boundary)
     if len(interior):
+
         def excess(log_x, row):
             return _tilted(u[row], nominal[row], np.exp(log_x), direction)[1] - radius[row]
 
@@ -163,17 +166,20 @@ def kl_worst_case(values: np.ndarray, nominal: np.ndarray, radius: np.ndarray, d
         # Both divergences are x^2 Var_q(u) / 2 + O(x^3): start the bracket where that equals the radius.
         mean = (nominal[rows] * u[rows]).sum(axis=1, keepdims=True)
         variance = (nominal[rows] * (u[rows] - mean) ** 2).sum(axis=1)
-        guess = np.clip(0.5 * np.log(2 * radius[rows] / np.maximum(variance, 1e-300)),
-                        -_LOG_X_RANGE + 2, _LOG_X_RANGE - 2)
-        bracket = elementwise.bracket_root(excess, guess - 1, guess + 1, xmin=-_LOG_X_RANGE, xmax=_LOG_X_RANGE,
-                                           args=(rows,))
+        guess = np.clip(
+            0.5 * np.log(2 * radius[rows] / np.maximum(variance, 1e-300)), -_LOG_X_RANGE + 2, _LOG_X_RANGE - 2
+        )
+        bracket = elementwise.bracket_root(
+            excess, guess - 1, guess + 1, xmin=-_LOG_X_RANGE, xmax=_LOG_X_RANGE, args=(rows,)
+        )
         root[solving] = elementwise.find_root(excess, bracket.bracket, args=(rows,), tolerances=_ROOT_TOLERANCES).x
         distribution[interior] = _tilted(u[interior], nominal[interior], np.exp(root), direction)[0]
     return (distribution * values).sum(axis=1), distribution
 
 
-def energy_worst_case(values: np.ndarray, energy: np.ndarray, coefficient: float,
-                      worst_case) -> tuple[np.ndarray, np.ndarray]:
+def energy_worst_case(
+    values: np.ndarray, energy: np.ndarray, coefficient: float, worst_case
+) -> tuple[np.ndarray, np.ndarray]:
     """The H-infinity backup (9.4): min_{p in the set} E_p[values + coefficient * S], S >= 0 the energy
     the disturber spends on each transition. `worst_case(values)` minimises E_p[values] over the set."""
     return worst_case(values + coefficient * energy)
@@ -195,13 +201,18 @@ class Model:
     entry: np.ndarray  # (S*A, K), which coordinate-list entry each cell holds (-1: none)
 
     @classmethod
-    def from_tables(cls, tables: rlbench.Tables) -> "Model":
+    def from_tables(cls, tables: rlbench.Tables) -> Model:
         S, A = tables.num_states, tables.num_actions
         o = tables.observation
-        if tables.num_observations != S or not np.array_equal(np.sort(o["state"]), np.arange(S)) or not np.all(
-                (o["state"] == o["observation"]) & (o["probability"] == 1.0)):
-            raise SystemExit("robust value iteration: the problem is not fully observed (SPEC.md 7.2 asks for the "
-                             "identity observation table); this agent plans on states")
+        if (
+            tables.num_observations != S
+            or not np.array_equal(np.sort(o["state"]), np.arange(S))
+            or not np.all((o["state"] == o["observation"]) & (o["probability"] == 1.0))
+        ):
+            raise SystemExit(
+                "robust value iteration: the problem is not fully observed (SPEC.md 7.2 asks for the "
+                "identity observation table); this agent plans on states"
+            )
         t = tables.transition
         keys = t["state"] * A + t["action"]
         order = np.argsort(keys, kind="stable")
@@ -212,9 +223,15 @@ class Model:
         listed = entry >= 0
         start = np.zeros(S)
         np.add.at(start, tables.start["state"], tables.start["probability"])
-        return cls(np.asarray(tables.reward, dtype=float), (~np.asarray(tables.terminal)).astype(float), start,
-                   np.where(listed, t["next_state"][entry], -1), np.where(listed, t["probability"][entry], 0.0),
-                   listed, entry)
+        return cls(
+            np.asarray(tables.reward, dtype=float),
+            (~np.asarray(tables.terminal)).astype(float),
+            start,
+            np.where(listed, t["next_state"][entry], -1),
+            np.where(listed, t["probability"][entry], 0.0),
+            listed,
+            entry,
+        )
 
     def column(self, values: np.ndarray, fill: float = 0.0) -> np.ndarray:
         """A per-entry column of the tables (aligned with `transition`), padded like the rows."""
@@ -242,6 +259,7 @@ class UncertaintySet:
 
     def worst_case(self, values: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """min over each row's set of E_p[values (+ coefficient * energy)], for the rows `rows`."""
+
         def plain(shifted):
             if self.kind == "nominal":
                 return (self.nominal[rows] * shifted).sum(axis=1), self.nominal[rows]
@@ -274,13 +292,17 @@ def uncertainty_set(model: Model, tables: rlbench.Tables, settings: Settings) ->
     elif settings.minimax:
         chosen = UncertaintySet("simplex", model.nominal, model.listed)
     elif tables.uncertainty is None:
-        raise SystemExit("robust value iteration: the problem describes no uncertainty set; pass --kl EPSILON "
-                         "(a KL ball around the nominal rows) or --minimax")
+        raise SystemExit(
+            "robust value iteration: the problem describes no uncertainty set; pass --kl EPSILON "
+            "(a KL ball around the nominal rows) or --minimax"
+        )
     elif tables.uncertainty["kind"] == "interval":
         low, high = model.column(tables.uncertainty["low"]), model.column(tables.uncertainty["high"])
         if np.any(low.sum(axis=1) > 1 + 1e-9) or np.any(high.sum(axis=1) < 1 - 1e-9):
-            raise SystemExit("robust value iteration: the problem's interval set has an empty row "
-                             "(its lows sum above 1 or its highs below 1)")
+            raise SystemExit(
+                "robust value iteration: the problem's interval set has an empty row "
+                "(its lows sum above 1 or its highs below 1)"
+            )
         chosen = UncertaintySet("interval", model.nominal, model.listed & (high > 0), low=low, high=high)
     elif tables.uncertainty["kind"] == "kl":
         chosen = kl_set(model, np.asarray(tables.uncertainty["radius"], dtype=float), tables.uncertainty["direction"])
@@ -302,15 +324,21 @@ def kl_set(model: Model, radius: np.ndarray, direction: str) -> UncertaintySet:
     if direction == "model_to_nominal":
         return UncertaintySet("kl", model.nominal, model.listed, radius=radius, direction=direction)
     extra = np.ones((len(radius), 1), dtype=bool)  # the last column stands for "any state at all"
-    return UncertaintySet("kl", np.hstack([model.nominal, np.zeros((len(radius), 1))]),
-                          np.hstack([model.listed, extra]), radius=radius, direction=direction)
+    return UncertaintySet(
+        "kl",
+        np.hstack([model.nominal, np.zeros((len(radius), 1))]),
+        np.hstack([model.listed, extra]),
+        radius=radius,
+        direction=direction,
+    )
 
 
 # ---- dynamic programming --------------------------------------------------------------------------
 
 
-def backup(model: Model, chosen: UncertaintySet, continuation: np.ndarray, rows: np.ndarray,
-           disturber: str = "min") -> np.ndarray:
+def backup(
+    model: Model, chosen: UncertaintySet, continuation: np.ndarray, rows: np.ndarray, disturber: str = "min"
+) -> np.ndarray:
     """For each row (s*A + a) in `rows`: min (or max, for an optimistic disturber) over its set of
     E_p[continuation(s')], continuation(s') = gamma * [s' not terminal] * V(s')."""
     sign = 1.0 if disturber == "min" else -1.0
@@ -326,8 +354,14 @@ def act(policy: np.ndarray, step: int) -> np.ndarray:
     return policy[step] if step < len(policy) else policy[0]
 
 
-def backward_induction(model: Model, chosen: UncertaintySet, discount: float, horizon: int,
-                       disturber: str = "min", policy: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+def backward_induction(
+    model: Model,
+    chosen: UncertaintySet,
+    discount: float,
+    horizon: int,
+    disturber: str = "min",
+    policy: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """Finite-horizon robust dynamic programming: the policy pi[t, s] and V_0(s).
 
     Without `policy`, the controller maximises (Algorithm 13 over H steps). With one, it follows
@@ -346,21 +380,29 @@ def backward_induction(model: Model, chosen: UncertaintySet, discount: float, ho
             value = q[every_state, plan[t]]
         else:
             plan[t] = act(policy, t)
-            value = model.reward[every_state, plan[t]] + backup(model, chosen, continuation,
-                                                                 every_state * A + plan[t], disturber)
+            value = model.reward[every_state, plan[t]] + backup(
+                model, chosen, continuation, every_state * A + plan[t], disturber
+            )
     return plan, value
 
 
-def robust_value_iteration(model: Model, chosen: UncertaintySet, discount: float, tolerance: float,
-                           disturber: str = "min", max_sweeps: int = 100_000) -> tuple[np.ndarray, np.ndarray, int]:
+def robust_value_iteration(
+    model: Model,
+    chosen: UncertaintySet,
+    discount: float,
+    tolerance: float,
+    disturber: str = "min",
+    max_sweeps: int = 100_000,
+) -> tuple[np.ndarray, np.ndarray, int]:
     """Algorithm 13 as written: the discounted backup until V converges. A stationary policy (1, S), V, sweeps."""
     if not 0 <= discount < 1:
         raise SystemExit(f"robust value iteration: --infinite needs a discount below 1 (the problem's is {discount})")
     S, A = model.reward.shape
     value = np.zeros(S)
     for sweep in range(1, max_sweeps + 1):
-        q = model.reward + backup(model, chosen, discount * model.continues * value, np.arange(S * A),
-                                  disturber).reshape(S, A)
+        q = model.reward + backup(
+            model, chosen, discount * model.continues * value, np.arange(S * A), disturber
+        ).reshape(S, A)
         new_value = q.max(axis=1)
         if np.max(np.abs(new_value - value)) <= tolerance:
             return q.argmax(axis=1)[None, :], new_value, sweep
@@ -396,12 +438,16 @@ def main(settings: Settings) -> None:
                 values[name, model_name] = float(model.start @ value)
         scored = robust_policy if settings.plan == "robust" else nominal_policy
         record = session.evaluate_batch(lambda observations, episodes, step: act(scored, step)[observations])
-    print(f"robust value iteration ({chosen.kind} set, disturber {settings.disturber}): planned values "
-          f"robust {model.start @ robust_planned:.6f}, nominal {model.start @ nominal_planned:.6f}")
+    print(
+        f"robust value iteration ({chosen.kind} set, disturber {settings.disturber}): planned values "
+        f"robust {model.start @ robust_planned:.6f}, nominal {model.start @ nominal_planned:.6f}"
+    )
     against = "worst-case" if settings.disturber == "min" else "best-case"
     for name in ("robust", "nominal"):
-        print(f"  {name} policy: {against} value {values[name, 'worst case']:.6f}, "
-              f"nominal value {values[name, 'nominal']:.6f}")
+        print(
+            f"  {name} policy: {against} value {values[name, 'worst case']:.6f}, "
+            f"nominal value {values[name, 'nominal']:.6f}"
+        )
     print(f"  server score of the {settings.plan} policy: {record['score']:.6f} on {record['problem']}")
 
 

@@ -67,8 +67,9 @@ def main(settings: Settings) -> None:
         policy, value = backward_induction(tables, session.discount, session.horizon)
         start_value = float(tables.start["probability"] @ value[tables.start["state"]])
         record = session.evaluate_batch(lambda observations, episodes, step: policy[step, state_of[observations]])
-    print(f"value iteration: planned value {start_value:.6f}, server score {record['score']:.6f} "
-          f"on {record['problem']}")
+    print(
+        f"value iteration: planned value {start_value:.6f}, server score {record['score']:.6f} on {record['problem']}"
+    )
 
 
 if __name__ == "__main__":

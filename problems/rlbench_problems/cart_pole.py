@@ -39,7 +39,8 @@ def step(states: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarra
     in {0, 1} give the next states and whether each episode terminated."""
     next_states = np.empty((len(states), 4))  # filled in place: np.stack costs more on small batches
     next_states[:, 0], next_states[:, 1], next_states[:, 2], next_states[:, 3] = dynamics(
-        *states.T, FORCE * (2.0 * actions - 1.0), np.cos, np.sin)
+        *states.T, FORCE * (2.0 * actions - 1.0), np.cos, np.sin
+    )
     terminated = (np.abs(next_states[:, 0]) > X_THRESHOLD) | (np.abs(next_states[:, 2]) > THETA_THRESHOLD)
     return next_states, terminated
 
@@ -94,11 +95,13 @@ class CartPole(GenerativeProblem):
         return state, state.astype(np.float32)
 
     def sample(self, state, action, rng):
-        x, x_dot, theta, theta_dot = dynamics(*(float(v) for v in state), FORCE if action == 1 else -FORCE,
-                                              math.cos, math.sin)
+        x, x_dot, theta, theta_dot = dynamics(
+            *(float(v) for v in state), FORCE if action == 1 else -FORCE, math.cos, math.sin
+        )
         next_state = np.array([x, x_dot, theta, theta_dot])
-        return Transition(next_state, next_state.astype(np.float32), 1.0,
-                          abs(x) > X_THRESHOLD or abs(theta) > THETA_THRESHOLD)
+        return Transition(
+            next_state, next_state.astype(np.float32), 1.0, abs(x) > X_THRESHOLD or abs(theta) > THETA_THRESHOLD
+        )
 
     def start_batch(self, generators):
         states = START_LOW + (START_HIGH - START_LOW) * uniforms(generators, 4)  # as rng.uniform draws

@@ -34,8 +34,26 @@ ROW_TOLERANCE = 1e-5
 START_OBSERVATION = "start"
 """The name of the extra observation emitted at the start of an episode by augmented models."""
 
-KEYWORDS = frozenset({"discount", "values", "states", "actions", "observations", "T", "O", "R", "uniform",
-                      "identity", "reward", "cost", "start", "include", "exclude", "reset"})
+KEYWORDS = frozenset(
+    {
+        "discount",
+        "values",
+        "states",
+        "actions",
+        "observations",
+        "T",
+        "O",
+        "R",
+        "uniform",
+        "identity",
+        "reward",
+        "cost",
+        "start",
+        "include",
+        "exclude",
+        "reset",
+    }
+)
 PREAMBLE = ("discount", "values", "states", "actions", "observations")
 STATEMENTS = frozenset(PREAMBLE) | {"start", "T", "O", "R"}
 REQUIRED = ("discount", "states", "actions", "observations")
@@ -45,7 +63,8 @@ _LARGEST = float(np.finfo(np.float64).max)
 
 _PLURAL = {"state": "states", "action": "actions", "observation": "observations"}
 _INDEX = re.compile(r"[0-9]+")
-_TOKEN = re.compile(r"""[ \t\r\f\v]*(?:
+_TOKEN = re.compile(
+    r"""[ \t\r\f\v]*(?:
       (?P<number>[+-]?(?:[0-9]+\.[0-9]*|\.[0-9]+|[0-9]+)(?:[eE][+-]?[0-9]+)?)(?![A-Za-z0-9_.])
     | (?P<malformed>[+-]?[0-9.][A-Za-z0-9_.]*)
     | (?P<name>[A-Za-z_][A-Za-z0-9_\-]*)
@@ -53,7 +72,9 @@ _TOKEN = re.compile(r"""[ \t\r\f\v]*(?:
     | (?P<star>\*)
     | (?P<sign>[+-])
     | (?P<other>[^ \t\r\f\v])
-)""", re.VERBOSE)
+)""",
+    re.VERBOSE,
+)
 
 
 class PomdpFormatError(ValueError):
@@ -83,8 +104,12 @@ def _tokenize(text: str, source: str) -> list[_Token]:
             kind = match.lastgroup
             column = match.start(kind) + 1
             if kind == "malformed":
-                raise PomdpFormatError(source, line, column, f"{match.group(kind)!r} is neither a number nor a "
-                                                             "name (names must begin with a letter)")
+                raise PomdpFormatError(
+                    source,
+                    line,
+                    column,
+                    f"{match.group(kind)!r} is neither a number nor a name (names must begin with a letter)",
+                )
             if kind == "other":
                 raise PomdpFormatError(source, line, column, f"unexpected character {match.group(kind)!r}")
             tokens.append(_Token(kind, match.group(kind), line, column))
@@ -191,9 +216,12 @@ class _Parser:
                 self._prepare(head)
                 {"T": self._transition, "O": self._observation, "R": self._reward}[head.text](head)
             else:
-                expected = ("a T:, O: or R: entry" if self.ready else
-                            "a preamble entry (discount:, values:, states:, actions:, observations:), "
-                            "start, or a T:, O: or R: entry")
+                expected = (
+                    "a T:, O: or R: entry"
+                    if self.ready
+                    else "a preamble entry (discount:, values:, states:, actions:, observations:), "
+                    "start, or a T:, O: or R: entry"
+                )
                 raise self._error(token, f"expected {expected}, found {_describe(token)}")
         self._prepare(self._peek())
         return self._finish()
@@ -201,8 +229,9 @@ class _Parser:
     def _preamble(self, head: _Token) -> None:
         keyword = head.text
         if self.ready or self.start_token is not None:
-            raise self._error(head, f"{keyword}: belongs to the preamble, which must come before "
-                                    "start and the T:, O: and R: entries")
+            raise self._error(
+                head, f"{keyword}: belongs to the preamble, which must come before start and the T:, O: and R: entries"
+            )
         if keyword in self.seen:
             raise self._error(head, f"{keyword}: is given twice (first on line {self.seen[keyword].line})")
         self.seen[keyword] = head
@@ -228,8 +257,9 @@ class _Parser:
         if token.kind == "number":
             self._next()
             if not _INDEX.fullmatch(token.text) or int(token.text) < 1:
-                raise self._error(token, f"the number of {_PLURAL[kind]} must be a positive integer, "
-                                         f"found {token.text!r}")
+                raise self._error(
+                    token, f"the number of {_PLURAL[kind]} must be a positive integer, found {token.text!r}"
+                )
             self.count[kind] = int(token.text)
             return
         names: list[str] = []
@@ -237,8 +267,11 @@ class _Parser:
             if token.text in KEYWORDS:
                 if token.text in STATEMENTS:
                     break  # the next entry; a missing ':' after it is reported there
-                raise self._error(token, f"{token.text!r} is a keyword of the format and cannot name "
-                                         f"{'an' if kind[0] in 'ao' else 'a'} {kind}")
+                raise self._error(
+                    token,
+                    f"{token.text!r} is a keyword of the format and cannot name "
+                    f"{'an' if kind[0] in 'ao' else 'a'} {kind}",
+                )
             if token.text in self.index[kind]:
                 raise self._error(token, f"{kind} {token.text!r} is listed twice")
             self.index[kind][token.text] = len(names)
@@ -246,11 +279,15 @@ class _Parser:
             self._next()
             token = self._peek()
         if not names:
-            raise self._error(token, f"expected the number of {_PLURAL[kind]} or a list of their names, "
-                                     f"found {_describe(token)}")
+            raise self._error(
+                token, f"expected the number of {_PLURAL[kind]} or a list of their names, found {_describe(token)}"
+            )
         if self._is_number(token):
-            raise self._error(token, f"expected another {kind} name, found {token.text!r}: a list of "
-                                     f"{_PLURAL[kind]} holds names only, and names must begin with a letter")
+            raise self._error(
+                token,
+                f"expected another {kind} name, found {token.text!r}: a list of "
+                f"{_PLURAL[kind]} holds names only, and names must begin with a letter",
+            )
         self.count[kind] = len(names)
         self.names[kind] = names
 
@@ -261,8 +298,11 @@ class _Parser:
         missing = [f"{keyword}:" for keyword in REQUIRED if keyword not in self.seen]
         if missing:
             where = "the end of the file" if token.kind == "eof" else f"the first {token.text}: entry"
-            raise self._error(token, f"the preamble lacks {', '.join(missing)} (it must declare discount:, "
-                                     f"states:, actions: and observations: before {where})")
+            raise self._error(
+                token,
+                f"the preamble lacks {', '.join(missing)} (it must declare discount:, "
+                f"states:, actions: and observations: before {where})",
+            )
         S, A, O = self.count["state"], self.count["action"], self.count["observation"]
         if self.start is None:
             self.start = np.full(S, 1.0 / S)
@@ -284,33 +324,41 @@ class _Parser:
         if token.kind == "number" and _INDEX.fullmatch(token.text):
             number = int(token.text)
             if number >= count:
-                raise self._error(token, f"{kind} number {number} is out of range: there are {count} "
-                                         f"{_PLURAL[kind]}, numbered 0 to {count - 1}")
+                raise self._error(
+                    token,
+                    f"{kind} number {number} is out of range: there are {count} "
+                    f"{_PLURAL[kind]}, numbered 0 to {count - 1}",
+                )
             return number
         if token.kind == "name" and token.text not in KEYWORDS:
             if token.text in self.index[kind]:
                 return self.index[kind][token.text]
-            hint = (f"; the {_PLURAL[kind]} were declared by number, so refer to them as 0 to {count - 1}"
-                    if self.names[kind] is None else "")
+            hint = (
+                f"; the {_PLURAL[kind]} were declared by number, so refer to them as 0 to {count - 1}"
+                if self.names[kind] is None
+                else ""
+            )
             raise self._error(token, f"unknown {kind} {token.text!r}{hint}")
-        raise self._error(token, f"expected {article} {kind} (a name, a number or *) {context}, "
-                                 f"found {_describe(token)}")
+        raise self._error(
+            token, f"expected {article} {kind} (a name, a number or *) {context}, found {_describe(token)}"
+        )
 
     def _value(self, probability: bool, what: str) -> float:
         token = self._next()
         if token.kind == "sign":
             if probability:
-                raise self._error(token, f"expected a probability (a number from 0 to 1) in {what}, "
-                                         f"found the sign {token.text!r}")
+                raise self._error(
+                    token, f"expected a probability (a number from 0 to 1) in {what}, found the sign {token.text!r}"
+                )
             number = self._next()
             if number.kind != "number" or number.text[0] in "+-":
-                raise self._error(number, f"expected a number after the sign {token.text!r}, "
-                                          f"found {_describe(number)}")
+                raise self._error(number, f"expected a number after the sign {token.text!r}, found {_describe(number)}")
             value = float(number.text) * (-1.0 if token.text == "-" else 1.0)
         elif token.kind == "number":
             if probability and token.text[0] in "+-":
-                raise self._error(token, f"expected a probability (a number from 0 to 1) in {what}, "
-                                         f"found {token.text!r}")
+                raise self._error(
+                    token, f"expected a probability (a number from 0 to 1) in {what}, found {token.text!r}"
+                )
             value = float(token.text)
         else:
             kind = "a probability (a number from 0 to 1)" if probability else "a number"
@@ -326,8 +374,11 @@ class _Parser:
         value = self._value(probability, what)
         token = self._peek()
         if self._is_number(token):
-            raise self._error(token, f"{what} takes a single number, found another one ({token.text!r}); "
-                                     "drop the last ':' part to give a whole row")
+            raise self._error(
+                token,
+                f"{what} takes a single number, found another one ({token.text!r}); "
+                "drop the last ':' part to give a whole row",
+            )
         return value
 
     def _numbers(self, count: int, probability: bool, what: str, expected: str) -> np.ndarray:
@@ -347,8 +398,9 @@ class _Parser:
         if not values:
             raise self._error(token, f"expected {expected} after {what}, found {_describe(token)}")
         if len(values) < count:
-            raise self._error(token, f"{what} takes {count} numbers, found only {len(values)} before "
-                                     f"{_describe(token)}")
+            raise self._error(
+                token, f"{what} takes {count} numbers, found only {len(values)} before {_describe(token)}"
+            )
         return np.array(values)
 
     def _distribution(self, what: str, shape: tuple[int, ...], allowed: tuple[str, ...], expected: str):
@@ -356,9 +408,11 @@ class _Parser:
         token = self._peek()
         if token.kind == "name" and token.text in ("uniform", "identity", "reset"):
             if token.text not in allowed:
-                why = {"identity": "identity is only defined for a whole T: matrix, as in T: a identity",
-                       "reset": "reset only gives a transition row the start distribution, as in T: a : s reset",
-                       "uniform": "uniform is not allowed here"}[token.text]
+                why = {
+                    "identity": "identity is only defined for a whole T: matrix, as in T: a identity",
+                    "reset": "reset only gives a transition row the start distribution, as in T: a : s reset",
+                    "uniform": "uniform is not allowed here",
+                }[token.text]
                 raise self._error(token, f"{token.text!r} cannot follow {what} ({why})")
             self._next()
             return token.text
@@ -377,8 +431,9 @@ class _Parser:
         a = self._element("action", "after T:")
         if self._peek().kind != "colon":
             what = f"T: {self._label('action', a)}"
-            matrix = self._distribution(what, (S, S), ("uniform", "identity"),
-                                        f"a matrix of {S} x {S} probabilities, 'uniform' or 'identity'")
+            matrix = self._distribution(
+                what, (S, S), ("uniform", "identity"), f"a matrix of {S} x {S} probabilities, 'uniform' or 'identity'"
+            )
             if isinstance(matrix, str):
                 matrix = np.full((S, S), 1.0 / S) if matrix == "uniform" else np.eye(S)
             self.transition[a] = matrix
@@ -388,8 +443,9 @@ class _Parser:
         s = self._element("state", f"after T: {self._label('action', a)} :")
         if self._peek().kind != "colon":
             what = f"T: {self._label('action', a)} : {self._label('state', s)}"
-            row = self._distribution(what, (S,), ("uniform", "reset"),
-                                     f"a row of {S} probabilities, 'uniform' or 'reset'")
+            row = self._distribution(
+                what, (S,), ("uniform", "reset"), f"a row of {S} probabilities, 'uniform' or 'reset'"
+            )
             if isinstance(row, str):
                 row = np.full(S, 1.0 / S) if row == "uniform" else self.start
             self.transition[a, s, :] = row
@@ -405,8 +461,7 @@ class _Parser:
         a = self._element("action", "after O:")
         if self._peek().kind != "colon":
             what = f"O: {self._label('action', a)}"
-            matrix = self._distribution(what, (S, O), ("uniform",),
-                                        f"a matrix of {S} x {O} probabilities or 'uniform'")
+            matrix = self._distribution(what, (S, O), ("uniform",), f"a matrix of {S} x {O} probabilities or 'uniform'")
             self.observe[a] = np.full((S, O), 1.0 / O) if isinstance(matrix, str) else matrix
             self._mark(self.observe_set, self.observe_at, (a, ALL), head)
             return
@@ -418,10 +473,8 @@ class _Parser:
             self.observe[a, s2, :] = np.full(O, 1.0 / O) if isinstance(row, str) else row
         else:
             self._next()
-            o = self._element("observation", f"after O: {self._label('action', a)} : "
-                                             f"{self._label('state', s2)} :")
-            what = (f"O: {self._label('action', a)} : {self._label('state', s2)} : "
-                    f"{self._label('observation', o)}")
+            o = self._element("observation", f"after O: {self._label('action', a)} : {self._label('state', s2)} :")
+            what = f"O: {self._label('action', a)} : {self._label('state', s2)} : {self._label('observation', o)}"
             self.observe[a, s2, o] = self._single(True, what)
         self._mark(self.observe_set, self.observe_at, (a, s2), head)
 
@@ -430,8 +483,11 @@ class _Parser:
         a = self._element("action", "after R:")
         token = self._next()
         if token.kind != "colon":
-            raise self._error(token, f"expected ':' and a start state after R: {self._label('action', a)}, "
-                                     f"found {_describe(token)} (R: entries have no whole-action form)")
+            raise self._error(
+                token,
+                f"expected ':' and a start state after R: {self._label('action', a)}, "
+                f"found {_describe(token)} (R: entries have no whole-action form)",
+            )
         s = self._element("state", f"after R: {self._label('action', a)} :")
         prefix = f"R: {self._label('action', a)} : {self._label('state', s)}"
         if self._peek().kind != "colon":
@@ -479,13 +535,20 @@ class _Parser:
         if token.kind == "name" and token.text not in KEYWORDS:
             self.start = np.eye(S)[self._element("state", "after start:")]
             return
-        if (token.kind == "number" and _INDEX.fullmatch(token.text) and not self._is_number(self._peek(1))
-                and (S > 1 or int(token.text) == 0)):
+        if (
+            token.kind == "number"
+            and _INDEX.fullmatch(token.text)
+            and not self._is_number(self._peek(1))
+            and (S > 1 or int(token.text) == 0)
+        ):
             self.start = np.eye(S)[self._element("state", "after start:")]
             return
-        vector = self._distribution("start:", (S,), ("uniform",),
-                                    f"a start distribution ({S} probabilities, 'uniform', a state, "
-                                    "'include:' or 'exclude:')")
+        vector = self._distribution(
+            "start:",
+            (S,),
+            ("uniform",),
+            f"a start distribution ({S} probabilities, 'uniform', a state, 'include:' or 'exclude:')",
+        )
         if isinstance(vector, str):
             self.start = np.full(S, 1.0 / S)
             return
@@ -513,22 +576,36 @@ class _Parser:
         if self.values == "cost":
             reward = -reward
         names = {kind: tuple(self.names[kind] or (str(i) for i in range(self.count[kind]))) for kind in self.count}
-        return PomdpModel(source=self.source, discount=self.discount, values=self.values, states=names["state"],
-                          actions=names["action"], observations=names["observation"], start=self.start,
-                          transition=transition, observation=observation, reward=reward + 0.0)
+        return PomdpModel(
+            source=self.source,
+            discount=self.discount,
+            values=self.values,
+            states=names["state"],
+            actions=names["action"],
+            observations=names["observation"],
+            start=self.start,
+            transition=transition,
+            observation=observation,
+            reward=reward + 0.0,
+        )
 
-    def _normalized(self, letter: str, table: np.ndarray, is_set: np.ndarray, at: np.ndarray,
-                    relation: str) -> np.ndarray:
+    def _normalized(
+        self, letter: str, table: np.ndarray, is_set: np.ndarray, at: np.ndarray, relation: str
+    ) -> np.ndarray:
         sums = table.sum(axis=2)
         bad = np.argwhere(np.abs(sums - 1.0) > ROW_TOLERANCE)
         if len(bad):
             a, s = (int(i) for i in bad[0])
             row = f"the {letter}: row of action {self._label('action', a)} {relation} {self._label('state', s)}"
             if not is_set[a, s]:
-                raise self._error(self._peek(), f"{row} is never given: every action and state needs "
-                                                f"a {letter}: entry (the row sums to 0)")
-            raise self._error(tuple(at[a, s]), f"{row} sums to {sums[a, s]:.10g}, not 1 "
-                                               "(the position is that of the last entry setting it)")
+                raise self._error(
+                    self._peek(),
+                    f"{row} is never given: every action and state needs a {letter}: entry (the row sums to 0)",
+                )
+            raise self._error(
+                tuple(at[a, s]),
+                f"{row} sums to {sums[a, s]:.10g}, not 1 (the position is that of the last entry setting it)",
+            )
         return table / sums[:, :, None]
 
     def _expected_reward(self, transition: np.ndarray, observation: np.ndarray) -> np.ndarray:
@@ -542,8 +619,12 @@ class _Parser:
             covering[(a if a is not ALL else None, s if s is not ALL else None)].append(number)
         for a in range(A):
             for s in range(S):
-                ops = sorted(covering.get((a, s), []) + covering.get((None, s), []) + covering.get((a, None), [])
-                             + covering.get((None, None), []))
+                ops = sorted(
+                    covering.get((a, s), [])
+                    + covering.get((None, s), [])
+                    + covering.get((a, None), [])
+                    + covering.get((None, None), [])
+                )
                 if not ops:
                     continue
                 r = np.zeros((S, O))
@@ -563,7 +644,7 @@ def problem_id_for(path: str | os.PathLike) -> str:
     """The problem id of a file: `file-` and its name without `.pomdp`, lowercase words joined by '-'."""
     name = Path(path).name
     if name.lower().endswith(".pomdp"):
-        name = name[:-len(".pomdp")]
+        name = name[: -len(".pomdp")]
     slug = re.sub(r"[^a-z0-9]+", "-", name.lower()).strip("-") or "pomdp"
     return f"file-{slug}"
 
@@ -675,16 +756,24 @@ class CassandraPomdp(ExplicitProblem):
     id = "cassandra-pomdp"
     version = 1
 
-    def __init__(self, model: PomdpModel, *, horizon: int = DEFAULT_HORIZON, augment: bool | None = None,
-                 file_sha256: str | None = None):
+    def __init__(
+        self,
+        model: PomdpModel,
+        *,
+        horizon: int = DEFAULT_HORIZON,
+        augment: bool | None = None,
+        file_sha256: str | None = None,
+    ):
         if type(horizon) is not int or horizon < 1:
             raise ValueError(f"horizon must be a positive int, got {horizon!r}")
         if augment is not None and not isinstance(augment, bool):
             raise ValueError(f"augment must be None, True or False, got {augment!r}")
         depends = model.observation_depends_on_action
         if augment is False and depends:
-            raise ValueError(f"{model.source}: the observations depend on the action, which rlbench's p(o|s) "
-                             "can only express with augment=True (or None)")
+            raise ValueError(
+                f"{model.source}: the observations depend on the action, which rlbench's p(o|s) "
+                "can only express with augment=True (or None)"
+            )
         self.model = model
         self.augmented = depends if augment is None else augment
         self.file_sha256 = file_sha256
@@ -706,15 +795,27 @@ class CassandraPomdp(ExplicitProblem):
         self._tables = self._build_tables(S, A, O)
 
     @classmethod
-    def for_model(cls, model: PomdpModel, *, problem_id: str, horizon: int = DEFAULT_HORIZON,
-                  augment: bool | None = None, file_sha256: str | None = None) -> CassandraPomdp:
+    def for_model(
+        cls,
+        model: PomdpModel,
+        *,
+        problem_id: str,
+        horizon: int = DEFAULT_HORIZON,
+        augment: bool | None = None,
+        file_sha256: str | None = None,
+    ) -> CassandraPomdp:
         """An instance of a subclass carrying `problem_id` (ids and versions are class attributes)."""
         stem = problem_id.replace("-", "_")
-        doc = (f"Cassandra POMDP {Path(model.source).name}: {len(model.states)} states, {len(model.actions)} "
-               f"actions, {len(model.observations)} observations, discount {model.discount:g}.\n\n"
-               + inspect.cleandoc(CassandraPomdp.__doc__))
-        subclass = type(f"CassandraPomdp_{stem}", (cls,), {"id": problem_id, "version": 1, "__doc__": doc,
-                                                            "__module__": cls.__module__})
+        doc = (
+            f"Cassandra POMDP {Path(model.source).name}: {len(model.states)} states, {len(model.actions)} "
+            f"actions, {len(model.observations)} observations, discount {model.discount:g}.\n\n"
+            + inspect.cleandoc(CassandraPomdp.__doc__)
+        )
+        subclass = type(
+            f"CassandraPomdp_{stem}",
+            (cls,),
+            {"id": problem_id, "version": 1, "__doc__": doc, "__module__": cls.__module__},
+        )
         return subclass(model, horizon=horizon, augment=augment, file_sha256=file_sha256)
 
     def decode_state(self, index: int) -> tuple[int, int | None]:
@@ -738,7 +839,9 @@ class CassandraPomdp(ExplicitProblem):
         if not self.augmented:
             obs_s, obs_o = np.nonzero(model.observation[0])
             return Tables(
-                num_states=S, num_actions=A, num_observations=O,
+                num_states=S,
+                num_actions=A,
+                num_observations=O,
                 transition={"state": s, "action": a, "next_state": s2, "probability": p},
                 observation={"state": obs_s, "observation": obs_o, "probability": model.observation[0, obs_s, obs_o]},
                 reward=model.reward.copy(),
@@ -748,7 +851,9 @@ class CassandraPomdp(ExplicitProblem):
         copies = np.arange(A + 1)
         obs_a, obs_s, obs_o = np.nonzero(model.observation)
         return Tables(
-            num_states=S * (A + 1), num_actions=A, num_observations=O + 1,
+            num_states=S * (A + 1),
+            num_actions=A,
+            num_observations=O + 1,
             transition={
                 "state": (copies[:, None] * S + s[None, :]).reshape(-1),
                 "action": np.tile(a, A + 1),
@@ -766,13 +871,19 @@ class CassandraPomdp(ExplicitProblem):
         )
 
 
-def load_pomdp(path: str | os.PathLike, *, horizon: int = DEFAULT_HORIZON,
-               augment: bool | None = None) -> CassandraPomdp:
+def load_pomdp(
+    path: str | os.PathLike, *, horizon: int = DEFAULT_HORIZON, augment: bool | None = None
+) -> CassandraPomdp:
     """Read a `.pomdp` file as an explicit problem with id `file-<name>` (see CassandraPomdp).
 
     Raises PomdpFormatError (a ValueError) for a malformed file, OSError if it cannot be read.
     """
     data = Path(path).read_bytes()
     model = parse_pomdp(data.decode("utf-8", errors="replace"), source=str(path))
-    return CassandraPomdp.for_model(model, problem_id=problem_id_for(path), horizon=horizon, augment=augment,
-                                    file_sha256=hashlib.sha256(data).hexdigest())
+    return CassandraPomdp.for_model(
+        model,
+        problem_id=problem_id_for(path),
+        horizon=horizon,
+        augment=augment,
+        file_sha256=hashlib.sha256(data).hexdigest(),
+    )

@@ -29,8 +29,10 @@ def space_from_gymnasium(space) -> spaces.Space:
         return spaces.Dict({name: space_from_gymnasium(sub) for name, sub in space.spaces.items()})
     if isinstance(space, gym_spaces.Tuple):
         return spaces.Tuple(tuple(space_from_gymnasium(sub) for sub in space.spaces))
-    raise ValueError(f"a Gymnasium {space} cannot travel: rlbench carries Discrete, Box, 1-d MultiDiscrete, "
-                     "1-d MultiBinary, Dict and Tuple spaces")
+    raise ValueError(
+        f"a Gymnasium {space} cannot travel: rlbench carries Discrete, Box, 1-d MultiDiscrete, "
+        "1-d MultiBinary, Dict and Tuple spaces"
+    )
 
 
 class GymEnvironment(Environment):
@@ -139,8 +141,16 @@ class GymClassicControl(GenerativeProblem):
 
     def __init__(self, env_id: str, horizon: int | None = None, discount: float = 1.0, **make_kwargs):
         gym = GymProblem(env_id, horizon=horizon, discount=discount, **make_kwargs)
-        for name in ("id", "version", "observation_space", "action_space", "horizon", "discount", "reward_range",
-                     "summary"):
+        for name in (
+            "id",
+            "version",
+            "observation_space",
+            "action_space",
+            "horizon",
+            "discount",
+            "reward_range",
+            "summary",
+        ):
             setattr(self, name, getattr(gym, name))
         low, high = CLASSIC_STATE_BOUNDS[gym._spec.name]
         self.state_space = spaces.Box(np.array(low), np.array(high))
@@ -182,4 +192,3 @@ def make_gym(env_id: str, **kwargs) -> GymProblem | GymClassicControl:
         if isinstance(error, ValueError):
             raise
         raise ValueError(f"cannot make Gymnasium environment {env_id!r}: {error}") from None
-

@@ -73,9 +73,7 @@ def _rotate(w, x, y, z, vx, vy, vz):
     tx = 2.0 * (y * vz - z * vy)
     ty = 2.0 * (z * vx - x * vz)
     tz = 2.0 * (x * vy - y * vx)
-    return (vx + w * tx + (y * tz - z * ty),
-            vy + w * ty + (z * tx - x * tz),
-            vz + w * tz + (x * ty - y * tx))
+    return (vx + w * tx + (y * tz - z * ty), vy + w * ty + (z * tx - x * tz), vz + w * tz + (x * ty - y * tx))
 
 
 def _normalized(q) -> tuple[float, float, float, float]:
@@ -89,10 +87,12 @@ def _normalized(q) -> tuple[float, float, float, float]:
 
 
 def _failed(position_body, velocity_body, rate, qw) -> bool:
-    return (any(abs(c) > MAX_POSITION for c in position_body)
-            or any(abs(c) > MAX_VELOCITY for c in velocity_body)
-            or any(abs(c) > MAX_RATE for c in rate)
-            or abs(qw) < MIN_QW)
+    return (
+        any(abs(c) > MAX_POSITION for c in position_body)
+        or any(abs(c) > MAX_VELOCITY for c in velocity_body)
+        or any(abs(c) > MAX_RATE for c in rate)
+        or abs(qw) < MIN_QW
+    )
 
 
 def _normalized_batch(w, x, y, z):
@@ -100,16 +100,22 @@ def _normalized_batch(w, x, y, z):
     norm = np.sqrt(w * w + x * x + y * y + z * z)
     zero = norm < 1e-12
     norm = np.where(zero, 1.0, np.where(w < 0.0, -norm, norm))
-    return np.where(zero, 1.0, w / norm), np.where(zero, 0.0, x / norm), np.where(zero, 0.0, y / norm), \
-        np.where(zero, 0.0, z / norm)
+    return (
+        np.where(zero, 1.0, w / norm),
+        np.where(zero, 0.0, x / norm),
+        np.where(zero, 0.0, y / norm),
+        np.where(zero, 0.0, z / norm),
+    )
 
 
 def _failed_batch(position_body, velocity_body, rate, qw) -> np.ndarray:
     """`_failed` for arrays."""
-    return ((np.abs(np.stack(position_body)) > MAX_POSITION).any(axis=0)
-            | (np.abs(np.stack(velocity_body)) > MAX_VELOCITY).any(axis=0)
-            | (np.abs(np.stack(rate)) > MAX_RATE).any(axis=0)
-            | (np.abs(qw) < MIN_QW))
+    return (
+        (np.abs(np.stack(position_body)) > MAX_POSITION).any(axis=0)
+        | (np.abs(np.stack(velocity_body)) > MAX_VELOCITY).any(axis=0)
+        | (np.abs(np.stack(rate)) > MAX_RATE).any(axis=0)
+        | (np.abs(qw) < MIN_QW)
+    )
 
 
 class HelicopterHover(GenerativeProblem):
@@ -221,10 +227,25 @@ class HelicopterHover(GenerativeProblem):
     id = "helicopter-hover"
     version = 1
     state_space = Box(
-        np.concatenate([np.full(9, -np.inf), np.full(4, -1.0), np.full(6, -np.inf), [0.0],
-                        np.where(NOMINAL_MODEL > 0, 0.0, -np.inf)]),
-        np.concatenate([np.full(9, np.inf), np.full(4, 1.0), np.full(6, np.inf), [float(HORIZON)],
-                        np.where(NOMINAL_MODEL > 0, np.inf, 0.0)]))
+        np.concatenate(
+            [
+                np.full(9, -np.inf),
+                np.full(4, -1.0),
+                np.full(6, -np.inf),
+                [0.0],
+                np.where(NOMINAL_MODEL > 0, 0.0, -np.inf),
+            ]
+        ),
+        np.concatenate(
+            [
+                np.full(9, np.inf),
+                np.full(4, 1.0),
+                np.full(6, np.inf),
+                [float(HORIZON)],
+                np.where(NOMINAL_MODEL > 0, np.inf, 0.0),
+            ]
+        ),
+    )
     _OBSERVATION_LIMIT = np.array([MAX_VELOCITY] * 3 + [MAX_POSITION] * 3 + [MAX_RATE] * 3 + [1.0] * 3)
     observation_space = Box(-_OBSERVATION_LIMIT, _OBSERVATION_LIMIT.copy())
     action_space = Box(np.full(4, -MAX_ACTION), np.full(4, MAX_ACTION))
@@ -285,13 +306,17 @@ class HelicopterHover(GenerativeProblem):
                 half = 0.5 * h * speed
                 s = math.sin(half) / speed
                 dw, dx, dy, dz = math.cos(half), s * p, s * q, s * r
-                qw, qx, qy, qz = (qw * dw - qx * dx - qy * dy - qz * dz,
-                                  qw * dx + qx * dw + qy * dz - qz * dy,
-                                  qw * dy - qx * dz + qy * dw + qz * dx,
-                                  qw * dz + qx * dy - qy * dx + qz * dw)
-            p, q, r = (p + h * (-dwp * p + k0 * a0 + g3),
-                       q + h * (-dwq * q + k1 * a1 + g4),
-                       r + h * (-dwr * r + k2 * a2 + g5))
+                qw, qx, qy, qz = (
+                    qw * dw - qx * dx - qy * dy - qz * dz,
+                    qw * dx + qx * dw + qy * dz - qz * dy,
+                    qw * dy - qx * dz + qy * dw + qz * dx,
+                    qw * dz + qx * dy - qy * dx + qz * dw,
+                )
+            p, q, r = (
+                p + h * (-dwp * p + k0 * a0 + g3),
+                q + h * (-dwq * q + k1 * a1 + g4),
+                r + h * (-dwr * r + k2 * a2 + g5),
+            )
         qw, qx, qy, qz = _normalized((qw, qx, qy, qz))
         velocity_body = _rotate(qw, -qx, -qy, -qz, vx, vy, vz)
         position_body = _rotate(qw, -qx, -qy, -qz, px, py, pz)
@@ -308,8 +333,18 @@ class HelicopterHover(GenerativeProblem):
         if failed:
             reward = -MAX_STEP_COST * max(HORIZON - steps, 1)
         else:
-            reward = -(px * px + py * py + pz * pz + sum(c * c for c in velocity_body)
-                       + p * p + q * q + r * r + qx * qx + qy * qy + qz * qz)
+            reward = -(
+                px * px
+                + py * py
+                + pz * pz
+                + sum(c * c for c in velocity_body)
+                + p * p
+                + q * q
+                + r * r
+                + qx * qx
+                + qy * qy
+                + qz * qz
+            )
         return Transition(next_state, self.observe(next_state), float(reward), failed)
 
     # ---- many instances at once: the same arithmetic on arrays, bit for bit (tests/test_batched.py) ----
@@ -332,7 +367,8 @@ class HelicopterHover(GenerativeProblem):
             return super().sample_batch(states, actions, generators)
         a0, a1, a2, a3 = np.minimum(np.maximum(np.asarray(actions, dtype=np.float64), -MAX_ACTION), MAX_ACTION).T
         gust = GUST_MEMORY * states[:, GUST] + (1.0 - GUST_MEMORY) * self.noise_level * GUST_STD * standard_normals(
-            generators, 6)
+            generators, 6
+        )
         dvx, dvy, dvz, dwp, dwq, dwr, k0, k1, k2, k3, tail = states[:, MODEL].T
         g0, g1, g2, g3, g4, g5 = gust.T
         px, py, pz = states[:, POSITION].T
@@ -350,22 +386,43 @@ class HelicopterHover(GenerativeProblem):
             half = 0.5 * h * speed
             sine = np.sin(half) / np.where(turning, speed, 1.0)
             dw, dx, dy, dz = np.cos(half), sine * p, sine * q, sine * r
-            qw, qx, qy, qz = (np.where(turning, qw * dw - qx * dx - qy * dy - qz * dz, qw),
-                              np.where(turning, qw * dx + qx * dw + qy * dz - qz * dy, qx),
-                              np.where(turning, qw * dy - qx * dz + qy * dw + qz * dx, qy),
-                              np.where(turning, qw * dz + qx * dy - qy * dx + qz * dw, qz))
-            p, q, r = (p + h * (-dwp * p + k0 * a0 + g3),
-                       q + h * (-dwq * q + k1 * a1 + g4),
-                       r + h * (-dwr * r + k2 * a2 + g5))
+            qw, qx, qy, qz = (
+                np.where(turning, qw * dw - qx * dx - qy * dy - qz * dz, qw),
+                np.where(turning, qw * dx + qx * dw + qy * dz - qz * dy, qx),
+                np.where(turning, qw * dy - qx * dz + qy * dw + qz * dx, qy),
+                np.where(turning, qw * dz + qx * dy - qy * dx + qz * dw, qz),
+            )
+            p, q, r = (
+                p + h * (-dwp * p + k0 * a0 + g3),
+                q + h * (-dwq * q + k1 * a1 + g4),
+                r + h * (-dwr * r + k2 * a2 + g5),
+            )
         qw, qx, qy, qz = _normalized_batch(qw, qx, qy, qz)
         velocity_body = _rotate(qw, -qx, -qy, -qz, vx, vy, vz)
         position_body = _rotate(qw, -qx, -qy, -qz, px, py, pz)
         steps = np.minimum(np.trunc(states[:, STEP]), HORIZON)
-        next_states = np.column_stack([px, py, pz, *velocity_body, p, q, r, qw, qx, qy, qz, gust,
-                                       np.minimum(steps + 1, HORIZON), states[:, MODEL]])
+        next_states = np.column_stack(
+            [
+                px,
+                py,
+                pz,
+                *velocity_body,
+                p,
+                q,
+                r,
+                qw,
+                qx,
+                qy,
+                qz,
+                gust,
+                np.minimum(steps + 1, HORIZON),
+                states[:, MODEL],
+            ]
+        )
         failed = _failed_batch(position_body, velocity_body, (p, q, r), qw)
         u, v, w = velocity_body
-        cost = (px * px + py * py + pz * pz + (u * u + v * v + w * w)
-                + p * p + q * q + r * r + qx * qx + qy * qy + qz * qz)
+        cost = (
+            px * px + py * py + pz * pz + (u * u + v * v + w * w) + p * p + q * q + r * r + qx * qx + qy * qy + qz * qz
+        )
         rewards = np.where(failed, -MAX_STEP_COST * np.maximum(HORIZON - steps, 1), -cost)
         return TransitionBatch(next_states, self.observations(next_states), rewards, failed)

@@ -58,8 +58,9 @@ class GridMaze:
         self.goal = len(self.cells) - 1
         self.state_of = {cell: state for state, cell in enumerate(self.cells)}
 
-        self.next_state = np.array([[self._move(cell, action) for action in range(len(MOVES))]
-                                    for cell in self.cells], dtype=np.int64)
+        self.next_state = np.array(
+            [[self._move(cell, action) for action in range(len(MOVES))] for cell in self.cells], dtype=np.int64
+        )
         self.next_state[self.goal] = self.goal  # absorbing (and terminal)
 
         readings: dict[Hashable, int] = {}
@@ -103,9 +104,12 @@ class GridMaze:
         """The layout with `values[state]` written in each open cell ('#' for walls)."""
         width = max(len(str(value)) for value in values)
         return "\n".join(
-            " ".join(str(values[self.state_of[(r, c)]]).rjust(width) if char != WALL else WALL.rjust(width)
-                     for c, char in enumerate(row))
-            for r, row in enumerate(self.layout))
+            " ".join(
+                str(values[self.state_of[(r, c)]]).rjust(width) if char != WALL else WALL.rjust(width)
+                for c, char in enumerate(row)
+            )
+            for r, row in enumerate(self.layout)
+        )
 
     def tables(self) -> Tables:
         S, A = self.num_states, len(MOVES)
@@ -119,10 +123,13 @@ class GridMaze:
             num_states=S,
             num_actions=A,
             num_observations=self.num_observations,
-            transition={"state": states, "action": np.tile(np.arange(A), S),
-                        "next_state": self.next_state.ravel().copy(), "probability": np.ones(S * A)},
-            observation={"state": np.arange(S), "observation": self.observation_of.copy(),
-                         "probability": np.ones(S)},
+            transition={
+                "state": states,
+                "action": np.tile(np.arange(A), S),
+                "next_state": self.next_state.ravel().copy(),
+                "probability": np.ones(S * A),
+            },
+            observation={"state": np.arange(S), "observation": self.observation_of.copy(), "probability": np.ones(S)},
             reward=reward,
             start={"state": starts, "probability": np.full(len(starts), 1.0 / len(starts))},
             terminal=terminal,
@@ -457,8 +464,11 @@ def generate_layout(rows: int, columns: int, loops: float, rng: np.random.Genera
     visited, stack = {(0, 0)}, [(0, 0)]
     while stack:
         i, j = stack[-1]
-        unvisited = [(i + di, j + dj) for di, dj in MOVES
-                     if 0 <= i + di < rows and 0 <= j + dj < columns and (i + di, j + dj) not in visited]
+        unvisited = [
+            (i + di, j + dj)
+            for di, dj in MOVES
+            if 0 <= i + di < rows and 0 <= j + dj < columns and (i + di, j + dj) not in visited
+        ]
         if not unvisited:
             stack.pop()
             continue
@@ -466,9 +476,10 @@ def generate_layout(rows: int, columns: int, loops: float, rng: np.random.Genera
         grid[i + ni][j + nj] = OPEN  # the cell between (2i, 2j) and (2ni, 2nj)
         visited.add((ni, nj))
         stack.append((ni, nj))
-    inner_walls = [(r, c) for r in range(len(grid)) for c in range(len(grid[0]))
-                   if (r + c) % 2 == 1 and grid[r][c] == WALL]
-    for index in rng.permutation(len(inner_walls))[:round(loops * len(inner_walls))]:
+    inner_walls = [
+        (r, c) for r in range(len(grid)) for c in range(len(grid[0])) if (r + c) % 2 == 1 and grid[r][c] == WALL
+    ]
+    for index in rng.permutation(len(inner_walls))[: round(loops * len(inner_walls))]:
         r, c = inner_walls[index]
         grid[r][c] = OPEN
     grid[-1][-1] = GOAL

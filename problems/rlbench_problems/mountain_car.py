@@ -20,8 +20,9 @@ def step(position, velocity, action):
 
     Elementwise, so it serves one state (floats) and a batch (arrays) with the same arithmetic.
     """
-    velocity = np.minimum(np.maximum(velocity + FORCE * (action - 1) - GRAVITY * np.cos(3 * position), -MAX_SPEED),
-                          MAX_SPEED)  # np.clip would do, at twice the cost on the small batches of single steps
+    velocity = np.minimum(
+        np.maximum(velocity + FORCE * (action - 1) - GRAVITY * np.cos(3 * position), -MAX_SPEED), MAX_SPEED
+    )  # np.clip would do, at twice the cost on the small batches of single steps
     position = np.minimum(np.maximum(position + velocity, MIN_POSITION), MAX_POSITION)
     return position, np.where(position == MIN_POSITION, 0.0, velocity)
 
@@ -100,5 +101,6 @@ class MountainCar(GenerativeProblem):
     def sample_batch(self, states, actions, generators):
         position, velocity = step(states[:, 0], states[:, 1], actions)
         next_states = pairs(position, velocity)
-        return TransitionBatch(next_states, next_states.copy(), np.full(len(next_states), -1.0),
-                               position >= GOAL_POSITION)
+        return TransitionBatch(
+            next_states, next_states.copy(), np.full(len(next_states), -1.0), position >= GOAL_POSITION
+        )

@@ -122,8 +122,9 @@ class MountainCarThesis(GenerativeProblem):
         position, velocity = step(states[:, 0], states[:, 1], actions)
         next_states = pairs(position, velocity)
         at_wall, at_goal = position == MIN_POSITION, position >= GOAL_POSITION
-        return TransitionBatch(next_states, next_states.copy(), np.where(at_wall, -1.0, np.where(at_goal, 1.0, 0.0)),
-                               at_wall | at_goal)
+        return TransitionBatch(
+            next_states, next_states.copy(), np.where(at_wall, -1.0, np.where(at_goal, 1.0, 0.0)), at_wall | at_goal
+        )
 
 
 class MountainCarPomdp(GenerativeProblem):
@@ -187,8 +188,9 @@ class MountainCarPomdp(GenerativeProblem):
 
     def sample(self, state, action, rng):
         position, velocity = step(float(state[0]), float(state[1]), action)
-        return Transition(np.array([position, velocity]), sensor(position, velocity), -1.0,
-                          bool(position >= GOAL_POSITION))
+        return Transition(
+            np.array([position, velocity]), sensor(position, velocity), -1.0, bool(position >= GOAL_POSITION)
+        )
 
     def start_batch(self, generators):
         states, _ = _STANDARD.start_batch(generators)
@@ -196,8 +198,12 @@ class MountainCarPomdp(GenerativeProblem):
 
     def sample_batch(self, states, actions, generators):
         position, velocity = step(states[:, 0], states[:, 1], actions)
-        return TransitionBatch(pairs(position, velocity), sensors(position, velocity),
-                               np.full(len(position), -1.0), position >= GOAL_POSITION)
+        return TransitionBatch(
+            pairs(position, velocity),
+            sensors(position, velocity),
+            np.full(len(position), -1.0),
+            position >= GOAL_POSITION,
+        )
 
 
 class MountainCarPomdpExtended(GenerativeProblem):
@@ -279,5 +285,6 @@ class MountainCarPomdpExtended(GenerativeProblem):
             position[moving], velocity[moving] = step(position[moving], velocity[moving], controls[moving])
             steps[moving] += 1
             terminal[moving] = position[moving] >= GOAL_POSITION
-        return TransitionBatch(pairs(position, velocity), sensors(position, velocity),
-                               -steps.astype(np.float64), terminal)
+        return TransitionBatch(
+            pairs(position, velocity), sensors(position, velocity), -steps.astype(np.float64), terminal
+        )

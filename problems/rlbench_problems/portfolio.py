@@ -186,8 +186,10 @@ class Portfolio(GenerativeProblem):
             raise ValueError(f"reward must be one of {REWARDS}, not {reward!r}")
         self.reward = reward
         if reward == "sharpe":  # the state carries the day count and the window's returns
-            self.state_space = Box(np.concatenate([np.zeros(4), np.full(HORIZON, -np.inf)]),
-                                   np.concatenate([[np.inf, np.inf, 1.0, HORIZON], np.full(HORIZON, np.inf)]))
+            self.state_space = Box(
+                np.concatenate([np.zeros(4), np.full(HORIZON, -np.inf)]),
+                np.concatenate([[np.inf, np.inf, 1.0, HORIZON], np.full(HORIZON, np.inf)]),
+            )
 
     def start(self, rng):
         variance = STATIONARY_SCALE / rng.gamma(STATIONARY_SHAPE)
@@ -216,8 +218,9 @@ class Portfolio(GenerativeProblem):
         return Transition(next_state, observation, float(modified_sharpe_ratio(returns)), True)
 
 
-def buy_and_hold_returns(rng: np.random.Generator, fraction: float = 1.0, steps: int = HORIZON,
-                         variance: float | None = None) -> np.ndarray:
+def buy_and_hold_returns(
+    rng: np.random.Generator, fraction: float = 1.0, steps: int = HORIZON, variance: float | None = None
+) -> np.ndarray:
     """The daily rewards of one window under the policy that keeps A = `fraction` fixed.
 
     The window starts as `Portfolio.start` does (S0 = 1, v0 stationary, unless `variance` is

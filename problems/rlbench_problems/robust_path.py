@@ -151,8 +151,13 @@ class RobustPathPlanning(ExplicitProblem):
                     reward[state, action] = -math.hypot(*move)
                     for obstacle_next, p in self._obstacle_distribution(obstacle, robot_next).items():
                         stays = obstacle_next == obstacle
-                        add(state, action, robot_next * count + obstacle_next, p,
-                            (MIN_STAY, 1.0) if stays else (0.0, 1.0 - MIN_STAY))
+                        add(
+                            state,
+                            action,
+                            robot_next * count + obstacle_next,
+                            p,
+                            (MIN_STAY, 1.0) if stays else (0.0, 1.0 - MIN_STAY),
+                        )
         for action in range(len(MOVES)):
             add(self.after_collision, action, self.after_collision, 1.0, (1.0, 1.0))
         terminal = np.zeros(self.state_space.n, dtype=bool)
@@ -163,8 +168,12 @@ class RobustPathPlanning(ExplicitProblem):
             num_states=self.state_space.n,
             num_actions=len(MOVES),
             num_observations=self.state_space.n,
-            transition={"state": np.array(states), "action": np.array(actions),
-                        "next_state": np.array(next_states), "probability": np.array(probability)},
+            transition={
+                "state": np.array(states),
+                "action": np.array(actions),
+                "next_state": np.array(next_states),
+                "probability": np.array(probability),
+            },
             observation={"state": every_state, "observation": every_state, "probability": np.ones(len(every_state))},
             reward=reward,
             start={"state": np.array([self._find("R") * count + self._find("O")]), "probability": np.array([1.0])},

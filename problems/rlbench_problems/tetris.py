@@ -49,15 +49,21 @@ ORIENTATIONS = tuple(_orientations(rows) for rows in _SPAWN_SHAPES)
 # For every (piece, rotation): width, height, and per column of the piece the gap between the
 # bottom of its bounding box and its lowest cell in that column.
 _GEOMETRY = tuple(
-    tuple((shape.shape[1], shape.shape[0],
-           np.array([shape.shape[0] - 1 - np.flatnonzero(shape[:, j]).max() for j in range(shape.shape[1])]))
-          for shape in orientations)
+    tuple(
+        (
+            shape.shape[1],
+            shape.shape[0],
+            np.array([shape.shape[0] - 1 - np.flatnonzero(shape[:, j]).max() for j in range(shape.shape[1])]),
+        )
+        for shape in orientations
+    )
     for orientations in ORIENTATIONS
 )
 
 BOARD_CELLS = WIDTH * HEIGHT
-STATE_SPACE = Box(np.zeros(BOARD_CELLS + 1, dtype=np.uint8),
-                  np.array([1] * BOARD_CELLS + [len(PIECE_NAMES) - 1], dtype=np.uint8))
+STATE_SPACE = Box(
+    np.zeros(BOARD_CELLS + 1, dtype=np.uint8), np.array([1] * BOARD_CELLS + [len(PIECE_NAMES) - 1], dtype=np.uint8)
+)
 NUM_FEATURES = 2 * WIDTH - 1 + 3 + 1
 """10 heights, 9 height differences, max height, holes, constant 1, piece id."""
 FEATURE_SPACE = Box(
@@ -94,13 +100,13 @@ def place(board: np.ndarray, piece: int, action: int) -> tuple[np.ndarray, int] 
     rotation, column = divmod(int(action), WIDTH)
     width, height, gaps = _GEOMETRY[piece][rotation]
     column = min(column, WIDTH - width)
-    heights = column_heights(board)[column:column + width]
+    heights = column_heights(board)[column : column + width]
     base = int(np.max(heights - gaps))  # rows below the piece's bounding box once it lands
     if base + height > HEIGHT:
         return None
     board = board.copy()
     top = HEIGHT - base - height
-    board[top:top + height, column:column + width] |= ORIENTATIONS[piece][rotation]
+    board[top : top + height, column : column + width] |= ORIENTATIONS[piece][rotation]
     full = board.all(axis=1)
     lines = int(full.sum())
     if lines:

@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import inspect
 import re
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 from scipy import stats
@@ -60,22 +60,28 @@ def _simulator(problem: Problem) -> GenerativeProblem:
 
 # ---- the checks ---------------------------------------------------------------------------
 
+
 def check_metadata(problem: Problem) -> None:
     """The id, version, discount, horizon and reward range are well formed."""
     if not ID_PATTERN.match(getattr(problem, "id", "")):
-        raise CheckFailed(f"id {getattr(problem, 'id', None)!r} is not lowercase words joined by '-' "
-                          "(the version is separate: set `version`, not a '-v1' suffix)")
+        raise CheckFailed(
+            f"id {getattr(problem, 'id', None)!r} is not lowercase words joined by '-' "
+            "(the version is separate: set `version`, not a '-v1' suffix)"
+        )
     if type(problem.version) is not int or problem.version < 0:
         raise CheckFailed(f"version {problem.version!r} must be a non-negative int")
     if not 0.0 <= problem.discount <= 1.0:
         raise CheckFailed(f"discount {problem.discount} lies outside [0, 1]")
     if type(problem.horizon) is not int or problem.horizon < 1:
-        raise CheckFailed(f"horizon {problem.horizon!r} must be a positive int: evaluation episodes "
-                          "need a finite length")
+        raise CheckFailed(
+            f"horizon {problem.horizon!r} must be a positive int: evaluation episodes need a finite length"
+        )
     low, high = problem.reward_range
     if not low <= high:
         raise CheckFailed(f"reward_range {problem.reward_range} has low > high")
-    names = ("observation_space", "action_space") + (() if isinstance(problem, EnvironmentProblem) else ("state_space",))
+    names = ("observation_space", "action_space") + (
+        () if isinstance(problem, EnvironmentProblem) else ("state_space",)
+    )
     for name in names:
         if not isinstance(getattr(problem, name, None), SPACES):
             raise CheckFailed(f"{name} is not one of the spaces of rlbench.spaces")
@@ -86,8 +92,10 @@ def check_spec_sheet(problem: Problem) -> None:
     doc = inspect.getdoc(type(problem)) or ""
     missing = [section for section in SPEC_SECTIONS if f"## {section}" not in doc]
     if missing:
-        raise CheckFailed(f"the docstring lacks the spec-sheet sections {missing}: say where the problem "
-                          "comes from (or that it is a reconstruction) and how its versions differ")
+        raise CheckFailed(
+            f"the docstring lacks the spec-sheet sections {missing}: say where the problem "
+            "comes from (or that it is a reconstruction) and how its versions differ"
+        )
 
 
 def check_explicit_tables(problem: Problem) -> None:
@@ -98,11 +106,15 @@ def check_explicit_tables(problem: Problem) -> None:
             factored.validate()
         except ValueError as error:
             raise CheckFailed(f"the factored description is invalid: {error}") from None
-        if (problem.state_space != MultiDiscrete(factored.state_values)
-                or problem.action_space != MultiDiscrete(factored.action_values)
-                or problem.observation_space != problem.state_space):
-            raise CheckFailed("the spaces must be MultiDiscrete(state_values), MultiDiscrete(action_values) "
-                              "and the observation space the state space")
+        if (
+            problem.state_space != MultiDiscrete(factored.state_values)
+            or problem.action_space != MultiDiscrete(factored.action_values)
+            or problem.observation_space != problem.state_space
+        ):
+            raise CheckFailed(
+                "the spaces must be MultiDiscrete(state_values), MultiDiscrete(action_values) "
+                "and the observation space the state space"
+            )
         return
     if not isinstance(problem, ExplicitProblem):
         return
@@ -130,13 +142,17 @@ def check_seeded_determinism(problem: Problem) -> None:
     for seed in SEEDS:
         starts = [simulator.start(np.random.default_rng(seed)) for _ in range(2)]
         if _visible(problem, starts[0]) != _visible(problem, starts[1]):
-            raise CheckFailed(f"start with seed {seed} differs between two calls: the problem draws randomness "
-                              "from somewhere other than the rng it is given (np.random.*, random, time)")
+            raise CheckFailed(
+                f"start with seed {seed} differs between two calls: the problem draws randomness "
+                "from somewhere other than the rng it is given (np.random.*, random, time)"
+            )
         action = _random_action(problem.action_space, np.random.default_rng(seed))
         draws = [simulator.sample(start[0], action, np.random.default_rng(seed + 1)) for start in starts]
         if _visible(problem, draws[0]) != _visible(problem, draws[1]):
-            raise CheckFailed(f"sample with seed {seed + 1} differs between two calls: the problem draws "
-                              "randomness from somewhere other than the rng, or keeps state between calls")
+            raise CheckFailed(
+                f"sample with seed {seed + 1} differs between two calls: the problem draws "
+                "randomness from somewhere other than the rng, or keeps state between calls"
+            )
 
 
 def check_values_in_spaces(problem: Problem) -> None:
@@ -151,10 +167,12 @@ def check_values_in_spaces(problem: Problem) -> None:
             if problem.state_space is not None and not _inside(problem.state_space, state):
                 raise CheckFailed(f"state {state!r} {where} lies outside state_space: widen the space or clip")
             if not _inside(problem.observation_space, observation):
-                raise CheckFailed(f"observation {observation!r} {where} lies outside observation_space "
-                                  "(check its dtype and bounds)")
-            state, observation, reward, terminal = simulator.sample(state, _random_action(problem.action_space, rng),
-                                                                    rng)
+                raise CheckFailed(
+                    f"observation {observation!r} {where} lies outside observation_space (check its dtype and bounds)"
+                )
+            state, observation, reward, terminal = simulator.sample(
+                state, _random_action(problem.action_space, rng), rng
+            )
             if not low <= reward <= high:
                 raise CheckFailed(f"reward {reward} {where} lies outside reward_range {problem.reward_range}")
             if not isinstance(terminal, (bool, np.bool_)):
@@ -192,8 +210,12 @@ def _check_sampling_matches_factors(problem: FactoredProblem) -> None:
         action = problem.action_space.sample(rng, 1)[0]
         draws = np.array([simulator.sample(state, action, rng).state for _ in range(DRAWS)])
         for variable, factor in enumerate(factored.transition):
-            _compare_frequencies(draws[:, variable], factor.table[factor.index(state, action)],
-                                 f"variable {variable} (trial {trial})", "its factor")
+            _compare_frequencies(
+                draws[:, variable],
+                factor.table[factor.index(state, action)],
+                f"variable {variable} (trial {trial})",
+                "its factor",
+            )
 
 
 def _compare_frequencies(draws, expected: np.ndarray, where: str, source: str) -> None:
@@ -216,18 +238,30 @@ def check_derived_models_agree(problem: Problem) -> None:
     seeds = np.arange(5, dtype=np.uint64)
     served = decode(encode(session.handle({"type": "start", "seeds": seeds})))
     direct = [simulator.start(np.random.default_rng(seed)) for seed in seeds.tolist()]
-    if encode({"type": "v", "v": [served["states"], served["observations"]]}) != encode({"type": "v", "v": [
-            problem.state_space.stack([s for s, _ in direct]), problem.observation_space.stack([o for _, o in direct])]}):
-        raise CheckFailed("seeded starts served over the wire differ from the problem's own: a state or "
-                          "observation does not survive encoding in its declared space (check dtypes)")
+    if encode({"type": "v", "v": [served["states"], served["observations"]]}) != encode(
+        {
+            "type": "v",
+            "v": [
+                problem.state_space.stack([s for s, _ in direct]),
+                problem.observation_space.stack([o for _, o in direct]),
+            ],
+        }
+    ):
+        raise CheckFailed(
+            "seeded starts served over the wire differ from the problem's own: a state or "
+            "observation does not survive encoding in its declared space (check dtypes)"
+        )
     action = _random_action(problem.action_space, np.random.default_rng(0))
     actions = problem.action_space.stack([action] * len(direct))
-    served = decode(encode(session.handle({"type": "sample", "states": served["states"], "actions": actions,
-                                           "seeds": seeds})))
-    expected = [simulator.sample(state, action, np.random.default_rng(seed)) for (state, _), seed in zip(direct, seeds.tolist())]
+    served = decode(
+        encode(session.handle({"type": "sample", "states": served["states"], "actions": actions, "seeds": seeds}))
+    )
+    expected = [
+        simulator.sample(state, action, np.random.default_rng(seed)) for (state, _), seed in zip(direct, seeds.tolist())
+    ]
     if not np.array_equal(served["rewards"], [t.reward for t in expected]) or encode(
-            {"type": "v", "v": served["states"]}) != encode({"type": "v", "v": problem.state_space.stack(
-                [t.state for t in expected])}):
+        {"type": "v", "v": served["states"]}
+    ) != encode({"type": "v", "v": problem.state_space.stack([t.state for t in expected])}):
         raise CheckFailed("seeded transitions served over the wire differ from the problem's own")
 
 
@@ -238,7 +272,7 @@ def check_access_models(problem: Problem) -> None:
         config = SessionConfig(budget=10, evaluation_episodes=2, eval_secret=bytes(32), seed=0)
         session = Session(hosted, config)
 
-        def call(message: dict) -> dict:
+        def call(message: dict, session: Session = session, access: str = access) -> dict:
             reply = decode(encode(session.handle(decode(encode(message)))))
             if reply["type"] == "error":
                 raise CheckFailed(f"at {access}, {message['type']} failed: {reply['code']}: {reply['message']}")

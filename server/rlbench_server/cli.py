@@ -14,11 +14,11 @@ import sys
 from pathlib import Path
 
 import click
+
 from rlbench.access import ACCESS_MODELS, derivable_from, includes
 from rlbench.spaces import Box, Discrete
 from rlbench.wire import MAX_FRAME_BYTES, StreamTransport
 from rlbench.zmq_transport import CLIENT_KEY_VARIABLE, SERVER_KEY_VARIABLE
-
 from rlbench_server import registry, runner, sandbox
 from rlbench_server.problem import Problem
 from rlbench_server.sandbox import Limits, make_non_dumpable
@@ -36,48 +36,113 @@ def _parse_kwargs(context, parameter, text: str | None) -> dict:
     except json.JSONDecodeError as error:
         raise click.BadParameter(f"not JSON: {error}") from None
     if not isinstance(kwargs, dict):
-        raise click.BadParameter('expected a JSON object, e.g. \'{"n": 20}\'')
+        raise click.BadParameter("expected a JSON object, e.g. '{\"n\": 20}'")
     return kwargs
 
 
-KWARGS_OPTION = click.option("--kwargs", "kwargs", callback=_parse_kwargs, default=None, metavar="JSON",
-                             help='Keyword arguments of the problem, as a JSON object: \'{"n": 20}\'.')
+KWARGS_OPTION = click.option(
+    "--kwargs",
+    "kwargs",
+    callback=_parse_kwargs,
+    default=None,
+    metavar="JSON",
+    help="Keyword arguments of the problem, as a JSON object: '{\"n\": 20}'.",
+)
 
 
 def _session_options(function):
     """The server-side settings shared by `serve` and `run`, handed on as one `config`."""
     options = [
         KWARGS_OPTION,
-        click.option("--budget", type=click.IntRange(min=0), default=100_000, show_default=True,
-                     help="Samples the session may draw (starts, samples, resets and steps; checkpoint steps too)."),
-        click.option("--episodes", type=click.IntRange(min=1), default=100, show_default=True,
-                     help="Evaluation episodes (under trace: blocks of the life)."),
-        click.option("--seed", type=click.IntRange(min=0), default=None,
-                     help="Seed of the server's own randomness (and RLBENCH_SEED for the agent)."),
-        click.option("--eval-secret", default=None, metavar="HEX",
-                     help="Fix the evaluation secret (reproducible scores); by default it is random. Any process "
-                          "of your uid can read a command line: `rlbench run` hands it to its server by a pipe."),
-        click.option("--max-frame", type=click.IntRange(min=MIN_FRAME_BYTES, max=MAX_FRAME_BYTES),
-                     default=MAX_FRAME_BYTES, show_default=True,
-                     help="Largest request the server reads, in bytes; past it the connection is dropped."),
-        click.option("--max-reply", type=click.IntRange(min=MIN_FRAME_BYTES, max=MAX_FRAME_BYTES),
-                     default=MAX_FRAME_BYTES, show_default=True,
-                     help="Largest reply the server sends, in bytes; a call whose reply would be larger is "
-                          "refused with limit_exceeded and changes nothing."),
-        click.option("--max-batch", type=click.IntRange(min=1), default=SessionConfig.max_batch, show_default=True,
-                     help="Most items in one batched call (start, sample, reset, step); more get limit_exceeded."),
-        click.option("--max-checkpoints", type=click.IntRange(min=0), default=SessionConfig.max_checkpoints,
-                     show_default=True, help="Most checkpoint evaluations a session may ask for."),
-        click.option("--checkpoint-episodes", type=click.IntRange(min=1), default=SessionConfig.checkpoint_episodes,
-                     show_default=True, help="Episodes of one checkpoint evaluation (each step costs one sample)."),
+        click.option(
+            "--budget",
+            type=click.IntRange(min=0),
+            default=100_000,
+            show_default=True,
+            help="Samples the session may draw (starts, samples, resets and steps; checkpoint steps too).",
+        ),
+        click.option(
+            "--episodes",
+            type=click.IntRange(min=1),
+            default=100,
+            show_default=True,
+            help="Evaluation episodes (under trace: blocks of the life).",
+        ),
+        click.option(
+            "--seed",
+            type=click.IntRange(min=0),
+            default=None,
+            help="Seed of the server's own randomness (and RLBENCH_SEED for the agent).",
+        ),
+        click.option(
+            "--eval-secret",
+            default=None,
+            metavar="HEX",
+            help="Fix the evaluation secret (reproducible scores); by default it is random. Any process "
+            "of your uid can read a command line: `rlbench run` hands it to its server by a pipe.",
+        ),
+        click.option(
+            "--max-frame",
+            type=click.IntRange(min=MIN_FRAME_BYTES, max=MAX_FRAME_BYTES),
+            default=MAX_FRAME_BYTES,
+            show_default=True,
+            help="Largest request the server reads, in bytes; past it the connection is dropped.",
+        ),
+        click.option(
+            "--max-reply",
+            type=click.IntRange(min=MIN_FRAME_BYTES, max=MAX_FRAME_BYTES),
+            default=MAX_FRAME_BYTES,
+            show_default=True,
+            help="Largest reply the server sends, in bytes; a call whose reply would be larger is "
+            "refused with limit_exceeded and changes nothing.",
+        ),
+        click.option(
+            "--max-batch",
+            type=click.IntRange(min=1),
+            default=SessionConfig.max_batch,
+            show_default=True,
+            help="Most items in one batched call (start, sample, reset, step); more get limit_exceeded.",
+        ),
+        click.option(
+            "--max-checkpoints",
+            type=click.IntRange(min=0),
+            default=SessionConfig.max_checkpoints,
+            show_default=True,
+            help="Most checkpoint evaluations a session may ask for.",
+        ),
+        click.option(
+            "--checkpoint-episodes",
+            type=click.IntRange(min=1),
+            default=SessionConfig.checkpoint_episodes,
+            show_default=True,
+            help="Episodes of one checkpoint evaluation (each step costs one sample).",
+        ),
     ]
 
     @functools.wraps(function)
-    def with_config(*args, budget, episodes, seed, eval_secret, max_frame, max_reply, max_batch, max_checkpoints,
-                    checkpoint_episodes, **rest):
-        config = SessionConfig(budget=budget, evaluation_episodes=episodes, seed=seed, max_frame=max_frame,
-                               max_reply=max_reply, max_batch=max_batch, max_checkpoints=max_checkpoints,
-                               checkpoint_episodes=checkpoint_episodes)
+    def with_config(
+        *args,
+        budget,
+        episodes,
+        seed,
+        eval_secret,
+        max_frame,
+        max_reply,
+        max_batch,
+        max_checkpoints,
+        checkpoint_episodes,
+        **rest,
+    ):
+        config = SessionConfig(
+            budget=budget,
+            evaluation_episodes=episodes,
+            seed=seed,
+            max_frame=max_frame,
+            max_reply=max_reply,
+            max_batch=max_batch,
+            max_checkpoints=max_checkpoints,
+            checkpoint_episodes=checkpoint_episodes,
+        )
         if eval_secret is not None:
             config.eval_secret = _secret(eval_secret)
         return function(*args, config=config, **rest)
@@ -91,8 +156,9 @@ def _make(name: str, kwargs: dict) -> Problem:
     try:
         return registry.make(name, **kwargs)
     except KeyError as error:
-        raise click.BadParameter(f"{error.args[0]} (`rlbench list` shows the installed ones)",
-                                 param_hint="PROBLEM") from None
+        raise click.BadParameter(
+            f"{error.args[0]} (`rlbench list` shows the installed ones)", param_hint="PROBLEM"
+        ) from None
     except (TypeError, ValueError, OSError) as error:
         raise click.BadParameter(f"cannot make {name}: {error}", param_hint="PROBLEM") from None
 
@@ -104,8 +170,9 @@ def _summary(problem_type: type) -> str:
 
 def _require_access(problem: Problem, access: str | None) -> None:
     if access is not None and not includes(problem.richest_access, access):
-        raise click.BadParameter(f"{problem.name()} is written at {problem.richest_access}; "
-                                 f"it cannot offer {access}", param_hint="--access")
+        raise click.BadParameter(
+            f"{problem.name()} is written at {problem.richest_access}; it cannot offer {access}", param_hint="--access"
+        )
 
 
 @click.group()
@@ -118,8 +185,14 @@ def main():
 def list_problems(as_json):
     """The installed problems, their versions and richest access models."""
     rows = [
-        {"name": name, "id": cls.id, "version": cls.version, "richest_access": cls.richest_access,
-         "access": list(derivable_from(cls.richest_access)), "summary": _summary(cls)}
+        {
+            "name": name,
+            "id": cls.id,
+            "version": cls.version,
+            "richest_access": cls.richest_access,
+            "access": list(derivable_from(cls.richest_access)),
+            "summary": _summary(cls),
+        }
         for name, cls in registry.problem_classes().items()
     ]
     if as_json:
@@ -140,11 +213,18 @@ def info(problem, kwargs, as_json):
     """A problem's spec sheet, spaces and access models."""
     instance = _make(problem, kwargs)
     details = {
-        "name": instance.name(), "id": instance.id, "version": instance.version, "kwargs": instance.kwargs,
-        "richest_access": instance.richest_access, "access": list(derivable_from(instance.richest_access)),
+        "name": instance.name(),
+        "id": instance.id,
+        "version": instance.version,
+        "kwargs": instance.kwargs,
+        "richest_access": instance.richest_access,
+        "access": list(derivable_from(instance.richest_access)),
         "summary": getattr(instance, "summary", None) or _summary(type(instance)),
-        "spaces": {name: _space_text(getattr(instance, f"{name}_space")) for name in ("observation", "action", "state")},
-        "discount": instance.discount, "horizon": instance.horizon,
+        "spaces": {
+            name: _space_text(getattr(instance, f"{name}_space")) for name in ("observation", "action", "state")
+        },
+        "discount": instance.discount,
+        "horizon": instance.horizon,
         "reward_range": [r if math.isfinite(r) else str(r) for r in instance.reward_range],  # JSON has no inf
     }
     if as_json:
@@ -184,41 +264,103 @@ def check(problem, kwargs, as_json):
         click.echo(json.dumps([vars(outcome) for outcome in outcomes], indent=2))
     else:
         for outcome in outcomes:
-            click.echo(f"{'pass' if outcome.passed else 'FAIL'}  {outcome.name}"
-                       + ("" if outcome.passed else f": {outcome.message}"))
+            click.echo(
+                f"{'pass' if outcome.passed else 'FAIL'}  {outcome.name}"
+                + ("" if outcome.passed else f": {outcome.message}")
+            )
     if not all(outcome.passed for outcome in outcomes):
         sys.exit(1)
 
 
 @main.command()
 @click.argument("problem")
-@click.option("--access", type=ACCESS_CHOICE, default=None,
-              help="Offer this model and the ones below it only (default: every derivable model).")
+@click.option(
+    "--access",
+    type=ACCESS_CHOICE,
+    default=None,
+    help="Offer this model and the ones below it only (default: every derivable model).",
+)
 @_session_options
-@click.option("--max-instances", type=click.IntRange(min=1), default=SessionConfig.max_instances, show_default=True,
-              help="Most parallel instances a session may ask for at hello.")
-@click.option("--result", "result_path", type=click.Path(writable=True), default=None,
-              help="Write the result record (JSON) to this file; with --listen, one file per session in this folder.")
-@click.option("--listen", default=None, metavar="ADDR",
-              help="Serve many sessions over ZeroMQ at ipc:///PATH or tcp://HOST:PORT instead of stdin/stdout.")
+@click.option(
+    "--max-instances",
+    type=click.IntRange(min=1),
+    default=SessionConfig.max_instances,
+    show_default=True,
+    help="Most parallel instances a session may ask for at hello.",
+)
+@click.option(
+    "--result",
+    "result_path",
+    type=click.Path(writable=True),
+    default=None,
+    help="Write the result record (JSON) to this file; with --listen, one file per session in this folder.",
+)
+@click.option(
+    "--listen",
+    default=None,
+    metavar="ADDR",
+    help="Serve many sessions over ZeroMQ at ipc:///PATH or tcp://HOST:PORT instead of stdin/stdout.",
+)
 @click.option("--allow-remote", is_flag=True, help="Allow --listen on a tcp host other than loopback.")
-@click.option("--idle-timeout", type=click.FloatRange(min=0, min_open=True), default=300.0, show_default=True,
-              help="With --listen: drop a session that sent nothing for this many seconds.")
-@click.option("--max-sessions", type=click.IntRange(min=1), default=1000, show_default=True,
-              help="With --listen: the most sessions held at once.")
-@click.option("--curve-secret", type=click.Path(exists=True, dir_okay=False), default=None,
-              help="With --listen: the server's CURVE certificate (NAME.key_secret from `rlbench keygen`). "
-                   "Required on tcp.")
-@click.option("--authorized-keys", type=click.Path(exists=True, file_okay=False), default=None,
-              help="With --listen: the folder of client certificates (NAME.key) allowed in. Required on tcp.")
-@click.option("--eval-secret-fd", type=click.IntRange(min=0), default=None, metavar="FD",
-              help="Read the evaluation secret (hex) from this inherited descriptor, to its end: a secret in no "
-                   "argv, environment or file. `rlbench run` uses it.")
-@click.option("--result-fd", type=click.IntRange(min=0), default=None, metavar="FD",
-              help="Write the result record (JSON) to this inherited descriptor and close it (a pipe to a runner).")
+@click.option(
+    "--idle-timeout",
+    type=click.FloatRange(min=0, min_open=True),
+    default=300.0,
+    show_default=True,
+    help="With --listen: drop a session that sent nothing for this many seconds.",
+)
+@click.option(
+    "--max-sessions",
+    type=click.IntRange(min=1),
+    default=1000,
+    show_default=True,
+    help="With --listen: the most sessions held at once.",
+)
+@click.option(
+    "--curve-secret",
+    type=click.Path(exists=True, dir_okay=False),
+    default=None,
+    help="With --listen: the server's CURVE certificate (NAME.key_secret from `rlbench keygen`). Required on tcp.",
+)
+@click.option(
+    "--authorized-keys",
+    type=click.Path(exists=True, file_okay=False),
+    default=None,
+    help="With --listen: the folder of client certificates (NAME.key) allowed in. Required on tcp.",
+)
+@click.option(
+    "--eval-secret-fd",
+    type=click.IntRange(min=0),
+    default=None,
+    metavar="FD",
+    help="Read the evaluation secret (hex) from this inherited descriptor, to its end: a secret in no "
+    "argv, environment or file. `rlbench run` uses it.",
+)
+@click.option(
+    "--result-fd",
+    type=click.IntRange(min=0),
+    default=None,
+    metavar="FD",
+    help="Write the result record (JSON) to this inherited descriptor and close it (a pipe to a runner).",
+)
 @click.option("--die-with-parent", is_flag=True, help="Exit when the process (thread) that started this one does.")
-def serve(problem, access, kwargs, config, max_instances, result_path, listen, allow_remote, idle_timeout,
-          max_sessions, curve_secret, authorized_keys, eval_secret_fd, result_fd, die_with_parent):
+def serve(
+    problem,
+    access,
+    kwargs,
+    config,
+    max_instances,
+    result_path,
+    listen,
+    allow_remote,
+    idle_timeout,
+    max_sessions,
+    curve_secret,
+    authorized_keys,
+    eval_secret_fd,
+    result_fd,
+    die_with_parent,
+):
     """Serve PROBLEM to one client on stdin/stdout, or to many with --listen."""
     make_non_dumpable()  # the secret is in this process's memory: no other process of our uid may read it
     if die_with_parent:
@@ -238,8 +380,9 @@ def serve(problem, access, kwargs, config, max_instances, result_path, listen, a
         raise click.ClickException(f"{instance.name()} cannot be served: {error}") from None
     if listen is not None:
         if result_fd is not None:
-            raise click.BadParameter("--listen writes one record per session: use --result FOLDER",
-                                     param_hint="--result-fd")
+            raise click.BadParameter(
+                "--listen writes one record per session: use --result FOLDER", param_hint="--result-fd"
+            )
         curve = _curve_keys(listen, curve_secret, authorized_keys)
         _serve_zmq(hosted, config, listen, allow_remote, idle_timeout, max_sessions, result_path, curve)
         return
@@ -268,8 +411,11 @@ def _curve_keys(address: str, server_secret: str | None, authorized_keys: str | 
     if bool(server_secret) != bool(authorized_keys):
         raise click.BadParameter("--curve-secret and --authorized-keys go together", param_hint="--curve-secret")
     if address.startswith("tcp://") and not server_secret:
-        raise click.BadParameter("a tcp server refuses unauthenticated clients: pass --curve-secret and "
-                                 "--authorized-keys (`rlbench keygen` makes them)", param_hint="--listen")
+        raise click.BadParameter(
+            "a tcp server refuses unauthenticated clients: pass --curve-secret and "
+            "--authorized-keys (`rlbench keygen` makes them)",
+            param_hint="--listen",
+        )
     return CurveKeys(server_secret, authorized_keys) if server_secret else None
 
 
@@ -278,12 +424,20 @@ def _serve_zmq(hosted, config, address, allow_remote, idle_timeout, max_sessions
 
     try:
         check_address(address, allow_remote)
-        server = ZmqServer(hosted, config, address, idle_timeout=idle_timeout, max_sessions=max_sessions,
-                           result_directory=result_directory, curve=curve)
+        server = ZmqServer(
+            hosted,
+            config,
+            address,
+            idle_timeout=idle_timeout,
+            max_sessions=max_sessions,
+            result_directory=result_directory,
+            curve=curve,
+        )
     except (ValueError, OSError) as error:  # zmq.ZMQError is an OSError
         raise click.BadParameter(str(error), param_hint="--listen") from None
     if result_directory:
         os.makedirs(result_directory, exist_ok=True)
+
     def announce() -> None:
         click.echo(server.address)  # the bound endpoint (a tcp port of * is resolved here)
         sys.stdout.flush()
@@ -306,8 +460,10 @@ def keygen(folder, name):
     pair = create_key_pair(folder, name)
     click.echo(f"wrote {pair.public_file} (public) and {pair.secret_file} (secret, mode 0600)")
     click.echo(f"as a server: --curve-secret {pair.secret_file}; its clients set {SERVER_KEY_VARIABLE}='{pair.public}'")
-    click.echo(f"as a client: {CLIENT_KEY_VARIABLE}='{pair.secret}', and {pair.public_file} goes into the "
-               f"server's --authorized-keys folder")
+    click.echo(
+        f"as a client: {CLIENT_KEY_VARIABLE}='{pair.secret}', and {pair.public_file} goes into the "
+        f"server's --authorized-keys folder"
+    )
 
 
 def _names(context, parameter, values: tuple[str, ...]) -> list[str] | None:
@@ -319,20 +475,53 @@ def _names(context, parameter, values: tuple[str, ...]) -> list[str] | None:
 @main.command()
 @click.option("--agents", multiple=True, callback=_names, help="Agents to run (default: every agent's manifest).")
 @click.option("--tracks", multiple=True, callback=_names, help="Tracks to run (default: every track).")
-@click.option("--tracks-file", type=click.Path(exists=True, dir_okay=False), default="leaderboard/tracks.toml",
-              show_default=True, help="The versioned track definitions.")
-@click.option("--agents-dir", type=click.Path(exists=True, file_okay=False), default="agents", show_default=True,
-              help="The folder of agent packages, each with an agent.toml.")
-@click.option("--out", type=click.Path(file_okay=False), default="results/leaderboard", show_default=True,
-              help="Where results.jsonl, leaderboard.md, index.html and the logs go.")
-@click.option("--workers", type=click.IntRange(min=1), default=os.cpu_count() or 1, show_default=True,
-              help="Cells run at once on this machine.")
-@click.option("--seeds", type=click.IntRange(min=1), default=None,
-              help="Run only the first N training seeds of each track (a quick look; the track says how many count).")
-@click.option("--dask", "dask_address", default=None, metavar="ADDRESS",
-              help="Send the cells to this Dask distributed scheduler instead of local workers.")
-@click.option("--readable", multiple=True, type=click.Path(exists=True, file_okay=False),
-              help="A folder every agent may read, besides the system, Python and the clients next to --agents-dir.")
+@click.option(
+    "--tracks-file",
+    type=click.Path(exists=True, dir_okay=False),
+    default="leaderboard/tracks.toml",
+    show_default=True,
+    help="The versioned track definitions.",
+)
+@click.option(
+    "--agents-dir",
+    type=click.Path(exists=True, file_okay=False),
+    default="agents",
+    show_default=True,
+    help="The folder of agent packages, each with an agent.toml.",
+)
+@click.option(
+    "--out",
+    type=click.Path(file_okay=False),
+    default="results/leaderboard",
+    show_default=True,
+    help="Where results.jsonl, leaderboard.md, index.html and the logs go.",
+)
+@click.option(
+    "--workers",
+    type=click.IntRange(min=1),
+    default=os.cpu_count() or 1,
+    show_default=True,
+    help="Cells run at once on this machine.",
+)
+@click.option(
+    "--seeds",
+    type=click.IntRange(min=1),
+    default=None,
+    help="Run only the first N training seeds of each track (a quick look; the track says how many count).",
+)
+@click.option(
+    "--dask",
+    "dask_address",
+    default=None,
+    metavar="ADDRESS",
+    help="Send the cells to this Dask distributed scheduler instead of local workers.",
+)
+@click.option(
+    "--readable",
+    multiple=True,
+    type=click.Path(exists=True, file_okay=False),
+    help="A folder every agent may read, besides the system, Python and the clients next to --agents-dir.",
+)
 def leaderboard(agents, tracks, tracks_file, agents_dir, out, workers, seeds, dask_address, readable):
     """Run every (agent, track, seed) cell not yet recorded in OUT, then write the tables and the page.
 
@@ -357,8 +546,10 @@ def leaderboard(agents, tracks, tracks_file, agents_dir, out, workers, seeds, da
     cells = board.grid(chosen_agents, chosen_tracks, seeds)
     todo = board.pending(cells, out)
     click.echo(f"{len(cells)} cells, {len(cells) - len(todo)} already recorded in {out}", err=True)
-    with _stoppable(), click.progressbar(length=len(todo), label="running cells", show_eta=True,
-                                         file=sys.stderr) as bar:
+    with (
+        _stoppable(),
+        click.progressbar(length=len(todo), label="running cells", show_eta=True, file=sys.stderr) as bar,
+    ):
         try:
             board.run_grid(cells, arena, workers=workers, dask_address=dask_address, progress=bar.update)
         except sandbox.SandboxUnavailable as error:  # a folder of ours the sandbox cannot show: rerun resumes
@@ -386,6 +577,7 @@ class Stopped(BaseException):
 @contextlib.contextmanager
 def _stoppable():
     """Turn SIGINT and SIGTERM into `Stopped` for the block; exit 128 + the signal's number after it."""
+
     def stop(signum, frame):
         raise Stopped(signum)
 
@@ -404,17 +596,38 @@ def _sandbox_options(function):
     """The limits of a sandboxed agent, for `run`."""
     defaults = Limits()
     options = [
-        click.option("--time-limit", type=click.FloatRange(min=0), default=None,
-                     help="Kill the agent after this many seconds (its CPU time is capped just above)."),
-        click.option("--memory-mb", type=click.IntRange(min=16), default=defaults.memory_mb, show_default=True,
-                     help="Memory of all the agent's processes together, and each one's address space."),
-        click.option("--max-processes", type=click.IntRange(min=1), default=defaults.max_processes,
-                     show_default=True, help="Processes and threads the agent may hold at once."),
-        click.option("--readable", multiple=True, type=click.Path(exists=True, file_okay=False),
-                     help="A folder the sandboxed agent may read, besides the system, Python and the current one."),
-        click.option("--no-sandbox", is_flag=True,
-                     help="Run the agent unconfined, as you (the record says sandbox: false): it can then read the "
-                          "server's memory and signal it; only --time-limit and --memory-mb still bind it."),
+        click.option(
+            "--time-limit",
+            type=click.FloatRange(min=0),
+            default=None,
+            help="Kill the agent after this many seconds (its CPU time is capped just above).",
+        ),
+        click.option(
+            "--memory-mb",
+            type=click.IntRange(min=16),
+            default=defaults.memory_mb,
+            show_default=True,
+            help="Memory of all the agent's processes together, and each one's address space.",
+        ),
+        click.option(
+            "--max-processes",
+            type=click.IntRange(min=1),
+            default=defaults.max_processes,
+            show_default=True,
+            help="Processes and threads the agent may hold at once.",
+        ),
+        click.option(
+            "--readable",
+            multiple=True,
+            type=click.Path(exists=True, file_okay=False),
+            help="A folder the sandboxed agent may read, besides the system, Python and the current one.",
+        ),
+        click.option(
+            "--no-sandbox",
+            is_flag=True,
+            help="Run the agent unconfined, as you (the record says sandbox: false): it can then read the "
+            "server's memory and signal it; only --time-limit and --memory-mb still bind it.",
+        ),
     ]
     for option in reversed(options):
         function = option(function)
@@ -428,8 +641,9 @@ def _sandbox_options(function):
 @_sandbox_options
 @click.option("--json", "as_json", is_flag=True, help="Print the server's result record as JSON.")
 @click.argument("agent_command", nargs=-1, required=True)
-def run(problem, access, kwargs, config, time_limit, memory_mb, max_processes, readable, no_sandbox, as_json,
-        agent_command):
+def run(
+    problem, access, kwargs, config, time_limit, memory_mb, max_processes, readable, no_sandbox, as_json, agent_command
+):
     """Run AGENT_COMMAND, sandboxed, against PROBLEM over pipes and print the server's score.
 
     Example: rlbench run --problem mountain-car-v1 --access reset -- python agents/random/random_agent.py
@@ -439,19 +653,35 @@ def run(problem, access, kwargs, config, time_limit, memory_mb, max_processes, r
     limits = Limits(memory_mb=memory_mb, max_processes=max_processes, time_limit_s=time_limit)
     try:
         with _stoppable():
-            outcome = runner.run(problem, access, list(agent_command), config, kwargs=kwargs, limits=limits,
-                                 sandbox=not no_sandbox, readable=[Path(p) for p in readable])
+            outcome = runner.run(
+                problem,
+                access,
+                list(agent_command),
+                config,
+                kwargs=kwargs,
+                limits=limits,
+                sandbox=not no_sandbox,
+                readable=[Path(p) for p in readable],
+            )
     except sandbox.SandboxUnavailable as error:
         raise click.ClickException(f"cannot sandbox the agent: {error} (or pass --no-sandbox)") from None
     except OSError as error:
         raise click.ClickException(f"cannot start the agent {agent_command[0]!r}: {error.strerror}") from None
     record = outcome.record
     if record is None:
-        reason = ("timed out" if outcome.timed_out else
-                  f"went over {memory_mb} MB" if outcome.memory_exceeded else
-                  f"exited with code {outcome.agent_exit_code}")
-        failure = {"status": "no_result", "problem": problem, "access": access,
-                   "detail": f"the agent {reason} before the server finished evaluating it"}
+        reason = (
+            "timed out"
+            if outcome.timed_out
+            else f"went over {memory_mb} MB"
+            if outcome.memory_exceeded
+            else f"exited with code {outcome.agent_exit_code}"
+        )
+        failure = {
+            "status": "no_result",
+            "problem": problem,
+            "access": access,
+            "detail": f"the agent {reason} before the server finished evaluating it",
+        }
         click.echo(json.dumps(failure, indent=2) if as_json else f"no score: {failure['detail']}")
         sys.exit(1)
     if as_json:
@@ -459,6 +689,8 @@ def run(problem, access, kwargs, config, time_limit, memory_mb, max_processes, r
         return
     ci = record["ci95"]
     interval = f"[{ci[0]:.6g}, {ci[1]:.6g}]" if ci else "n/a"
-    click.echo(f"{record['problem']} ({record['access']}): score {record['score']:.6g}  95% CI {interval}  "
-               f"over {record['episodes']} {'blocks' if record['criterion'] == 'average_reward' else 'episodes'}; "
-               f"{record['samples_used']} of {record['budget']} samples used; {record['wall_time_s']:.2f} s")
+    click.echo(
+        f"{record['problem']} ({record['access']}): score {record['score']:.6g}  95% CI {interval}  "
+        f"over {record['episodes']} {'blocks' if record['criterion'] == 'average_reward' else 'episodes'}; "
+        f"{record['samples_used']} of {record['budget']} samples used; {record['wall_time_s']:.2f} s"
+    )

@@ -11,9 +11,9 @@ keeps hidden states; see session.py.
 
 from __future__ import annotations
 
-import numpy as np
-
 from dataclasses import dataclass
+
+import numpy as np
 
 from rlbench_server.problem import (
     EnvironmentProblem,
@@ -102,9 +102,12 @@ class TabularSimulator(GenerativeProblem):
     def sample_batch(self, states, actions, generators):
         draws = uniforms(generators, 2)
         next_states = self._next_state.draw_batch(states * self._num_actions + actions, draws[:, 0])
-        return TransitionBatch(next_states, self._observation.draw_batch(next_states, draws[:, 1]),
-                               self.tables.reward[states, actions].astype(np.float64),
-                               self.tables.terminal[next_states].astype(bool))
+        return TransitionBatch(
+            next_states,
+            self._observation.draw_batch(next_states, draws[:, 1]),
+            self.tables.reward[states, actions].astype(np.float64),
+            self.tables.terminal[next_states].astype(bool),
+        )
 
 
 class FactoredSimulator(GenerativeProblem):
@@ -127,25 +130,36 @@ class FactoredSimulator(GenerativeProblem):
 
     def sample(self, state, action, rng):
         uniforms = rng.random(len(self.factored.transition))
-        next_state = np.array([
-            _inverse_cdf(np.cumsum(factor.table[factor.index(state, action)]), u)
-            for factor, u in zip(self.factored.transition, uniforms)
-        ], dtype=np.int64)
+        next_state = np.array(
+            [
+                _inverse_cdf(np.cumsum(factor.table[factor.index(state, action)]), u)
+                for factor, u in zip(self.factored.transition, uniforms)
+            ],
+            dtype=np.int64,
+        )
         reward = float(sum(factor.table[factor.index(state, action)] for factor in self.factored.reward))
         return Transition(next_state, next_state.copy(), reward, False)
 
     def start_batch(self, generators):
         draws = uniforms(generators, len(self._start_cdfs))
-        states = np.stack([_inverse_cdf_batch(np.broadcast_to(cdf, (len(draws), len(cdf))), draws[:, k])
-                           for k, cdf in enumerate(self._start_cdfs)], axis=1)
+        states = np.stack(
+            [
+                _inverse_cdf_batch(np.broadcast_to(cdf, (len(draws), len(cdf))), draws[:, k])
+                for k, cdf in enumerate(self._start_cdfs)
+            ],
+            axis=1,
+        )
         return states, states.copy()
 
     def sample_batch(self, states, actions, generators):
         draws = uniforms(generators, len(self.factored.transition))
-        rows = [np.broadcast_to(factor.table[_parent_values(factor, states, actions)],
-                                (len(draws), factor.table.shape[-1])) for factor in self.factored.transition]
-        next_states = np.stack([_inverse_cdf_batch(np.cumsum(row, axis=1), draws[:, k])
-                                for k, row in enumerate(rows)], axis=1)
+        rows = [
+            np.broadcast_to(factor.table[_parent_values(factor, states, actions)], (len(draws), factor.table.shape[-1]))
+            for factor in self.factored.transition
+        ]
+        next_states = np.stack(
+            [_inverse_cdf_batch(np.cumsum(row, axis=1), draws[:, k]) for k, row in enumerate(rows)], axis=1
+        )
         rewards = np.zeros(len(draws))
         for factor in self.factored.reward:  # summed in factor order, as `sample` does
             rewards = rewards + factor.table[_parent_values(factor, states, actions)]
@@ -194,11 +208,16 @@ class EnvironmentDynamics(GenerativeProblem):
         return environments, self.observation_space.stack([observation for _, observation in starts])
 
     def sample_batch(self, environments, actions, generators):
-        transitions = [self.sample(environment, action, None)
-                       for environment, action in zip(environments, self.action_space.items(actions))]
-        return TransitionBatch(environments, self.observation_space.stack([t.observation for t in transitions]),
-                               np.array([t.reward for t in transitions], dtype=np.float64),
-                               np.array([t.terminal for t in transitions], dtype=bool))
+        transitions = [
+            self.sample(environment, action, None)
+            for environment, action in zip(environments, self.action_space.items(actions))
+        ]
+        return TransitionBatch(
+            environments,
+            self.observation_space.stack([t.observation for t in transitions]),
+            np.array([t.reward for t in transitions], dtype=np.float64),
+            np.array([t.terminal for t in transitions], dtype=bool),
+        )
 
 
 @dataclass
@@ -226,5 +245,7 @@ def derive(problem: Problem) -> Derived:
         return Derived(problem)
     if isinstance(problem, EnvironmentProblem):
         return Derived(EnvironmentDynamics(problem), stateless=False)
-    raise TypeError(f"{type(problem).__name__} implements none of ExplicitProblem, FactoredProblem, "
-                    "GenerativeProblem, EnvironmentProblem")
+    raise TypeError(
+        f"{type(problem).__name__} implements none of ExplicitProblem, FactoredProblem, "
+        "GenerativeProblem, EnvironmentProblem"
+    )

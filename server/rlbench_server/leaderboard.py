@@ -84,8 +84,13 @@ def row_key(row: dict) -> tuple:
 def grid(agents: Iterable[Agent], tracks: Iterable[Track], seeds: int | None = None) -> list[Cell]:
     """Every cell: each agent on each track it enters, for each training seed (0, 1, ...)."""
     tracks = list(tracks)
-    return [Cell(agent, track, seed) for agent in agents for track in tracks if agent.enters(track)
-            for seed in range(seeds or track.seeds)]
+    return [
+        Cell(agent, track, seed)
+        for agent in agents
+        for track in tracks
+        if agent.enters(track)
+        for seed in range(seeds or track.seeds)
+    ]
 
 
 def read_rows(out: Path) -> list[dict]:
@@ -126,7 +131,7 @@ class _CappedLog:
         with open(self.read_end, "rb", buffering=0) as source, open(path, "wb") as log:
             while chunk := source.read(65536):
                 if kept < limit:
-                    log.write(chunk[:limit - kept])
+                    log.write(chunk[: limit - kept])
                     kept += len(chunk)
                     if kept >= limit:
                         log.write(b"\n[rlbench: the log is cut here, at its limit]\n")
@@ -141,14 +146,29 @@ def run_cell(cell: Cell, arena: Arena) -> dict:
     """Run one cell and return its row (never raises for the agent's faults)."""
     agent, track = cell.agent, cell.track
     started = time.time()
-    config = SessionConfig(budget=track.budget, evaluation_episodes=track.episodes, seed=cell.seed,
-                           max_checkpoints=track.max_checkpoints, checkpoint_episodes=track.checkpoint_episodes)
+    config = SessionConfig(
+        budget=track.budget,
+        evaluation_episodes=track.episodes,
+        seed=cell.seed,
+        max_checkpoints=track.max_checkpoints,
+        checkpoint_episodes=track.checkpoint_episodes,
+    )
     limits = Limits(memory_mb=track.memory_mb, max_processes=track.max_processes, time_limit_s=track.time_limit_s)
     log = _CappedLog(arena.out / CELL_FOLDER / cell.label / "agent.log")
     try:
-        outcome = runner.run(track.problem, track.access, list(agent.run), config, kwargs=track.kwargs, limits=limits,
-                             cwd=agent.folder, agent_output=log.write_end, readable=arena.readable,
-                             hidden=[arena.out], binds=[Bind(arena.stage(agent), agent.folder)])
+        outcome = runner.run(
+            track.problem,
+            track.access,
+            list(agent.run),
+            config,
+            kwargs=track.kwargs,
+            limits=limits,
+            cwd=agent.folder,
+            agent_output=log.write_end,
+            readable=arena.readable,
+            hidden=[arena.out],
+            binds=[Bind(arena.stage(agent), agent.folder)],
+        )
     except OSError as error:
         return _row(cell, "crash", None, started, detail=f"cannot start the agent: {error}")
     finally:
@@ -172,17 +192,33 @@ def _row(cell: Cell, status: str, record: dict | None, started: float, detail: s
     record = record or {}
     wall = record.get("wall_time_s")
     return {
-        "agent": agent.name, "agent_version": agent.version, "language": agent.language,
-        "track": track.name, "track_version": track.version, "seed": cell.seed, "status": status, "detail": detail,
-        "problem": track.problem, "problem_id": record.get("problem_id"), "problem_version": record.get("problem_version"),
-        "access": track.access, "protocol_version": record.get("protocol_version"),
-        "score": record.get("score"), "normalised_score": None if "score" not in record else track.normalise(record["score"]),
-        "returns": record.get("returns"), "samples_used": record.get("samples_used"), "budget": track.budget,
+        "agent": agent.name,
+        "agent_version": agent.version,
+        "language": agent.language,
+        "track": track.name,
+        "track_version": track.version,
+        "seed": cell.seed,
+        "status": status,
+        "detail": detail,
+        "problem": track.problem,
+        "problem_id": record.get("problem_id"),
+        "problem_version": record.get("problem_version"),
+        "access": track.access,
+        "protocol_version": record.get("protocol_version"),
+        "score": record.get("score"),
+        "normalised_score": None if "score" not in record else track.normalise(record["score"]),
+        "returns": record.get("returns"),
+        "samples_used": record.get("samples_used"),
+        "budget": track.budget,
         "checkpoints": [{**c, "normalised_score": track.normalise(c["score"])} for c in record.get("checkpoints", [])],
-        "budget_refusals": record.get("budget_refusals"), "sandbox": record.get("sandbox"),
-        "wall_time_s": wall, "steps_per_s": record["samples_used"] / wall if wall else None,
-        "cell_time_s": time.time() - started, "hostname": socket.gethostname(),
-        "session": record.get("session"), "eval_seed_commitment": record.get("eval_seed_commitment"),
+        "budget_refusals": record.get("budget_refusals"),
+        "sandbox": record.get("sandbox"),
+        "wall_time_s": wall,
+        "steps_per_s": record["samples_used"] / wall if wall else None,
+        "cell_time_s": time.time() - started,
+        "hostname": socket.gethostname(),
+        "session": record.get("session"),
+        "eval_seed_commitment": record.get("eval_seed_commitment"),
         "eval_secret": record.get("eval_secret"),
     }
 
@@ -205,10 +241,12 @@ def build_agents(agents: Iterable[Agent], arena: Arena) -> dict[str, str]:
                 if uid is not None:  # the build drops to this uid: the stage must be its own
                     _chown_tree(stage, uid)
                 sandbox = Sandbox([*arena.readable, *toolchain_homes().values()], [arena.out], BUILD_LIMITS)
-                command = sandbox.command(["sh", "-c", agent.build], agent.folder, uid=uid,
-                                          binds=[Bind(stage, agent.folder, writable=True)])
-                outcome = runner.run_confined(command, agent.folder, BUILD_LIMITS, _build_environment(),
-                                              output=log.write_end)
+                command = sandbox.command(
+                    ["sh", "-c", agent.build], agent.folder, uid=uid, binds=[Bind(stage, agent.folder, writable=True)]
+                )
+                outcome = runner.run_confined(
+                    command, agent.folder, BUILD_LIMITS, _build_environment(), output=log.write_end
+                )
         finally:
             log.close()
         if outcome.timed_out:
@@ -253,8 +291,14 @@ def pending(cells: list[Cell], out: Path) -> list[Cell]:
     return [cell for cell in cells if cell.key not in done]
 
 
-def run_grid(cells: list[Cell], arena: Arena, *, workers: int = 1, dask_address: str | None = None,
-             progress: Callable[[int], None] = lambda done: None) -> list[dict]:
+def run_grid(
+    cells: list[Cell],
+    arena: Arena,
+    *,
+    workers: int = 1,
+    dask_address: str | None = None,
+    progress: Callable[[int], None] = lambda done: None,
+) -> list[dict]:
     """Run the cells not yet recorded in the arena, appending each row as it comes; returns the new rows.
 
     An exception (Ctrl-C, SIGTERM turned into one) kills every cell still running here and records
@@ -269,6 +313,7 @@ def run_grid(cells: list[Cell], arena: Arena, *, workers: int = 1, dask_address:
     rows: list[dict] = []
     results = os.open(results_path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
     try:
+
         def record(row: dict) -> None:
             os.write(results, (json.dumps(row) + "\n").encode())  # one write: a row is whole or absent
             os.fsync(results)

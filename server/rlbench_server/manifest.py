@@ -20,7 +20,6 @@ else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
 from rlbench.access import ACCESS_MODELS
-
 from rlbench_server.sandbox import Limits
 from rlbench_server.session import SessionConfig
 
@@ -109,12 +108,16 @@ def load_agent(manifest: Path) -> Agent:
     run = shlex.split(_required(table, "run", where))
     if not run:
         raise ValueError(f"{where}: `run` is empty")
-    return Agent(name=_checked(NAME, _required(table, "name", where), "name", where),
-                 version=_checked(VERSION, str(_required(table, "version", where)), "version", where),
-                 language=_checked(LANGUAGE, _required(table, "language", where), "language", where),
-                 folder=manifest.parent.resolve(),
-                 build=table.get("build", ""), run=tuple(run), access=access,
-                 tracks=tuple(table.get("tracks", ["*"])))
+    return Agent(
+        name=_checked(NAME, _required(table, "name", where), "name", where),
+        version=_checked(VERSION, str(_required(table, "version", where)), "version", where),
+        language=_checked(LANGUAGE, _required(table, "language", where), "language", where),
+        folder=manifest.parent.resolve(),
+        build=table.get("build", ""),
+        run=tuple(run),
+        access=access,
+        tracks=tuple(table.get("tracks", ["*"])),
+    )
 
 
 def _chosen(items: list, names: list[str] | None, kind: str, where: Path) -> list:
@@ -133,8 +136,10 @@ def load_agents(folder: Path, names: list[str] | None = None) -> list[Agent]:
     seen: dict[str, Agent] = {}
     for agent in agents:
         if agent.name in seen:
-            raise ValueError(f"two agents are named {agent.name!r}: {seen[agent.name].folder / 'agent.toml'} and "
-                             f"{agent.folder / 'agent.toml'}; rename one")
+            raise ValueError(
+                f"two agents are named {agent.name!r}: {seen[agent.name].folder / 'agent.toml'} and "
+                f"{agent.folder / 'agent.toml'}; rename one"
+            )
         seen[agent.name] = agent
     return _chosen(agents, names, "agent", folder)
 
@@ -147,11 +152,28 @@ def load_tracks(path: Path, names: list[str] | None = None) -> list[Track]:
     tracks: list[Track] = []
     for entry in table.get("track", []):
         where = f"{path}: track {entry.get('name', '?')}"
-        fields = {name: _required(entry, name, where) for name in (
-            "name", "version", "problem", "access", "budget", "episodes", "seeds", "time_limit_s",
-            "memory_mb", "random_score", "best_score", "worst_score")}
-        optional = {name: entry[name] for name in ("kwargs", "description", "max_processes", "max_checkpoints",
-                                                   "checkpoint_episodes") if name in entry}
+        fields = {
+            name: _required(entry, name, where)
+            for name in (
+                "name",
+                "version",
+                "problem",
+                "access",
+                "budget",
+                "episodes",
+                "seeds",
+                "time_limit_s",
+                "memory_mb",
+                "random_score",
+                "best_score",
+                "worst_score",
+            )
+        }
+        optional = {
+            name: entry[name]
+            for name in ("kwargs", "description", "max_processes", "max_checkpoints", "checkpoint_episodes")
+            if name in entry
+        }
         _checked(NAME, fields["name"], "name", where)
         track = Track(**fields, **optional)
         if track.access not in ACCESS_MODELS:

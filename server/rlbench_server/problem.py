@@ -16,8 +16,9 @@ sessions, budgets, seeds or evaluation.
 from __future__ import annotations
 
 import abc
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, ClassVar, NamedTuple, Sequence
+from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
 
@@ -130,20 +131,28 @@ class GenerativeProblem(Problem):
         must return exactly what the default returns, bit for bit (tests/test_batched.py).
         """
         starts = [self.start(generator) for generator in generators]
-        return (self.state_space.stack([state for state, _ in starts]),
-                self.observation_space.stack([observation for _, observation in starts]))
+        return (
+            self.state_space.stack([state for state, _ in starts]),
+            self.observation_space.stack([observation for _, observation in starts]),
+        )
 
     def sample_batch(self, states, actions, generators: Sequence[np.random.Generator]) -> TransitionBatch:
         """N transitions from validated batches of states and actions, as `start_batch` draws.
 
         The default calls `sample` per instance; an override must match it exactly.
         """
-        transitions = [self.sample(state, action, generator) for state, action, generator in
-                       zip(self.state_space.items(states), self.action_space.items(actions), generators)]
-        return TransitionBatch(self.state_space.stack([t.state for t in transitions]),
-                               self.observation_space.stack([t.observation for t in transitions]),
-                               np.array([t.reward for t in transitions], dtype=np.float64),
-                               np.array([t.terminal for t in transitions], dtype=bool))
+        transitions = [
+            self.sample(state, action, generator)
+            for state, action, generator in zip(
+                self.state_space.items(states), self.action_space.items(actions), generators
+            )
+        ]
+        return TransitionBatch(
+            self.state_space.stack([t.state for t in transitions]),
+            self.observation_space.stack([t.observation for t in transitions]),
+            np.array([t.reward for t in transitions], dtype=np.float64),
+            np.array([t.terminal for t in transitions], dtype=bool),
+        )
 
 
 class Tables(rlbench.Tables):
@@ -202,8 +211,12 @@ def _check_uncertainty(uncertainty: dict, transition: dict, rows: int) -> None:
         low, high = np.asarray(uncertainty["low"]), np.asarray(uncertainty["high"])
         if low.shape != probability.shape or high.shape != probability.shape:
             raise ValueError("interval bounds need one low and one high per transition entry")
-        if np.any(low < 0) or np.any(high > 1) or np.any(low > probability + PROBABILITY_TOLERANCE) or np.any(
-                probability > high + PROBABILITY_TOLERANCE):
+        if (
+            np.any(low < 0)
+            or np.any(high > 1)
+            or np.any(low > probability + PROBABILITY_TOLERANCE)
+            or np.any(probability > high + PROBABILITY_TOLERANCE)
+        ):
             raise ValueError("interval bounds must satisfy 0 <= low <= probability <= high <= 1")
     elif kind == "kl":
         radius = np.asarray(uncertainty["radius"])
@@ -217,15 +230,23 @@ def _check_uncertainty(uncertainty: dict, transition: dict, rows: int) -> None:
 
 def _uncertainty_to_wire(uncertainty: dict) -> dict:
     if uncertainty["kind"] == "interval":
-        return {"kind": "interval", "low": np.asarray(uncertainty["low"], dtype=np.float64),
-                "high": np.asarray(uncertainty["high"], dtype=np.float64)}
-    return {"kind": "kl", "direction": uncertainty["direction"],
-            "radius": np.asarray(uncertainty["radius"], dtype=np.float64)}
+        return {
+            "kind": "interval",
+            "low": np.asarray(uncertainty["low"], dtype=np.float64),
+            "high": np.asarray(uncertainty["high"], dtype=np.float64),
+        }
+    return {
+        "kind": "kl",
+        "direction": uncertainty["direction"],
+        "radius": np.asarray(uncertainty["radius"], dtype=np.float64),
+    }
 
 
 def _coordinates(columns: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    return {name: values.astype(np.float64 if name == "probability" else np.int64, copy=False)
-            for name, values in columns.items()}
+    return {
+        name: values.astype(np.float64 if name == "probability" else np.int64, copy=False)
+        for name, values in columns.items()
+    }
 
 
 def _check_indices(values: np.ndarray, size: int, name: str) -> None:
@@ -273,9 +294,11 @@ class Factor:
         return tuple(int(state[i]) for i in self.state_parents) + tuple(int(action[j]) for j in self.action_parents)
 
     def to_wire(self) -> dict:
-        return {"state_parents": np.array(self.state_parents, dtype=np.int64),
-                "action_parents": np.array(self.action_parents, dtype=np.int64),
-                "table": self.table.astype(np.float64, copy=False)}
+        return {
+            "state_parents": np.array(self.state_parents, dtype=np.int64),
+            "action_parents": np.array(self.action_parents, dtype=np.int64),
+            "table": self.table.astype(np.float64, copy=False),
+        }
 
 
 @dataclass(frozen=True, eq=False)
@@ -296,10 +319,12 @@ class FactoredTables:
         for role, factors in (("transition", self.transition), ("reward", self.reward)):
             for k, factor in enumerate(factors):
                 if any(not 0 <= i < len(self.state_values) for i in factor.state_parents) or any(
-                        not 0 <= j < len(self.action_values) for j in factor.action_parents):
+                    not 0 <= j < len(self.action_values) for j in factor.action_parents
+                ):
                     raise ValueError(f"{role} factor {k} names a parent that does not exist")
                 shape = tuple(self.state_values[i] for i in factor.state_parents) + tuple(
-                    self.action_values[j] for j in factor.action_parents)
+                    self.action_values[j] for j in factor.action_parents
+                )
                 if role == "transition":
                     shape += (self.state_values[k],)
                 if factor.table.shape != shape or not np.all(np.isfinite(factor.table)):

@@ -28,7 +28,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from rlbench.access import ACCESS_MODELS
-
 from rlbench_server.sandbox import Bind, Limits, Sandbox, check_available, memory_use_mb, uid_slot
 from rlbench_server.session import SessionConfig
 
@@ -50,16 +49,40 @@ class RunOutcome:
     """The most memory the agent's processes held together at one check."""
 
 
-def server_command(problem: str, access: str, kwargs: dict, config: SessionConfig, secret_fd: int,
-                   result_fd: int) -> list[str]:
+def server_command(
+    problem: str, access: str, kwargs: dict, config: SessionConfig, secret_fd: int, result_fd: int
+) -> list[str]:
     """The pipe server's command line; the secret comes on `secret_fd`, the record leaves on `result_fd`."""
-    command = [sys.executable, "-m", "rlbench_server", "serve", problem, "--access", access,
-               "--kwargs", json.dumps(kwargs), "--budget", str(config.budget),
-               "--episodes", str(config.evaluation_episodes), "--max-frame", str(config.max_frame),
-               "--max-reply", str(config.max_reply),
-               "--max-batch", str(config.max_batch), "--max-checkpoints", str(config.max_checkpoints),
-               "--checkpoint-episodes", str(config.checkpoint_episodes),
-               "--eval-secret-fd", str(secret_fd), "--result-fd", str(result_fd), "--die-with-parent"]
+    command = [
+        sys.executable,
+        "-m",
+        "rlbench_server",
+        "serve",
+        problem,
+        "--access",
+        access,
+        "--kwargs",
+        json.dumps(kwargs),
+        "--budget",
+        str(config.budget),
+        "--episodes",
+        str(config.evaluation_episodes),
+        "--max-frame",
+        str(config.max_frame),
+        "--max-reply",
+        str(config.max_reply),
+        "--max-batch",
+        str(config.max_batch),
+        "--max-checkpoints",
+        str(config.max_checkpoints),
+        "--checkpoint-episodes",
+        str(config.checkpoint_episodes),
+        "--eval-secret-fd",
+        str(secret_fd),
+        "--result-fd",
+        str(result_fd),
+        "--die-with-parent",
+    ]
     if config.seed is not None:
         command += ["--seed", str(config.seed)]
     return command
@@ -99,10 +122,22 @@ def _reap(process: subprocess.Popen) -> None:
         _live.discard(process)
 
 
-def run(problem: str, access: str, agent_command: Sequence[str], config: SessionConfig, *,
-        kwargs: dict | None = None, limits: Limits | None = None, sandbox: bool = True,
-        readable: Sequence[Path] = (), hidden: Sequence[Path] = (), binds: Sequence[Bind] = (),
-        cwd: str | Path | None = None, environment: dict | None = None, agent_output: int | None = None) -> RunOutcome:
+def run(
+    problem: str,
+    access: str,
+    agent_command: Sequence[str],
+    config: SessionConfig,
+    *,
+    kwargs: dict | None = None,
+    limits: Limits | None = None,
+    sandbox: bool = True,
+    readable: Sequence[Path] = (),
+    hidden: Sequence[Path] = (),
+    binds: Sequence[Bind] = (),
+    cwd: str | Path | None = None,
+    environment: dict | None = None,
+    agent_output: int | None = None,
+) -> RunOutcome:
     """Serve `problem` to `agent_command` over pipes and return the server's result record.
 
     The agent runs in `cwd` (default: ours), sandboxed unless `sandbox` is False, with `readable`
@@ -142,10 +177,15 @@ def _run(problem, access, command, config, kwargs, limits, cwd, environment, age
     record_text = _read_in_background(result_read)  # ends once the server's end and ours are closed
     server = None
     try:
-        server = _started(subprocess.Popen(
-            server_command(problem, access, kwargs, config, secret_read, result_write),
-            stdin=to_server_read, stdout=to_agent_write, pass_fds=(secret_read, result_write),
-            start_new_session=True))
+        server = _started(
+            subprocess.Popen(
+                server_command(problem, access, kwargs, config, secret_read, result_write),
+                stdin=to_server_read,
+                stdout=to_agent_write,
+                pass_fds=(secret_read, result_write),
+                start_new_session=True,
+            )
+        )
         for fd in (to_server_read, to_agent_write, secret_read, result_write):
             os.close(fd)
         to_server_read = to_agent_write = secret_read = result_write = -1
@@ -158,8 +198,14 @@ def _run(problem, access, command, config, kwargs, limits, cwd, environment, age
         except subprocess.TimeoutExpired:
             pass
         _reap(server)
-        return RunOutcome(_parse_record(record_text()), agent.exit_code, server.returncode, agent.timed_out,
-                          agent.memory_exceeded, agent.peak_memory_mb)
+        return RunOutcome(
+            _parse_record(record_text()),
+            agent.exit_code,
+            server.returncode,
+            agent.timed_out,
+            agent.memory_exceeded,
+            agent.peak_memory_mb,
+        )
     finally:
         if server is not None:
             _reap(server)
@@ -178,8 +224,15 @@ class Confined:
     peak_memory_mb: float
 
 
-def run_confined(command: Sequence[str], cwd: Path, limits: Limits, environment: dict, *,
-                 output: int | None = None, handed_over: Sequence[int] = ()) -> Confined:
+def run_confined(
+    command: Sequence[str],
+    cwd: Path,
+    limits: Limits,
+    environment: dict,
+    *,
+    output: int | None = None,
+    handed_over: Sequence[int] = (),
+) -> Confined:
     """Run `command` (a sandbox's, usually) to its end under `limits`' wall clock and total memory.
 
     `handed_over` descriptors are passed to it and closed here once it has started. Its stdin is
@@ -187,9 +240,18 @@ def run_confined(command: Sequence[str], cwd: Path, limits: Limits, environment:
     happens here, the process and its group are gone on return.
     """
     try:
-        process = _started(subprocess.Popen(
-            command, pass_fds=tuple(handed_over), env=environment, cwd=cwd, stdin=subprocess.DEVNULL,
-            stdout=sys.stderr.fileno() if output is None else output, stderr=output, start_new_session=True))
+        process = _started(
+            subprocess.Popen(
+                command,
+                pass_fds=tuple(handed_over),
+                env=environment,
+                cwd=cwd,
+                stdin=subprocess.DEVNULL,
+                stdout=sys.stderr.fileno() if output is None else output,
+                stderr=output,
+                start_new_session=True,
+            )
+        )
     finally:
         for fd in handed_over:
             os.close(fd)
@@ -202,8 +264,11 @@ def run_confined(command: Sequence[str], cwd: Path, limits: Limits, environment:
 
 def _require_program(program: str, cwd: Path, environment: dict) -> None:
     """FileNotFoundError unless `program` names an executable (here, before any sandbox hides why)."""
-    found = shutil.which(program, path=environment.get("PATH")) if os.sep not in program else \
-        (cwd / program if os.access(cwd / program, os.X_OK) else None)
+    found = (
+        shutil.which(program, path=environment.get("PATH"))
+        if os.sep not in program
+        else (cwd / program if os.access(cwd / program, os.X_OK) else None)
+    )
     if found is None:
         raise FileNotFoundError(2, "No such file or directory", program)
 
@@ -244,6 +309,7 @@ def _read_in_background(fd: int):
     def join() -> bytes:
         thread.join()
         return b"".join(chunks)
+
     return join
 
 

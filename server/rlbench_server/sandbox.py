@@ -84,8 +84,12 @@ class Limits:
     """Size of its private /tmp (and of /dev/shm)."""
 
     def prlimit_options(self) -> list[str]:
-        options = [f"--as={self.memory_mb * 2**20}", f"--nproc={self.max_processes}",
-                   f"--fsize={self.file_size_mb * 2**20}", "--core=0"]
+        options = [
+            f"--as={self.memory_mb * 2**20}",
+            f"--nproc={self.max_processes}",
+            f"--fsize={self.file_size_mb * 2**20}",
+            "--core=0",
+        ]
         if self.time_limit_s is not None:
             options.append(f"--cpu={math.ceil(self.time_limit_s) + CPU_SLACK_S}")
         return options
@@ -130,8 +134,10 @@ def python_paths() -> list[Path]:
 def toolchain_homes() -> dict[str, Path]:
     """Where compilers outside the system folders keep their toolchains, as the environment
     variables that name them: rustup's cargo (CARGO_HOME) and toolchains (RUSTUP_HOME)."""
-    homes = {"CARGO_HOME": os.environ.get("CARGO_HOME", Path.home() / ".cargo"),
-             "RUSTUP_HOME": os.environ.get("RUSTUP_HOME", Path.home() / ".rustup")}
+    homes = {
+        "CARGO_HOME": os.environ.get("CARGO_HOME", Path.home() / ".cargo"),
+        "RUSTUP_HOME": os.environ.get("RUSTUP_HOME", Path.home() / ".rustup"),
+    }
     return {name: Path(path).resolve() for name, path in homes.items() if Path(path).is_dir()}
 
 
@@ -165,14 +171,46 @@ class Sandbox:
         bwrap = shutil.which("bwrap")
         if bwrap is None:
             raise SandboxUnavailable("bwrap (bubblewrap) is not installed: apt-get install bubblewrap")
-        command = [bwrap, "--unshare-pid", "--unshare-ipc", "--unshare-net", "--unshare-uts", "--unshare-cgroup-try",
-                   "--die-with-parent", "--new-session", "--hostname", "sandbox"]
+        command = [
+            bwrap,
+            "--unshare-pid",
+            "--unshare-ipc",
+            "--unshare-net",
+            "--unshare-uts",
+            "--unshare-cgroup-try",
+            "--die-with-parent",
+            "--new-session",
+            "--hostname",
+            "sandbox",
+        ]
         if uid is None:
-            command += ["--unshare-user", "--uid", str(UNPRIVILEGED_UID), "--gid", str(UNPRIVILEGED_UID),
-                        "--disable-userns"]
+            command += [
+                "--unshare-user",
+                "--uid",
+                str(UNPRIVILEGED_UID),
+                "--gid",
+                str(UNPRIVILEGED_UID),
+                "--disable-userns",
+            ]
         scratch = str(self.limits.scratch_mb * 2**20)
-        command += ["--proc", "/proc", "--dev", "/dev", "--perms", "1777", "--size", scratch, "--tmpfs", "/tmp",
-                    "--perms", "1777", "--size", scratch, "--tmpfs", "/dev/shm"]
+        command += [
+            "--proc",
+            "/proc",
+            "--dev",
+            "/dev",
+            "--perms",
+            "1777",
+            "--size",
+            scratch,
+            "--tmpfs",
+            "/tmp",
+            "--perms",
+            "1777",
+            "--size",
+            scratch,
+            "--tmpfs",
+            "/dev/shm",
+        ]
         for system in SYSTEM_PATHS:
             if os.path.islink(system):
                 command += ["--symlink", os.readlink(system), system]
@@ -200,9 +238,24 @@ class Sandbox:
         # The sandbox's own root and /dev are tmpfs that bwrap made: read-only too (its /tmp and /dev/shm stay apart).
         command += ["--remount-ro", "/", "--remount-ro", "/dev", "--chdir", str(cwd)]
         if uid is not None:  # root: bwrap keeps only what it takes to drop to the pool uid
-            command += ["--cap-drop", "ALL", "--cap-add", "CAP_SETUID", "--cap-add", "CAP_SETGID",
-                        "--cap-add", "CAP_SETPCAP", "--", _tool("setpriv"), f"--reuid={uid}", f"--regid={uid}",
-                        "--clear-groups", "--inh-caps=-all", "--bounding-set=-all", "--no-new-privs"]
+            command += [
+                "--cap-drop",
+                "ALL",
+                "--cap-add",
+                "CAP_SETUID",
+                "--cap-add",
+                "CAP_SETGID",
+                "--cap-add",
+                "CAP_SETPCAP",
+                "--",
+                _tool("setpriv"),
+                f"--reuid={uid}",
+                f"--regid={uid}",
+                "--clear-groups",
+                "--inh-caps=-all",
+                "--bounding-set=-all",
+                "--no-new-privs",
+            ]
         return command + ["--", _tool("prlimit"), *self.limits.prlimit_options(), "--", *argv]
 
 
@@ -221,9 +274,11 @@ def _require_readable_by_anyone(paths: Sequence[Path]) -> None:
     for path in paths:
         needed = 0o005 if path.is_dir() else 0o004  # folders: read and search; files: read
         if path.exists() and path.stat().st_mode & needed != needed:
-            raise NotReadable(f"the sandboxed agent runs as an unprivileged uid and cannot read {path} "
-                              f"(mode {path.stat().st_mode & 0o777:o}): make it readable by others (chmod o+r"
-                              f"{'x' if path.is_dir() else ''})")
+            raise NotReadable(
+                f"the sandboxed agent runs as an unprivileged uid and cannot read {path} "
+                f"(mode {path.stat().st_mode & 0o777:o}): make it readable by others (chmod o+r"
+                f"{'x' if path.is_dir() else ''})"
+            )
 
 
 def _within(path: Path, folder: Path) -> bool:

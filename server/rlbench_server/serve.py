@@ -16,14 +16,14 @@ from collections.abc import Callable
 
 from rlbench.errors import ConnectionClosed, FrameTooLarge, TruncatedFrame
 from rlbench.wire import Transport, encode
-
 from rlbench_server.session import Hosted, Session, SessionConfig, error_reply
 
 log = logging.getLogger("rlbench.server")
 
 
-def serve_stream(hosted: Hosted, config: SessionConfig, transport: Transport,
-                 on_record: Callable[[dict], None] | None = None) -> Session:
+def serve_stream(
+    hosted: Hosted, config: SessionConfig, transport: Transport, on_record: Callable[[dict], None] | None = None
+) -> Session:
     """Run one session to its end; hand its result record to `on_record` when it has one.
 
     The record passed on adds `eval_secret`: this secret served this session alone, which is

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+
 from rlbench.access import derivable_from, includes
 from rlbench.errors import (
     AccessDenied,
@@ -32,7 +33,6 @@ from rlbench.errors import (
 )
 from rlbench.spaces import Discrete, batch_size
 from rlbench.wire import MAX_FRAME_BYTES, PROTOCOL_VERSIONS, decode, encode
-
 from rlbench_server.derive import derive
 from rlbench_server.problem import Problem
 from rlbench_server.provenance import provenance
@@ -93,11 +93,21 @@ class SessionConfig:
     """Episodes of one checkpoint evaluation; each start and step of them costs one sample."""
 
     def __post_init__(self):
-        if self.budget < 0 or min(self.evaluation_episodes, self.max_batch, self.max_instances,
-                                  self.checkpoint_episodes) < 1 or self.max_checkpoints < 0:
-            raise ValueError("budget and max_checkpoints must be >= 0; evaluation_episodes, max_batch, "
-                             "max_instances and checkpoint_episodes >= 1")
-        if not MIN_FRAME_BYTES <= min(self.max_frame, self.max_reply) <= max(self.max_frame, self.max_reply) <= MAX_FRAME_BYTES:
+        if (
+            self.budget < 0
+            or min(self.evaluation_episodes, self.max_batch, self.max_instances, self.checkpoint_episodes) < 1
+            or self.max_checkpoints < 0
+        ):
+            raise ValueError(
+                "budget and max_checkpoints must be >= 0; evaluation_episodes, max_batch, "
+                "max_instances and checkpoint_episodes >= 1"
+            )
+        if (
+            not MIN_FRAME_BYTES
+            <= min(self.max_frame, self.max_reply)
+            <= max(self.max_frame, self.max_reply)
+            <= MAX_FRAME_BYTES
+        ):
             raise ValueError(f"max_frame and max_reply must lie in [{MIN_FRAME_BYTES}, {MAX_FRAME_BYTES}]")
 
 
@@ -248,23 +258,27 @@ class Session:
         reply = self._with_id(reply)
         encoded = encode(reply)
         if len(encoded) > self.config.max_reply:
-            raise LimitExceeded(f"the {reply['type']} would be {len(encoded)} bytes, above this server's "
-                                f"max_reply of {self.config.max_reply}: ask for fewer items at a time")
+            raise LimitExceeded(
+                f"the {reply['type']} would be {len(encoded)} bytes, above this server's "
+                f"max_reply of {self.config.max_reply}: ask for fewer items at a time"
+            )
         self._encoded = (reply, encoded)
         return reply
 
     def _require(self, call: str, model: str) -> None:
         if not includes(self.access, model):
-            raise AccessDenied(f"'{call}' needs the {model} access model or a richer one; "
-                               f"this session was opened at {self.access}")
+            raise AccessDenied(
+                f"'{call}' needs the {model} access model or a richer one; this session was opened at {self.access}"
+            )
 
     def _charge(self, kind: str, count: int) -> None:
         """Refuse the call unless `count` more samples fit the budget (nothing is spent yet)."""
         if self.used + self.reserved + count > self.config.budget:
             self.budget_refusals += 1
             held = f", {self.reserved} held for the running checkpoint" if self.reserved else ""
-            raise BudgetExhausted(f"{kind} of {count} would exceed the budget: "
-                                  f"{self.used} of {self.config.budget} samples used{held}")
+            raise BudgetExhausted(
+                f"{kind} of {count} would exceed the budget: {self.used} of {self.config.budget} samples used{held}"
+            )
 
     def _spend(self, kind: str, count: int) -> None:
         self.counts[kind] += count
@@ -280,13 +294,16 @@ class Session:
             raise InvalidArgument("hello.protocol must be a list of integer protocol versions")
         common = set(versions) & set(PROTOCOL_VERSIONS)
         if not common:
-            raise ProtocolMismatch(f"this server speaks protocol {list(PROTOCOL_VERSIONS)}; the client offered {versions}")
+            raise ProtocolMismatch(
+                f"this server speaks protocol {list(PROTOCOL_VERSIONS)}; the client offered {versions}"
+            )
         access = message.get("access")
         if not isinstance(access, str):
             raise InvalidArgument("hello.access must be a str naming an access model")
         if access not in self.offered:
-            raise AccessUnavailable(f"{self.problem.name()} is offered here at {list(self.offered)}; "
-                                    f"the client asked for {access!r}")
+            raise AccessUnavailable(
+                f"{self.problem.name()} is offered here at {list(self.offered)}; the client asked for {access!r}"
+            )
         instances = message.get("instances", 1)
         if type(instances) is not int or instances < 1:
             raise InvalidArgument("hello.instances must be a positive integer")
@@ -297,8 +314,10 @@ class Session:
         # Under trace the life is every step the budget allows all instances to take together.
         self._life_length = self.config.budget - self.config.budget % instances
         if access == "trace" and self._life_length == 0:
-            raise AccessUnavailable(f"a trace life needs a budget of at least {instances} steps; "
-                                    f"this server's budget is {self.config.budget}")
+            raise AccessUnavailable(
+                f"a trace life needs a budget of at least {instances} steps; "
+                f"this server's budget is {self.config.budget}"
+            )
         self.protocol = max(common)
         self.access = access
         self.instances = instances
@@ -319,8 +338,7 @@ class Session:
             "type": "welcome",
             "protocol": self.protocol,
             "session": self.id.hex(),
-            "problem": {"id": problem.id, "version": problem.version, "name": problem.name(),
-                        "kwargs": problem.kwargs},
+            "problem": {"id": problem.id, "version": problem.version, "name": problem.name(), "kwargs": problem.kwargs},
             "access": self.access,
             "offered": list(self.offered),
             "spaces": spaces,
@@ -330,9 +348,13 @@ class Session:
             "budget": self.config.budget,
             "evaluation_episodes": self.config.evaluation_episodes,
             "instances": self.instances,
-            "limits": {"max_frame": self.config.max_frame, "max_reply": self.config.max_reply,
-                       "max_batch": self.config.max_batch, "max_instances": self.config.max_instances,
-                       "max_checkpoints": self.config.max_checkpoints},
+            "limits": {
+                "max_frame": self.config.max_frame,
+                "max_reply": self.config.max_reply,
+                "max_batch": self.config.max_batch,
+                "max_instances": self.config.max_instances,
+                "max_checkpoints": self.config.max_checkpoints,
+            },
             "checkpoint_episodes": self.config.checkpoint_episodes,
         }
         if self.access == "explicit":
@@ -354,8 +376,10 @@ class Session:
     def _tables(self, message: dict) -> dict:
         self._require("tables", "explicit")
         if self.hosted.tables is None:
-            raise LimitExceeded("this problem's explicit description is factored (its flat tables could "
-                                "have more states than fit any frame): use 'factored'")
+            raise LimitExceeded(
+                "this problem's explicit description is factored (its flat tables could "
+                "have more states than fit any frame): use 'factored'"
+            )
         return self._checked({"type": "tables_reply", **self.hosted.tables.to_wire()})
 
     def _factored(self, message: dict) -> dict:
@@ -391,8 +415,9 @@ class Session:
 
     def _sample(self, message: dict) -> dict:
         seeds = message.get("seeds")
-        self._require("sample" if seeds is None else "sample with seeds",
-                      "generative" if seeds is None else "seeded-generative")
+        self._require(
+            "sample" if seeds is None else "sample with seeds", "generative" if seeds is None else "seeded-generative"
+        )
         states = self.problem.state_space.validate_batch(_required(message, "states"), "states")
         count = batch_size(self.problem.state_space, states)
         actions = self.problem.action_space.validate_batch(_required(message, "actions"), "actions", count)
@@ -402,8 +427,15 @@ class Session:
             generators = self._seeded_generators(seeds, count)
         self._charge("sample", count)
         batch = self.simulator.sample_batch(states, actions, generators)
-        reply = self._checked({"type": "sample_reply", "states": batch.states, "observations": batch.observations,
-                               "rewards": batch.rewards, "terminal": batch.terminal})
+        reply = self._checked(
+            {
+                "type": "sample_reply",
+                "states": batch.states,
+                "observations": batch.observations,
+                "rewards": batch.rewards,
+                "terminal": batch.terminal,
+            }
+        )
         self._spend("sample", count)
         return reply
 
@@ -457,8 +489,9 @@ class Session:
                 raise InvalidArgument("reset.instances must not repeat an instance")
         self._charge("reset", len(instances))
         states, observations = self.simulator.start_batch([self.generator] * len(instances))
-        reply = self._checked({"type": "reset_reply", "instances": instances.astype(np.int64),
-                               "observations": observations})
+        reply = self._checked(
+            {"type": "reset_reply", "instances": instances.astype(np.int64), "observations": observations}
+        )
         self._place_episodes(instances, states)
         self._spend("reset", len(instances))
         return reply
@@ -488,8 +521,15 @@ class Session:
             states, first_observations = self.simulator.start_batch([self.generator] * len(restarted))
             observations = self.problem.observation_space.take(observations, np.arange(self.instances))  # a copy
             self.problem.observation_space.put(observations, restarted, first_observations)
-        reply = self._checked({"type": "step_reply", "observations": observations, "rewards": batch.rewards,
-                               "terminated": terminated, "truncated": truncated})
+        reply = self._checked(
+            {
+                "type": "step_reply",
+                "observations": observations,
+                "rewards": batch.rewards,
+                "terminated": terminated,
+                "truncated": truncated,
+            }
+        )
         self._states = batch.states
         self._episode_steps += 1
         self._running = ~ended
@@ -521,8 +561,10 @@ class Session:
             raise LimitExceeded(f"at most {self.config.max_checkpoints} checkpoints per session")
         if self.access == "trace":
             if self.used < self._life_length:
-                raise OutOfSequence(f"under trace the score is the whole life's average reward: "
-                                    f"{self.used} of {self._life_length} steps taken")
+                raise OutOfSequence(
+                    f"under trace the score is the whole life's average reward: "
+                    f"{self.used} of {self._life_length} steps taken"
+                )
             return self._finish(self._life_score())
         if checkpoint:  # seeds of their own, disjoint from the final evaluation's; paid for like reset and step
             episodes = self.config.checkpoint_episodes
@@ -555,8 +597,9 @@ class Session:
         evaluation = self._evaluation
         running = np.flatnonzero(~evaluation.done)
         actions = self.problem.action_space.validate_batch(_required(message, "actions"), "actions", len(running))
-        batch = self.simulator.sample_batch(self._state_batches.take(evaluation.states, running), actions,
-                                            [evaluation.generators[i] for i in running])
+        batch = self.simulator.sample_batch(
+            self._state_batches.take(evaluation.states, running), actions, [evaluation.generators[i] for i in running]
+        )
         evaluation.returns[running] += evaluation.weight[running] * batch.rewards
         evaluation.weight[running] *= self.problem.discount
         evaluation.steps[running] += 1
@@ -577,9 +620,16 @@ class Session:
         self.reserved = 0
         self._spend("checkpoint", len(evaluation.steps) + int(evaluation.steps.sum()))
         score, ci95 = mean_with_ci95(returns)
-        checkpoint = {"status": "checkpoint", "checkpoint": len(self._checkpoints), "samples_used": self.used,
-                      "budget": self.config.budget, "score": score, "ci95": ci95, "returns": returns,
-                      "episodes": len(returns)}
+        checkpoint = {
+            "status": "checkpoint",
+            "checkpoint": len(self._checkpoints),
+            "samples_used": self.used,
+            "budget": self.config.budget,
+            "score": score,
+            "ci95": ci95,
+            "returns": returns,
+            "episodes": len(returns),
+        }
         self._checkpoints.append(checkpoint)
         self.phase = "open"
         return {"type": "result", "record": checkpoint}
@@ -588,8 +638,11 @@ class Session:
         """The life's average reward per step; the blocks' averages give the interval (batch means)."""
         length, blocks = self._life_length, len(self._life_blocks)
         edges = -(-np.arange(blocks + 1) * length // blocks)  # ceil(k * length / blocks)
-        return {"criterion": "average_reward", "returns": (self._life_blocks / np.diff(edges)).tolist(),
-                "score": float(self._life_blocks.sum()) / length}
+        return {
+            "criterion": "average_reward",
+            "returns": (self._life_blocks / np.diff(edges)).tolist(),
+            "score": float(self._life_blocks.sum()) / length,
+        }
 
     def _finish(self, outcome: dict) -> dict:
         self.record = self._record(outcome)
@@ -617,8 +670,9 @@ class Session:
             "budget": self.config.budget,
             "counts": dict(self.counts),
             "budget_refusals": self.budget_refusals,
-            "checkpoints": [{key: c[key] for key in ("samples_used", "score", "ci95", "episodes")}
-                            for c in self._checkpoints],
+            "checkpoints": [
+                {key: c[key] for key in ("samples_used", "score", "ci95", "episodes")} for c in self._checkpoints
+            ],
             "instances": self.instances,
             "training_seed": self.config.seed,
             "eval_seed_commitment": self._seeds.commitment,
@@ -643,19 +697,28 @@ def check_reply_limits(hosted: Hosted, config: SessionConfig) -> None:
     worst.counts = dict.fromkeys(worst.counts, largest)
     worst.config = dataclasses.replace(config, seed=largest)
     worst._started = time.monotonic()
-    worst._checkpoints = [{"samples_used": largest, "score": 0.5, "ci95": [0.5, 0.5], "episodes": episodes}
-                          ] * config.max_checkpoints
+    worst._checkpoints = [
+        {"samples_used": largest, "score": 0.5, "ci95": [0.5, 0.5], "episodes": episodes}
+    ] * config.max_checkpoints
     replies = {
-        "observe": {"type": "observe", "episodes": np.arange(episodes), "step": largest,
-                    "observations": problem.observation_space.sample(np.random.default_rng(0), episodes)},
-        "result": {"type": "result", "record": worst._record({"criterion": "discounted_return",
-                                                               "returns": [0.5] * episodes})},
+        "observe": {
+            "type": "observe",
+            "episodes": np.arange(episodes),
+            "step": largest,
+            "observations": problem.observation_space.sample(np.random.default_rng(0), episodes),
+        },
+        "result": {
+            "type": "result",
+            "record": worst._record({"criterion": "discounted_return", "returns": [0.5] * episodes}),
+        },
     }
     for name, reply in replies.items():
         size = len(encode(reply)) + MAX_ID_BYTES
         if size > config.max_reply:
-            raise ValueError(f"an evaluation's {name} reply can take {size} bytes, above max_reply "
-                             f"({config.max_reply}): raise --max-reply or lower the episodes or checkpoints")
+            raise ValueError(
+                f"an evaluation's {name} reply can take {size} bytes, above max_reply "
+                f"({config.max_reply}): raise --max-reply or lower the episodes or checkpoints"
+            )
 
 
 _NO_ID = object()

@@ -10,7 +10,7 @@ each track (the strata), never across tracks.
 
 from __future__ import annotations
 
-from typing import Callable, Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 from scipy import stats
@@ -42,9 +42,13 @@ def probability_of_improvement(agent: Sequence[Sequence[float]], baseline: Seque
     return float(np.mean(per_track))
 
 
-def stratified_bootstrap_ci(strata: Sequence[Sequence[float]], statistic: Callable[[np.ndarray], float],
-                            repetitions: int = BOOTSTRAP_REPETITIONS, seed: int = BOOTSTRAP_SEED,
-                            level: float = 0.95) -> tuple[float, float]:
+def stratified_bootstrap_ci(
+    strata: Sequence[Sequence[float]],
+    statistic: Callable[[np.ndarray], float],
+    repetitions: int = BOOTSTRAP_REPETITIONS,
+    seed: int = BOOTSTRAP_SEED,
+    level: float = 0.95,
+) -> tuple[float, float]:
     """The percentile interval of `statistic` over the runs of all strata, each resampled within itself."""
     rng = np.random.default_rng(seed)
     strata = [np.asarray(stratum, dtype=np.float64) for stratum in strata]
@@ -61,7 +65,7 @@ def tie_groups(entries: Sequence[tuple[str, float, tuple[float, float]]]) -> lis
     the interval of the first entry of the current group shares that group's rank."""
     ordered = sorted(entries, key=lambda entry: -entry[1])
     ranks, leader = [], None
-    for position, (name, point, interval) in enumerate(ordered, start=1):
+    for position, (name, _, interval) in enumerate(ordered, start=1):
         if leader is None or interval[1] < leader[1][0]:
             leader = (position, interval)
         ranks.append((leader[0], name))

@@ -117,8 +117,17 @@ def check_address(address: str, allow_remote: bool) -> None:
 class ZmqServer:
     """The sessions of one ROUTER socket, keyed by the client's routing identity."""
 
-    def __init__(self, hosted: Hosted, config: SessionConfig, address: str, *, idle_timeout: float = 300.0,
-                 max_sessions: int = 1000, result_directory: str | None = None, curve: CurveKeys | None = None):
+    def __init__(
+        self,
+        hosted: Hosted,
+        config: SessionConfig,
+        address: str,
+        *,
+        idle_timeout: float = 300.0,
+        max_sessions: int = 1000,
+        result_directory: str | None = None,
+        curve: CurveKeys | None = None,
+    ):
         self.hosted, self.config = hosted, config
         self.idle_timeout, self.max_sessions = idle_timeout, max_sessions
         self.result_directory = result_directory
@@ -214,8 +223,13 @@ class ZmqServer:
         if len(bodies) != 1:
             reply = encode(error_reply(MalformedMessage("a message must be exactly one ZeroMQ frame"), None))
         elif not _generated(identity):
-            reply = refuse(bodies[0], InvalidArgument("this server refuses routing identities set by the client "
-                                                      "(ZMQ_ROUTING_ID): leave it unset", fatal=True))
+            reply = refuse(
+                bodies[0],
+                InvalidArgument(
+                    "this server refuses routing identities set by the client (ZMQ_ROUTING_ID): leave it unset",
+                    fatal=True,
+                ),
+            )
         else:
             session = self._session(identity, descriptor)
             if session is None:
@@ -287,8 +301,9 @@ class ZmqServer:
         """Forget sessions that sent nothing for `idle_timeout` seconds (their clients may be gone)."""
         deadline = time.monotonic() - self.idle_timeout
         for identity in [i for i, held in self.sessions.items() if held.last_seen < deadline]:
-            log.info("session %s expired after %.0f s idle", self.sessions[identity].session.id.hex(),
-                     self.idle_timeout)
+            log.info(
+                "session %s expired after %.0f s idle", self.sessions[identity].session.id.hex(), self.idle_timeout
+            )
             self._drop(identity)
 
     def close(self) -> None:

@@ -45,15 +45,27 @@ class Testee:
         if command == "connect":
             self.session = rlbench.connect(access=words[0], instances=int(words[1]))
             s = self.session
-            return {"problem": s.problem, "access": s.access, "budget": s.budget, "instances": s.instances,
-                    "evaluation_episodes": s.evaluation_episodes}
+            return {
+                "problem": s.problem,
+                "access": s.access,
+                "budget": s.budget,
+                "instances": s.instances,
+                "evaluation_episodes": s.evaluation_episodes,
+            }
         if command == "ping":
             return session.ping()
         if command == "tables":
             t = session.tables()
-            return {"num_states": t.num_states, "num_actions": t.num_actions, "num_observations": t.num_observations,
-                    "transition": t.transition, "observation": t.observation, "reward": t.reward.ravel(),
-                    "start": t.start, "terminal": t.terminal}
+            return {
+                "num_states": t.num_states,
+                "num_actions": t.num_actions,
+                "num_observations": t.num_observations,
+                "transition": t.transition,
+                "observation": t.observation,
+                "reward": t.reward.ravel(),
+                "start": t.start,
+                "terminal": t.terminal,
+            }
         if command == "start":
             return session.start(seed=int(words[0]))[0]
         if command == "start_batch":
@@ -64,20 +76,32 @@ class Testee:
         if command in ("sample", "sample_unseeded"):
             seed = int(words.pop(0)) if command == "sample" else None
             transition = session.sample(self.state(words[1:]), int(words[0]), seed=seed)
-            return {"state": transition.state, "observation": transition.observation, "reward": transition.reward,
-                    "terminal": transition.terminal}
+            return {
+                "state": transition.state,
+                "observation": transition.observation,
+                "reward": transition.reward,
+                "terminal": transition.terminal,
+            }
         if command == "sample_batch":
             first, count, action = int(words[0]), int(words[1]), int(words[2])
             state = self.state(words[3:])
             batch = session.sample_batch([state] * count, [action] * count, seeds=range(first, first + count))
-            return {"states": batch.states, "observations": batch.observations, "rewards": batch.rewards,
-                    "terminal": batch.terminal}
+            return {
+                "states": batch.states,
+                "observations": batch.observations,
+                "rewards": batch.rewards,
+                "terminal": batch.terminal,
+            }
         if command == "reset":
             return session.reset_batch()[1]
         if command == "step":
             batch = session.step_batch([int(word) for word in words])
-            return {"observations": batch.observations, "rewards": batch.rewards, "terminated": batch.terminated,
-                    "truncated": batch.truncated}
+            return {
+                "observations": batch.observations,
+                "rewards": batch.rewards,
+                "terminated": batch.terminated,
+                "truncated": batch.truncated,
+            }
         if command == "evaluate":
             action = int(words[0])
             record = session.evaluate(lambda observation: action)
@@ -85,8 +109,12 @@ class Testee:
         if command == "checkpoint":
             action = int(words[0])
             record = session.evaluate(lambda observation: action, checkpoint=True)
-            return {"checkpoint": record["checkpoint"], "score": record["score"], "episodes": record["episodes"],
-                    "samples_used": record["samples_used"]}
+            return {
+                "checkpoint": record["checkpoint"],
+                "score": record["score"],
+                "episodes": record["episodes"],
+                "samples_used": record["samples_used"],
+            }
         if command == "close":
             return session.close()
         raise KeyError(command)

@@ -40,8 +40,19 @@ class Mismatch:
 
 
 def server_command(scenario: dict, *extra: str) -> list[str]:
-    return [sys.executable, "-m", "rlbench_server", "serve", scenario["problem"], "--seed", SERVER_SEED,
-            "--eval-secret", EVAL_SECRET, *scenario["server"], *extra]
+    return [
+        sys.executable,
+        "-m",
+        "rlbench_server",
+        "serve",
+        scenario["problem"],
+        "--seed",
+        SERVER_SEED,
+        "--eval-secret",
+        EVAL_SECRET,
+        *scenario["server"],
+        *extra,
+    ]
 
 
 @functools.cache
@@ -77,8 +88,15 @@ def run_testee(testee: list[str], scenario: dict, transport: str, scratch: Path)
         server = subprocess.Popen(server_command(scenario), stdin=to_server_read, stdout=to_client_write)
         environment["RLBENCH_ADDRESS"] = f"fd:{to_client_read},{to_server_write}"
         try:
-            client = subprocess.run(testee, input=stdin, capture_output=True, text=True, env=environment,
-                                    pass_fds=(to_client_read, to_server_write), timeout=TIME_LIMIT)
+            client = subprocess.run(
+                testee,
+                input=stdin,
+                capture_output=True,
+                text=True,
+                env=environment,
+                pass_fds=(to_client_read, to_server_write),
+                timeout=TIME_LIMIT,
+            )
         finally:
             for fd in (to_server_read, to_server_write, to_client_read, to_client_write):
                 os.close(fd)
@@ -92,8 +110,9 @@ def run_testee(testee: list[str], scenario: dict, transport: str, scratch: Path)
         server = subprocess.Popen(server_command(scenario, *extra), stdout=subprocess.PIPE, text=True)
         try:
             environment["RLBENCH_ADDRESS"] = server.stdout.readline().strip()
-            client = subprocess.run(testee, input=stdin, capture_output=True, text=True, env=environment,
-                                    timeout=TIME_LIMIT)
+            client = subprocess.run(
+                testee, input=stdin, capture_output=True, text=True, env=environment, timeout=TIME_LIMIT
+            )
         finally:
             server.terminate()
             server.wait(timeout=30)
@@ -150,7 +169,9 @@ def main() -> None:
     for mismatch in mismatches:
         print(f"MISMATCH {mismatch}")
     count = sum(1 for s in SCENARIOS if not arguments.scenario or s["name"] in arguments.scenario)
-    print(f"{count} scenarios over {arguments.transport}: {'conformant' if not mismatches else f'{len(mismatches)} mismatches'}")
+    print(
+        f"{count} scenarios over {arguments.transport}: {'conformant' if not mismatches else f'{len(mismatches)} mismatches'}"
+    )
     sys.exit(1 if mismatches else 0)
 
 

@@ -19,9 +19,68 @@ from rlbench.client import (
     parse_address,
     spawn,
 )
-from rlbench.errors import *  # noqa: F401,F403 - the typed exceptions are part of the API
-from rlbench.errors import ErrorCode, RlbenchError
-from rlbench.spaces import Box, Discrete, MultiBinary, MultiDiscrete
+from rlbench.errors import (
+    AccessDenied,
+    AccessUnavailable,
+    BudgetExhausted,
+    ConnectionClosed,
+    ErrorCode,
+    FrameTooLarge,
+    InternalError,
+    InvalidArgument,
+    LimitExceeded,
+    MalformedMessage,
+    OutOfRange,
+    OutOfSequence,
+    ProtocolMismatch,
+    RlbenchError,
+    ServerClosing,
+    TimedOut,
+    TruncatedFrame,
+    Unauthorized,
+    UnknownMessage,
+)
+from rlbench.spaces import Box, Dict, Discrete, MultiBinary, MultiDiscrete, Tuple
 from rlbench.wire import PROTOCOL_VERSIONS
 
 __version__ = importlib.metadata.version("rlbench")
+
+__all__ = [
+    "ACCESS_MODELS",
+    "PROTOCOL_VERSIONS",
+    "AccessDenied",
+    "AccessUnavailable",
+    "Box",
+    "BudgetExhausted",
+    "ConnectionClosed",
+    "Dict",
+    "Discrete",
+    "ErrorCode",
+    "Factored",
+    "FrameTooLarge",
+    "InternalError",
+    "InvalidArgument",
+    "LimitExceeded",
+    "MalformedMessage",
+    "MultiBinary",
+    "MultiDiscrete",
+    "OutOfRange",
+    "OutOfSequence",
+    "ProtocolMismatch",
+    "RlbenchError",
+    "ServerClosing",
+    "Session",
+    "Step",
+    "StepBatch",
+    "Tables",
+    "TimedOut",
+    "Transition",
+    "TransitionBatch",
+    "TruncatedFrame",
+    "Tuple",
+    "Unauthorized",
+    "UnknownMessage",
+    "connect",
+    "parse_address",
+    "spawn",
+]

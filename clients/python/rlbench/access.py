@@ -22,4 +22,4 @@ def includes(session_model: str, needed_model: str) -> bool:
 
 def derivable_from(richest: str) -> tuple[str, ...]:
     """Every model the server can offer for a problem written at `richest`."""
-    return ACCESS_MODELS[rank(richest):]
+    return ACCESS_MODELS[rank(richest) :]

@@ -22,8 +22,9 @@ from __future__ import annotations
 
 import os
 import subprocess
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, Callable, NamedTuple, Sequence
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -107,14 +108,29 @@ class Session:
     an agent that checks `remaining` before a call is never refused one.
     """
 
-    def __init__(self, transport: StreamTransport, access: str, *, instances: int = 1,
-                 protocol: Sequence[int] = PROTOCOL_VERSIONS, process: subprocess.Popen | None = None):
+    def __init__(
+        self,
+        transport: StreamTransport,
+        access: str,
+        *,
+        instances: int = 1,
+        protocol: Sequence[int] = PROTOCOL_VERSIONS,
+        process: subprocess.Popen | None = None,
+    ):
         self._transport = transport
         self._process = process
         self._next_id = 0
         self.closed = False
-        welcome = self._call({"type": "hello", "protocol": list(protocol), "access": access,
-                              "instances": instances, "client": "rlbench-python/1"}, "welcome")
+        welcome = self._call(
+            {
+                "type": "hello",
+                "protocol": list(protocol),
+                "access": access,
+                "instances": instances,
+                "client": "rlbench-python/1",
+            },
+            "welcome",
+        )
         self.welcome = welcome
         self.protocol = welcome["protocol"]
         self.problem = welcome["problem"]["name"]
@@ -159,7 +175,6 @@ class Session:
             raise RlbenchError(f"expected {' or '.join(expected)} in reply to {request['type']}, got {reply['type']}")
         return reply
 
-
     @property
     def remaining(self) -> int:
         """Samples the budget has left for this session's calls."""
@@ -169,8 +184,9 @@ class Session:
         """Raise BudgetExhausted, sending nothing, unless `samples` more fit the budget: an agent
         that calls this before each costed call is never refused one by the server."""
         if samples > self.remaining:
-            raise BudgetExhausted(f"{samples} more samples would pass the budget ({self.remaining} of "
-                                  f"{self.budget} left)")
+            raise BudgetExhausted(
+                f"{samples} more samples would pass the budget ({self.remaining} of {self.budget} left)"
+            )
 
     def _require_state_space(self) -> Space:
         if self.state_space is None:
@@ -193,8 +209,9 @@ class Session:
 
     def start(self, seed: int | None = None) -> tuple[Any, Any]:
         """Draw one start state and its observation; `seed` makes it repeatable (seeded model)."""
-        states, observations = self.start_batch(count=1 if seed is None else None,
-                                                seeds=None if seed is None else [seed])
+        states, observations = self.start_batch(
+            count=1 if seed is None else None, seeds=None if seed is None else [seed]
+        )
         return self._require_state_space().item(states, 0), self.observation_space.item(observations, 0)
 
     def start_batch(self, count: int | None = None, seeds=None) -> tuple[np.ndarray, np.ndarray]:
@@ -211,15 +228,23 @@ class Session:
     def sample(self, state, action, seed: int | None = None) -> Transition:
         """Draw s', o', r, terminal from (state, action); with `seed`, identical calls give identical results."""
         space = self._require_state_space()
-        batch = self.sample_batch(_single(space, state), _single(self.action_space, action),
-                                  None if seed is None else [seed])
-        return Transition(space.item(batch.states, 0), self.observation_space.item(batch.observations, 0),
-                          float(batch.rewards[0]), bool(batch.terminal[0]))
+        batch = self.sample_batch(
+            _single(space, state), _single(self.action_space, action), None if seed is None else [seed]
+        )
+        return Transition(
+            space.item(batch.states, 0),
+            self.observation_space.item(batch.observations, 0),
+            float(batch.rewards[0]),
+            bool(batch.terminal[0]),
+        )
 
     def sample_batch(self, states, actions, seeds=None) -> TransitionBatch:
         """N transitions in one round trip. Costs N samples."""
-        request = {"type": "sample", "states": self._require_state_space().as_batch(states),
-                   "actions": self.action_space.as_batch(actions)}
+        request = {
+            "type": "sample",
+            "states": self._require_state_space().as_batch(states),
+            "actions": self.action_space.as_batch(actions),
+        }
         if seeds is not None:
             request["seeds"] = np.asarray(seeds, dtype=np.uint64)
         reply = self._call(request, "sample_reply")
@@ -246,8 +271,12 @@ class Session:
         """Act in a single-instance session. Under trace, an ended episode is followed at once
         by a new one: the returned observation is then the new episode's first."""
         batch = self.step_batch(_single(self.action_space, action))
-        return Step(self.observation_space.item(batch.observations, 0), float(batch.rewards[0]),
-                    bool(batch.terminated[0]), bool(batch.truncated[0]))
+        return Step(
+            self.observation_space.item(batch.observations, 0),
+            float(batch.rewards[0]),
+            bool(batch.terminated[0]),
+            bool(batch.truncated[0]),
+        )
 
     def step_batch(self, actions) -> StepBatch:
         """One action per instance, in instance order. Costs one sample per instance."""
@@ -324,7 +353,7 @@ class Session:
                 self._process.wait()
             self._process = None
 
-    def __enter__(self) -> "Session":
+    def __enter__(self) -> Session:
         return self
 
     def __exit__(self, *exc_info) -> None:
@@ -354,8 +383,15 @@ def _access(access: str | None) -> str:
     return access
 
 
-def connect(address: str | None = None, access: str | None = None, *, timeout: float | None = 300.0,
-            server_key: str | None = None, client_key: str | None = None, **options) -> Session:
+def connect(
+    address: str | None = None,
+    access: str | None = None,
+    *,
+    timeout: float | None = 300.0,
+    server_key: str | None = None,
+    client_key: str | None = None,
+    **options,
+) -> Session:
     """Open a session at `address` (default: $RLBENCH_ADDRESS) and `access` (default: $RLBENCH_ACCESS).
 
     Addresses: `fd:R,W` (pipes from a runner), `ipc:///PATH` or `tcp://HOST:PORT` (a server
@@ -372,8 +408,12 @@ def connect(address: str | None = None, access: str | None = None, *, timeout: f
     if address.startswith(("ipc://", "tcp://")):
         from rlbench.zmq_transport import CLIENT_KEY_VARIABLE, SERVER_KEY_VARIABLE, ZmqTransport
 
-        transport = ZmqTransport(address, timeout, server_key=server_key or os.environ.get(SERVER_KEY_VARIABLE),
-                                 client_key=client_key or os.environ.get(CLIENT_KEY_VARIABLE))
+        transport = ZmqTransport(
+            address,
+            timeout,
+            server_key=server_key or os.environ.get(SERVER_KEY_VARIABLE),
+            client_key=client_key or os.environ.get(CLIENT_KEY_VARIABLE),
+        )
         try:
             return Session(transport, _access(access), **options)
         except BaseException:

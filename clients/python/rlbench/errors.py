@@ -158,9 +158,19 @@ class ServerClosing(RlbenchError):
 ERROR_CLASSES: dict[ErrorCode, type[RlbenchError]] = {
     cls.code: cls
     for cls in (
-        MalformedMessage, FrameTooLarge, UnknownMessage, InvalidArgument, OutOfRange,
-        ProtocolMismatch, AccessUnavailable, AccessDenied, BudgetExhausted,
-        OutOfSequence, LimitExceeded, InternalError, ServerClosing,
+        MalformedMessage,
+        FrameTooLarge,
+        UnknownMessage,
+        InvalidArgument,
+        OutOfRange,
+        ProtocolMismatch,
+        AccessUnavailable,
+        AccessDenied,
+        BudgetExhausted,
+        OutOfSequence,
+        LimitExceeded,
+        InternalError,
+        ServerClosing,
     )
 }
 

@@ -53,17 +53,22 @@ from rlbench import spaces
 from rlbench.errors import AccessDenied
 
 NAMESPACE = "rlbench"
-LOCAL_BUDGET = 10 ** 12
+LOCAL_BUDGET = 10**12
 """The budget of a server that `make` spawns: Gymnasium users expect no budget."""
 SEEDED_ACCESS = ("explicit", "seeded-generative")
 SIMULATED_ACCESS = (*SEEDED_ACCESS, "generative")
-TRACE_FORBIDS_RESET = ("the trace access model forbids resets: a trace is one life that never restarts "
-                       "(thesis 2.1.5); keep stepping, or open the problem at access='reset'")
-RESET_IGNORES_SEEDS = ("rlbench.gym: the {access} access model cannot honour reset seeds, so episodes are not "
-                       "repeatable; open the problem at access='seeded-generative' for that")
+TRACE_FORBIDS_RESET = (
+    "the trace access model forbids resets: a trace is one life that never restarts "
+    "(thesis 2.1.5); keep stepping, or open the problem at access='reset'"
+)
+RESET_IGNORES_SEEDS = (
+    "rlbench.gym: the {access} access model cannot honour reset seeds, so episodes are not "
+    "repeatable; open the problem at access='seeded-generative' for that"
+)
 
 
 # ---- spaces and values ----------------------------------------------------------------------
+
 
 def gymnasium_space(space: spaces.Space) -> gym_spaces.Space:
     """The Gymnasium space of an rlbench space (Dict keeps the wire's key order)."""
@@ -138,6 +143,7 @@ def writable(space: spaces.Space, batch) -> Any:
 
 # ---- episodes: run by the server (reset, trace) or by the adapter (generative models) ---------
 
+
 class ServerEpisodes:
     """Episodes under the reset and trace models: the server keeps the state and the clock."""
 
@@ -188,7 +194,7 @@ class SimulatedEpisodes:
         return observations
 
     def next_seed(self, row: int) -> int:
-        return int(self.episode_rngs[row].integers(2 ** 63))
+        return int(self.episode_rngs[row].integers(2**63))
 
     def step(self, actions) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray]:
         rows = np.arange(len(self.clock))
@@ -205,26 +211,46 @@ def episodes_for(session: rlbench.Session, count: int) -> ServerEpisodes | Simul
     return SimulatedEpisodes(session, count) if session.access in SIMULATED_ACCESS else ServerEpisodes(session)
 
 
-def open_session(problem_or_address: str, access: str, instances: int, problem_kwargs: dict,
-                 server_options: Sequence[str], session_options: dict) -> rlbench.Session:
+def open_session(
+    problem_or_address: str,
+    access: str,
+    instances: int,
+    problem_kwargs: dict,
+    server_options: Sequence[str],
+    session_options: dict,
+) -> rlbench.Session:
     """Connect to an address (`fd:`, `ipc://`, `tcp://`) or spawn a local server for a problem id."""
     if problem_or_address.startswith(("fd:", "ipc://", "tcp://")):
         if problem_kwargs:
             raise ValueError("problem keyword arguments belong to the server; a running server already has its own")
         return rlbench.connect(problem_or_address, access, instances=instances, **session_options)
-    command = [sys.executable, "-m", "rlbench_server", "serve", problem_or_address, "--budget", str(LOCAL_BUDGET),
-               "--kwargs", json.dumps(problem_kwargs), *server_options]
+    command = [
+        sys.executable,
+        "-m",
+        "rlbench_server",
+        "serve",
+        problem_or_address,
+        "--budget",
+        str(LOCAL_BUDGET),
+        "--kwargs",
+        json.dumps(problem_kwargs),
+        *server_options,
+    ]
     return rlbench.spawn(command, access, instances=instances, **session_options)
 
 
 def make_spec(source: str, session: rlbench.Session, honours_seeds: bool, options: dict) -> EnvSpec:
     """The spec `spec.make()` rebuilds the environment from: a new session with the same source."""
-    return EnvSpec(id=f"{NAMESPACE}/{session.problem}", entry_point="rlbench.gym:make",
-                   nondeterministic=not honours_seeds,
-                   kwargs={"problem_or_address": source, "access": session.access, **options})
+    return EnvSpec(
+        id=f"{NAMESPACE}/{session.problem}",
+        entry_point="rlbench.gym:make",
+        nondeterministic=not honours_seeds,
+        kwargs={"problem_or_address": source, "access": session.access, **options},
+    )
 
 
 # ---- the adapters -----------------------------------------------------------------------------
+
 
 class RemoteEnv(gymnasium.Env):
     """One rlbench session as a `gymnasium.Env` (see the module docstring for seeds per access model)."""
@@ -246,13 +272,14 @@ class RemoteEnv(gymnasium.Env):
         if seed is not None and not self.episodes.honours_seeds and not self.warned:
             gymnasium.logger.warn(RESET_IGNORES_SEEDS.format(access=self.session.access))
             self.warned = True
-        episode_seed = int(self.np_random.integers(2 ** 63)) if self.episodes.honours_seeds else None
+        episode_seed = int(self.np_random.integers(2**63)) if self.episodes.honours_seeds else None
         observations = self.episodes.reset(np.array([0]), [episode_seed])
         return self.value(observations), {}
 
     def step(self, action):
-        observations, rewards, terminated, truncated = self.episodes.step(to_wire(self.session.action_space,
-                                                                                   self.session.action_space.stack([action])))
+        observations, rewards, terminated, truncated = self.episodes.step(
+            to_wire(self.session.action_space, self.session.action_space.stack([action]))
+        )
         return self.value(observations), float(rewards[0]), bool(terminated[0]), bool(truncated[0]), {}
 
     def value(self, observations) -> Any:
@@ -308,7 +335,7 @@ class RemoteVectorEnv(VectorEnv):
     def episode_seeds(self, rows) -> list[int | None]:
         if not self.episodes.honours_seeds:
             return [None] * len(rows)
-        return [int(self.instance_rngs[row].integers(2 ** 63)) for row in rows]
+        return [int(self.instance_rngs[row].integers(2**63)) for row in rows]
 
     def step(self, actions):
         space = self.session.observation_space
@@ -317,36 +344,60 @@ class RemoteVectorEnv(VectorEnv):
         ended = np.flatnonzero(terminated | truncated)
         if ended.size and self.session.access != "trace":
             observations, final = writable(space, observations), from_wire(space, observations)
-            infos["final_obs"] = np.array([item(space, final, i) if i in ended else None
-                                           for i in range(self.num_envs)], dtype=object)
+            infos["final_obs"] = np.array(
+                [item(space, final, i) if i in ended else None for i in range(self.num_envs)], dtype=object
+            )
             infos["_final_obs"] = terminated | truncated
             place(space, observations, ended, self.episodes.reset(ended, self.episode_seeds(ended)))
-        return (from_wire(space, observations), np.asarray(rewards, dtype=np.float64), np.array(terminated),
-                np.array(truncated), infos)
+        return (
+            from_wire(space, observations),
+            np.asarray(rewards, dtype=np.float64),
+            np.array(terminated),
+            np.array(truncated),
+            infos,
+        )
 
     def close_extras(self, **kwargs):
         self.session.close()
 
 
-def make(problem_or_address: str, access: str = "reset", *, server_options: Sequence[str] = (),
-         session_options: dict | None = None, **problem_kwargs) -> RemoteEnv:
+def make(
+    problem_or_address: str,
+    access: str = "reset",
+    *,
+    server_options: Sequence[str] = (),
+    session_options: dict | None = None,
+    **problem_kwargs,
+) -> RemoteEnv:
     """A `gymnasium.Env` for a problem id (a local server is spawned) or a server's address.
 
     `problem_kwargs` are the problem's keyword arguments (`rlbench serve --kwargs`);
     `server_options` extra `rlbench serve` arguments; `session_options` go to `rlbench.connect`.
     """
     session = open_session(problem_or_address, access, 1, problem_kwargs, server_options, session_options or {})
-    return RemoteEnv(session, problem_or_address, {"server_options": tuple(server_options),
-                                                   "session_options": session_options, **problem_kwargs})
+    return RemoteEnv(
+        session,
+        problem_or_address,
+        {"server_options": tuple(server_options), "session_options": session_options, **problem_kwargs},
+    )
 
 
-def make_vec(problem_or_address: str, num_envs: int = 1, access: str = "reset", *, server_options: Sequence[str] = (),
-             session_options: dict | None = None, **problem_kwargs) -> RemoteVectorEnv:
+def make_vec(
+    problem_or_address: str,
+    num_envs: int = 1,
+    access: str = "reset",
+    *,
+    server_options: Sequence[str] = (),
+    session_options: dict | None = None,
+    **problem_kwargs,
+) -> RemoteVectorEnv:
     """A `gymnasium.vector.VectorEnv` of `num_envs` instances, served by the server's batched calls."""
-    session = open_session(problem_or_address, access, num_envs, problem_kwargs, server_options,
-                           session_options or {})
-    return RemoteVectorEnv(session, problem_or_address, {"server_options": tuple(server_options),
-                                                         "session_options": session_options, **problem_kwargs})
+    session = open_session(problem_or_address, access, num_envs, problem_kwargs, server_options, session_options or {})
+    return RemoteVectorEnv(
+        session,
+        problem_or_address,
+        {"server_options": tuple(server_options), "session_options": session_options, **problem_kwargs},
+    )
 
 
 def register_problems() -> list[str]:
@@ -355,9 +406,13 @@ def register_problems() -> list[str]:
     for entry_point in metadata.entry_points(group="rlbench.problems"):
         env_id = f"{NAMESPACE}/{entry_point.name}"
         if env_id not in gymnasium.registry:
-            gymnasium.register(env_id, entry_point="rlbench.gym:make", nondeterministic=True,
-                               kwargs={"problem_or_address": entry_point.name},
-                               vector_entry_point="rlbench.gym:make_vec")
+            gymnasium.register(
+                env_id,
+                entry_point="rlbench.gym:make",
+                nondeterministic=True,
+                kwargs={"problem_or_address": entry_point.name},
+                vector_entry_point="rlbench.gym:make_vec",
+            )
         registered.append(env_id)
     return registered
 

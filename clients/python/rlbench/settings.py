@@ -38,9 +38,13 @@ def field_docstrings(settings_class: type) -> dict[str, str]:
         return {}
     body, docstrings = tree.body[0].body, {}
     for statement, following in zip(body, body[1:]):
-        if (isinstance(statement, ast.AnnAssign) and isinstance(statement.target, ast.Name)
-                and isinstance(following, ast.Expr) and isinstance(following.value, ast.Constant)
-                and isinstance(following.value.value, str)):
+        if (
+            isinstance(statement, ast.AnnAssign)
+            and isinstance(statement.target, ast.Name)
+            and isinstance(following, ast.Expr)
+            and isinstance(following.value, ast.Constant)
+            and isinstance(following.value.value, str)
+        ):
             docstrings[statement.target.id] = inspect.cleandoc(following.value.value)
     return docstrings
 

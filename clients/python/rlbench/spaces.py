@@ -166,8 +166,11 @@ class MultiDiscrete(_ArraySpace):
         return self.nvec.shape
 
     def __eq__(self, other):
-        return (isinstance(other, MultiDiscrete) and np.array_equal(self.nvec, other.nvec)
-                and np.array_equal(self.start, other.start))
+        return (
+            isinstance(other, MultiDiscrete)
+            and np.array_equal(self.nvec, other.nvec)
+            and np.array_equal(self.start, other.start)
+        )
 
     def to_wire(self) -> dict:
         return {"kind": "multi_discrete", "nvec": self.nvec, **({"start": self.start} if self.start.any() else {})}
@@ -268,8 +271,10 @@ class Tuple:
     def validate_batch(self, values, name: str, size: int | None = None) -> list:
         if not isinstance(values, list) or len(values) != len(self.spaces):
             raise InvalidArgument(f"{name}: expected a list of {len(self.spaces)} batches, one per sub-space")
-        batches = [space.validate_batch(value, f"{name}[{k}]", size)
-                   for k, (space, value) in enumerate(zip(self.spaces, values))]
+        batches = [
+            space.validate_batch(value, f"{name}[{k}]", size)
+            for k, (space, value) in enumerate(zip(self.spaces, values))
+        ]
         _check_equal_sizes(batches, name)
         return batches
 

@@ -26,7 +26,7 @@ from typing import Protocol
 import msgpack
 import numpy as np
 
-from rlbench.errors import FrameTooLarge, MalformedMessage, TruncatedFrame, ConnectionClosed
+from rlbench.errors import ConnectionClosed, FrameTooLarge, MalformedMessage, TruncatedFrame
 
 PROTOCOL_VERSIONS = (1,)
 """Protocol versions this library speaks, newest last."""
@@ -105,7 +105,7 @@ def ndarray_from_ext(payload: bytes) -> np.ndarray:
     data_offset = _padded(4 + 4 * ndim)
     if len(payload) < data_offset:
         raise ValueError("ndarray extension shorter than its shape")
-    if payload[4 + 4 * ndim:data_offset].strip(b"\0"):
+    if payload[4 + 4 * ndim : data_offset].strip(b"\0"):
         raise ValueError("ndarray header padding is not zero")
     shape = _SHAPES[ndim].unpack_from(payload, 4)
     if dtype.itemsize * math.prod(dim for dim in shape if dim) > MAX_NDARRAY_BYTES:
@@ -169,10 +169,15 @@ def decode(body: bytes, bounded: bool = False) -> dict:
     bounds = _RequestBounds() if bounded else None
     limit = MAX_REQUEST_VALUES if bounded else -1
     try:
-        message = msgpack.unpackb(body, ext_hook=_ext_hook, raw=False,
-                                  object_pairs_hook=_map if bounds is None else bounds.map,
-                                  list_hook=None if bounds is None else bounds.list,
-                                  max_array_len=limit, max_map_len=limit)
+        message = msgpack.unpackb(
+            body,
+            ext_hook=_ext_hook,
+            raw=False,
+            object_pairs_hook=_map if bounds is None else bounds.map,
+            list_hook=None if bounds is None else bounds.list,
+            max_array_len=limit,
+            max_map_len=limit,
+        )
     except Exception as exc:  # msgpack raises several unrelated types for bad bytes
         raise MalformedMessage(f"the frame body is not a valid message: {exc}") from None
     if not isinstance(message, dict) or not isinstance(message.get("type"), str):
@@ -198,8 +203,9 @@ class _RequestBounds:
         self.values += 2 * len(pairs)
         self.maps += 1
         if self.values > MAX_REQUEST_VALUES or self.maps > MAX_REQUEST_MAPS:
-            raise ValueError(f"a request may hold at most {MAX_REQUEST_VALUES} msgpack values and "
-                             f"{MAX_REQUEST_MAPS} maps")
+            raise ValueError(
+                f"a request may hold at most {MAX_REQUEST_VALUES} msgpack values and {MAX_REQUEST_MAPS} maps"
+            )
         return _map(pairs)
 
 
@@ -232,7 +238,7 @@ class StreamTransport:
     """
 
     def __init__(self, read_fd: int, write_fd: int, max_frame: int = MAX_FRAME_BYTES):
-        self._reader = io.open(read_fd, "rb", buffering=io.DEFAULT_BUFFER_SIZE, closefd=True)
+        self._reader = open(read_fd, "rb", buffering=io.DEFAULT_BUFFER_SIZE, closefd=True)
         self._write_fd = write_fd
         self.max_frame = max_frame
 

@@ -22,13 +22,17 @@ REPLY_TIMEOUT = 300.0
 def _refusal(zmq, event: int, keyless: bool) -> str:
     """Why a handshake failed, in the words a user can act on."""
     if keyless:
-        return (f"the server refused the handshake, and no CURVE keys are set: {SERVER_KEY_VARIABLE} and "
-                f"{CLIENT_KEY_VARIABLE} are unset (a tcp server needs them; `rlbench keygen` makes them)")
+        return (
+            f"the server refused the handshake, and no CURVE keys are set: {SERVER_KEY_VARIABLE} and "
+            f"{CLIENT_KEY_VARIABLE} are unset (a tcp server needs them; `rlbench keygen` makes them)"
+        )
     if event == zmq.EVENT_HANDSHAKE_FAILED_AUTH:
         return "the server refused this client's CURVE key (it is not among the server's authorized keys)"
     if event == zmq.EVENT_HANDSHAKE_FAILED_PROTOCOL:
-        return (f"the handshake failed: client and server disagree on security (a tcp server needs CURVE "
-                f"keys: set {SERVER_KEY_VARIABLE} and {CLIENT_KEY_VARIABLE})")
+        return (
+            f"the handshake failed: client and server disagree on security (a tcp server needs CURVE "
+            f"keys: set {SERVER_KEY_VARIABLE} and {CLIENT_KEY_VARIABLE})"
+        )
     return f"the handshake failed: is {SERVER_KEY_VARIABLE} the public key of this server?"
 
 
@@ -49,8 +53,15 @@ class ZmqTransport:
     refuses the handshake makes `recv` raise Unauthorized.
     """
 
-    def __init__(self, address: str, timeout: float | None = REPLY_TIMEOUT, *, server_key: str | None = None,
-                 client_key: str | None = None, connect_timeout: float | None = CONNECT_TIMEOUT):
+    def __init__(
+        self,
+        address: str,
+        timeout: float | None = REPLY_TIMEOUT,
+        *,
+        server_key: str | None = None,
+        client_key: str | None = None,
+        connect_timeout: float | None = CONNECT_TIMEOUT,
+    ):
         try:
             import zmq
             from zmq.utils.monitor import parse_monitor_message
@@ -60,8 +71,10 @@ class ZmqTransport:
             raise ValueError(f"CURVE needs both keys: {SERVER_KEY_VARIABLE} and {CLIENT_KEY_VARIABLE}")
         path = address.removeprefix("ipc://")
         if address.startswith("ipc://") and not os.path.exists(path):
-            raise ConnectionClosed(f"no server listens at {address}: {path} does not exist "
-                                   f"(start one with `rlbench serve PROBLEM --listen {address}`)")
+            raise ConnectionClosed(
+                f"no server listens at {address}: {path} does not exist "
+                f"(start one with `rlbench serve PROBLEM --listen {address}`)"
+            )
         self._zmq, self._parse = zmq, parse_monitor_message
         self._context = zmq.Context()
         self._socket = self._context.socket(zmq.DEALER)
@@ -75,8 +88,9 @@ class ZmqTransport:
         except (zmq.ZMQError, ValueError):
             self.close()
             raise ValueError("a CURVE key must be 40 characters of Z85 text (rlbench keygen prints them)") from None
-        failures = (zmq.EVENT_HANDSHAKE_FAILED_AUTH | zmq.EVENT_HANDSHAKE_FAILED_PROTOCOL
-                    | zmq.EVENT_HANDSHAKE_FAILED_NO_DETAIL)
+        failures = (
+            zmq.EVENT_HANDSHAKE_FAILED_AUTH | zmq.EVENT_HANDSHAKE_FAILED_PROTOCOL | zmq.EVENT_HANDSHAKE_FAILED_NO_DETAIL
+        )
         self._monitor = self._socket.get_monitor_socket(failures)
         self._poller = zmq.Poller()
         self._poller.register(self._socket, zmq.POLLIN)
@@ -106,8 +120,10 @@ class ZmqTransport:
         self.close()
         if not self._answered:
             unset = f"; {SERVER_KEY_VARIABLE} and {CLIENT_KEY_VARIABLE} are unset" if self._keyless else ""
-            raise TimedOut(f"no server answered at {self.address} within {timeout} s: is `rlbench serve "
-                           f"PROBLEM --listen {self.address}` running there{unset}?")
+            raise TimedOut(
+                f"no server answered at {self.address} within {timeout} s: is `rlbench serve "
+                f"PROBLEM --listen {self.address}` running there{unset}?"
+            )
         raise TimedOut(f"no reply within {timeout} s")
 
     def close(self) -> None:
