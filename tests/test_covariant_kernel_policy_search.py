@@ -1,6 +1,7 @@
 """agents/covariant-kernel-policy-search: the kernel least-squares fit of Q (5.12), its centring
 (the advantage), the Fisher step length, and Algorithm 4's step on Kakade's two-state MDP."""
 
+import importlib.util
 import json
 import subprocess
 import sys
@@ -232,8 +233,12 @@ def test_smoke_the_portfolio_case_study_runs_on_a_tiny_budget(monkeypatch):
     """The case study's pieces: the (A, log v) view of portfolio-v1 with reward "sharpe", both
     learners through it, and the fixed policies, on a few windows."""
     import kernel_reinforce
-    import reproduce_portfolio as study
     from covariant_kernel_policy_search import learn
+
+    # The study is a script beside the agent, not a module of its package: load it from its file.
+    spec = importlib.util.spec_from_file_location("reproduce_portfolio", HERE / "reproduce_portfolio.py")
+    study = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(study)
 
     monkeypatch.setattr(study, "EVALUATION_EPISODES", 4)
     monkeypatch.setattr(study, "EPISODES_PER_ITERATION", 3)

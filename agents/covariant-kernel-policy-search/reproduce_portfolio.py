@@ -39,14 +39,13 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
+import covariant_kernel_policy_search as covariant
+import kernel_reinforce
 import numpy as np
 
 import rlbench
 
 HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE))
-import covariant_kernel_policy_search as covariant  # noqa: E402
-import kernel_reinforce  # noqa: E402
 
 PROBLEM = "portfolio-v1"
 SHARPE = {"reward": "sharpe"}
