@@ -670,14 +670,7 @@ def _check_hello_access_refused(raw, access):
 
 @pytest.mark.parametrize(
     "access",
-    [
-        None,
-        3,
-        b"reset",
-        ["reset"],
-        {"access": "reset"},
-        np.array([3]),
-    ],
+    [None, 3, b"reset", ["reset"], {"access": "reset"}, np.array([3])],
     ids=["nil", "int", "bin", "list", "map", "ndarray-1"],
 )
 def test_hello_access_of_the_wrong_type_is_refused(raw, access):
@@ -1029,14 +1022,7 @@ def test_out_of_range_actions_in_step_and_act(raw):
             ],
             {"type": "start", "count": 2},
         ),
-        (
-            TWO_STATE,
-            "seeded-generative",
-            [
-                {"type": "tables"},
-            ],
-            {"type": "start", "seeds": [1]},
-        ),
+        (TWO_STATE, "seeded-generative", [{"type": "tables"}], {"type": "start", "seeds": [1]}),
     ],
     ids=["two-state-reset", "mountain-car-reset", "two-state-trace", "mountain-car-generative", "two-state-seeded"],
 )

@@ -12,13 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rlbench_problems.cassandra import (
-    CassandraPomdp,
-    PomdpFormatError,
-    load_pomdp,
-    parse_pomdp,
-    problem_id_for,
-)
+from rlbench_problems.cassandra import CassandraPomdp, PomdpFormatError, load_pomdp, parse_pomdp, problem_id_for
 from rlbench_server.check import run_checks
 from rlbench_server.session import Hosted, Session, SessionConfig
 

@@ -9,15 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import TEST_SECRET
-from kernel_reinforce import (
-    KernelFunction,
-    KernelTree,
-    Settings,
-    kernel_matrix,
-    move,
-    probabilities,
-    score,
-)
+from kernel_reinforce import KernelFunction, KernelTree, Settings, kernel_matrix, move, probabilities, score
 
 ROOT = Path(__file__).resolve().parents[1]
 

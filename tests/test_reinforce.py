@@ -13,14 +13,7 @@ import numpy as np
 import pytest
 from conftest import TEST_SECRET
 from natural_policy_gradient import Model, finite_horizon, log_linear, tabular_basis
-from reinforce import (
-    Episode,
-    EpisodeSampler,
-    Features,
-    Policy,
-    reinforce_delta,
-    step_baseline,
-)
+from reinforce import Episode, EpisodeSampler, Features, Policy, reinforce_delta, step_baseline
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -153,11 +146,7 @@ def test_the_sampler_cuts_episodes_at_its_horizon_and_never_passes_the_budget(sp
 
 
 @pytest.mark.parametrize(
-    "options, message",
-    [
-        (["--learning-rate", "-1"], "out of range"),
-        (["--trace-decay", "1.5"], "at most 1"),
-    ],
+    "options, message", [(["--learning-rate", "-1"], "out of range"), (["--trace-decay", "1.5"], "at most 1")]
 )
 def test_bad_settings_stop_with_a_message(options, message):
     command = [

@@ -123,11 +123,7 @@ def test_an_o_completing_two_rows_empties_the_board():
 
 
 def test_a_nearly_full_row_with_cells_above_clears_and_shifts_down():
-    start = board(
-        "....#.....",
-        "#########.",
-        "#########.",
-    )
+    start = board("....#.....", "#########.", "#########.")
     cells, lines = place(start, I, action(1, 9))
     assert lines == 2
     assert rows(cells, 3) == ["..........", ".........#", "....#....#"]
@@ -191,12 +187,7 @@ def test_the_features_after_a_game_over_describe_the_unchanged_board():
 
 
 def test_features_on_a_hand_built_board():
-    cells = board(
-        "#.........",
-        "#..#......",
-        "##......#.",
-        "#.##...#..",
-    )
+    cells = board("#.........", "#..#......", "##......#.", "#.##...#..")
     assert column_heights(cells).tolist() == [4, 2, 1, 3, 0, 0, 0, 1, 2, 0]
     value = features(cells, L)
     heights = [4, 2, 1, 3, 0, 0, 0, 1, 2, 0]

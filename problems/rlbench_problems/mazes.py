@@ -251,11 +251,7 @@ class McCallumMaze(GridMazeProblem):
 
     id = "mccallum-maze"
     version = 1
-    layout = (
-        ".....",
-        ".#.#.",
-        ".#G#.",
-    )
+    layout = (".....", ".#.#.", ".#G#.")
     sensor = staticmethod(wall_sides)
 
 
@@ -360,14 +356,7 @@ class SuttonMaze(GridMazeProblem):
 
     id = "sutton-maze"
     version = 1
-    layout = (
-        ".......#G",
-        "..#....#.",
-        "..#....#.",
-        "..#......",
-        ".....#...",
-        ".........",
-    )
+    layout = (".......#G", "..#....#.", "..#....#.", "..#......", ".....#...", ".........")
     sensor = staticmethod(eight_neighbours)
 
 

@@ -9,14 +9,7 @@ import numpy as np
 from rlbench.spaces import Discrete
 from rlbench_server.problem import ExplicitProblem, Tables
 
-LAYOUT = (
-    "..........",
-    "..........",
-    ".....##...",
-    "RO...##..G",
-    ".....##...",
-    "..........",
-)
+LAYOUT = ("..........", "..........", ".....##...", "RO...##..G", ".....##...", "..........")
 """R robot start, O obstacle start, G goal, # static obstacle (a reconstruction of Figs. 9.2, 9.3)."""
 
 MOVES = ((-1, 0), (-1, 1), (0, 1), (1, 1), (1, 0), (1, -1), (0, -1), (-1, -1))

@@ -36,12 +36,7 @@ class ErrorCode(str, enum.Enum):
 
 
 FATAL_CODES = frozenset(
-    {
-        ErrorCode.FRAME_TOO_LARGE,
-        ErrorCode.PROTOCOL_MISMATCH,
-        ErrorCode.ACCESS_UNAVAILABLE,
-        ErrorCode.SERVER_CLOSING,
-    }
+    {ErrorCode.FRAME_TOO_LARGE, ErrorCode.PROTOCOL_MISMATCH, ErrorCode.ACCESS_UNAVAILABLE, ErrorCode.SERVER_CLOSING}
 )
 
 
