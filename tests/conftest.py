@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import json
 import os
+import subprocess
 import sys
+from collections.abc import Sequence
 
 import pytest
 from hypothesis import settings
@@ -30,6 +33,42 @@ def serve_command(problem: str, *options: str) -> list[str]:
     in `options` overrides it.
     """
     return [sys.executable, "-m", "rlbench_server", "serve", problem, "--eval-secret", TEST_SECRET, *options]
+
+
+def run_command(problem: str, access: str, agent: Sequence[str], **server_options) -> list[str]:
+    """`rlbench run` of the `agent` command on `problem` at `access`, with the pinned secret.
+
+    Keyword options become the run's flags: `budget=500` is `--budget 500`, `json=True` is
+    `--json`, `max_checkpoints=0` is `--max-checkpoints 0`; None and False leave a flag out.
+    """
+    flags: list[str] = []
+    for name, value in server_options.items():
+        flag = "--" + name.replace("_", "-")
+        if value is True:
+            flags.append(flag)
+        elif value is not None and value is not False:
+            flags += [flag, str(value)]
+    return [
+        sys.executable,
+        "-m",
+        "rlbench_server",
+        "run",
+        "--problem",
+        problem,
+        "--access",
+        access,
+        "--eval-secret",
+        TEST_SECRET,
+        *flags,
+        "--",
+        *agent,
+    ]
+
+
+def run_record(problem: str, access: str, agent: Sequence[str], timeout: float = 120, **server_options) -> dict:
+    """The result record `rlbench run --json` prints for `run_command(problem, access, agent, ...)`."""
+    command = run_command(problem, access, agent, json=True, **server_options)
+    return json.loads(subprocess.run(command, capture_output=True, text=True, timeout=timeout, check=True).stdout)
 
 
 @pytest.fixture(autouse=True)

@@ -1,13 +1,11 @@
 """agents/approximate-policy-iteration: rollout-based approximate policy iteration on the reset model."""
 
-import json
-import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 from approximate_policy_iteration import Samples, collect, fit_linear_q, improve_table, tabular_q
-from conftest import TEST_SECRET, serve_command
+from conftest import run_record, serve_command
 
 import rlbench
 
@@ -19,30 +17,9 @@ RANDOM_MAZE = -79.586
 
 
 def run(problem: str, budget: int, *options: str, seed: int = 0, episodes: int = 100) -> dict:
-    command = [
-        sys.executable,
-        "-m",
-        "rlbench_server",
-        "run",
-        "--problem",
-        problem,
-        "--access",
-        "reset",
-        "--budget",
-        str(budget),
-        "--episodes",
-        str(episodes),
-        "--seed",
-        str(seed),
-        "--eval-secret",
-        TEST_SECRET,
-        "--json",
-        "--",
-        sys.executable,
-        str(AGENT),
-        *options,
-    ]
-    return json.loads(subprocess.run(command, capture_output=True, text=True, timeout=120, check=True).stdout)
+    return run_record(
+        problem, "reset", [sys.executable, str(AGENT), *options], budget=budget, episodes=episodes, seed=seed
+    )
 
 
 def test_a_tiny_budget_run_returns_the_servers_record():

@@ -2,14 +2,13 @@
 (the advantage), the Fisher step length, and Algorithm 4's step on Kakade's two-state MDP."""
 
 import importlib.util
-import json
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import TEST_SECRET
+from conftest import run_record
 from covariant_kernel_policy_search import (
     Agent,
     Settings,
@@ -59,30 +58,8 @@ def logistic(log_odds):
 
 
 def run_agent(budget: int, *options: str) -> dict:
-    command = [
-        sys.executable,
-        "-m",
-        "rlbench_server",
-        "run",
-        "--problem",
-        "kakade-two-state-v1",
-        "--access",
-        "reset",
-        "--budget",
-        str(budget),
-        "--episodes",
-        "20",
-        "--seed",
-        "1",
-        "--eval-secret",
-        TEST_SECRET,
-        "--json",
-        "--",
-        sys.executable,
-        str(AGENT),
-        *options,
-    ]
-    return json.loads(subprocess.run(command, capture_output=True, text=True, timeout=120, check=True).stdout)
+    agent = [sys.executable, str(AGENT), *options]
+    return run_record("kakade-two-state-v1", "reset", agent, budget=budget, episodes=20, seed=1)
 
 
 # ---- the fit ---------------------------------------------------------------------------------

@@ -1,14 +1,13 @@
 """agents/kernel-reinforce: kernel REINFORCE (thesis ch. 4), its functional gradient (4.5, 4.6),
 Tikhonov step (4.7), KD-tree evaluation (4.4.1) and sparse projection (4.4.2)."""
 
-import json
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import TEST_SECRET
+from conftest import run_record
 from kernel_reinforce import KernelFunction, KernelTree, Settings, kernel_matrix, move, probabilities, score
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -17,30 +16,9 @@ AGENT = ROOT / "agents/kernel-reinforce/kernel_reinforce.py"
 
 
 def run_agent(problem: str, budget: int, episodes: int, *options: str) -> dict:
-    command = [
-        sys.executable,
-        "-m",
-        "rlbench_server",
-        "run",
-        "--problem",
-        problem,
-        "--access",
-        "reset",
-        "--budget",
-        str(budget),
-        "--episodes",
-        str(episodes),
-        "--seed",
-        "1",
-        "--eval-secret",
-        TEST_SECRET,
-        "--json",
-        "--",
-        sys.executable,
-        str(AGENT),
-        *options,
-    ]
-    return json.loads(subprocess.run(command, capture_output=True, text=True, timeout=120, check=True).stdout)
+    return run_record(
+        problem, "reset", [sys.executable, str(AGENT), *options], budget=budget, episodes=episodes, seed=1
+    )
 
 
 def random_function(rng, n=60, dimension=2, outputs=1, width=0.2) -> KernelFunction:

@@ -1,14 +1,13 @@
 """agents/natural-policy-gradient: the Fisher metric of thesis ch. 5, the natural step, and the
 case study of 5.6 on Kakade's two-state MDP (exact, from the explicit tables)."""
 
-import json
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import TEST_SECRET
+from conftest import run_record
 from natural_policy_gradient import (
     METRICS,
     Model,
@@ -33,30 +32,7 @@ WEIGHTS = np.array([[0.5, -0.5], [-0.4, 0.4]])  # P(stay | 0) = 0.73, P(stay | 1
 
 
 def run(problem: str, access: str, budget: int, *options: str, episodes: int = 100) -> dict:
-    command = [
-        sys.executable,
-        "-m",
-        "rlbench_server",
-        "run",
-        "--problem",
-        problem,
-        "--access",
-        access,
-        "--budget",
-        str(budget),
-        "--episodes",
-        str(episodes),
-        "--seed",
-        "1",
-        "--eval-secret",
-        TEST_SECRET,
-        "--json",
-        "--",
-        sys.executable,
-        str(AGENT),
-        *options,
-    ]
-    return json.loads(subprocess.run(command, capture_output=True, text=True, timeout=120, check=True).stdout)
+    return run_record(problem, access, [sys.executable, str(AGENT), *options], budget=budget, episodes=episodes, seed=1)
 
 
 @pytest.fixture

@@ -1,14 +1,13 @@
 """agents/psdp-generative: PSDP by classification and by action-value regression on the
 generative model (thesis 7.5.2), checked against exact PSDP on the same baseline."""
 
-import json
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import TEST_SECRET, serve_command
+from conftest import run_record, serve_command
 from scipy.optimize import check_grad
 
 import rlbench
@@ -25,30 +24,9 @@ SMALL_MAZE = '{"rows": 4, "columns": 4, "sensor": "%s"}'
 
 
 def run_agent(problem: str, access: str, budget: int, *agent_options: str, kwargs: str = "{}") -> dict:
-    command = [
-        sys.executable,
-        "-m",
-        "rlbench_server",
-        "run",
-        "--problem",
-        problem,
-        "--kwargs",
-        kwargs,
-        "--access",
-        access,
-        "--budget",
-        str(budget),
-        "--seed",
-        "1",
-        "--eval-secret",
-        TEST_SECRET,
-        "--json",
-        "--",
-        sys.executable,
-        str(AGENT),
-        *agent_options,
-    ]
-    return json.loads(subprocess.run(command, capture_output=True, text=True, timeout=120, check=True).stdout)
+    return run_record(
+        problem, access, [sys.executable, str(AGENT), *agent_options], kwargs=kwargs, budget=budget, seed=1
+    )
 
 
 @pytest.mark.parametrize("access", ["generative", "seeded-generative"])

@@ -4,14 +4,13 @@ The gradient checks compare the sampled Algorithm 1 estimate with the exact grad
 discounted finite-horizon return computed from the two-state MDP's tables
 (agents/natural-policy-gradient's `finite_horizon`)."""
 
-import json
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import TEST_SECRET
+from conftest import run_record
 from natural_policy_gradient import Model, finite_horizon, log_linear, tabular_basis
 from reinforce import Episode, EpisodeSampler, Features, Policy, reinforce_delta, step_baseline
 
@@ -24,30 +23,7 @@ WEIGHTS = np.array([[0.5, -0.5], [-0.4, 0.4]])
 
 
 def run(problem: str, access: str, budget: int, *options: str, episodes: int = 100) -> dict:
-    command = [
-        sys.executable,
-        "-m",
-        "rlbench_server",
-        "run",
-        "--problem",
-        problem,
-        "--access",
-        access,
-        "--budget",
-        str(budget),
-        "--episodes",
-        str(episodes),
-        "--seed",
-        "1",
-        "--eval-secret",
-        TEST_SECRET,
-        "--json",
-        "--",
-        sys.executable,
-        str(AGENT),
-        *options,
-    ]
-    return json.loads(subprocess.run(command, capture_output=True, text=True, timeout=120, check=True).stdout)
+    return run_record(problem, access, [sys.executable, str(AGENT), *options], budget=budget, episodes=episodes, seed=1)
 
 
 @pytest.mark.parametrize(

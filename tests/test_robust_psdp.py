@@ -1,13 +1,12 @@
 """agents/robust-psdp: robust Monte-Carlo PSDP (thesis 10.4.1) over posterior model samples."""
 
-import json
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import TEST_SECRET
+from conftest import run_record
 from guaranteed_performance import Counts
 from robust_psdp import Posterior, Settings, robust_psdp
 
@@ -53,30 +52,8 @@ def test_the_posterior_rows_are_dirichlet_on_the_next_states_seen():
 
 @pytest.mark.parametrize("options", [["--models", "30"], ["--mean"]])
 def test_smoke_a_tiny_budget_run_is_scored(options):
-    command = [
-        sys.executable,
-        "-m",
-        "rlbench_server",
-        "run",
-        "--problem",
-        CHAIN,
-        "--kwargs",
-        '{"horizon": 20}',
-        "--access",
-        "generative",
-        "--budget",
-        "70",
-        "--seed",
-        "1",
-        "--eval-secret",
-        TEST_SECRET,
-        "--json",
-        "--",
-        sys.executable,
-        str(AGENT),
-        *options,
-    ]
-    record = json.loads(subprocess.run(command, capture_output=True, text=True, timeout=120, check=True).stdout)
+    agent = [sys.executable, str(AGENT), *options]
+    record = run_record(CHAIN, "generative", agent, kwargs='{"horizon": 20}', budget=70, seed=1)
     assert record["status"] == "complete" and record["samples_used"] == 70 and record["budget_refusals"] == 0
     assert 0 < record["score"] <= 20
 

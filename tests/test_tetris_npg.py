@@ -1,14 +1,12 @@
 """agents/natural-policy-gradient/tetris_gradient.py: its afterstates against the server's tetris, the
 Gibbs policy's score and Fisher metric, the natural and standard steps, and live runs."""
 
-import json
-import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import TEST_SECRET
+from conftest import run_record
 from tetris_gradient import (
     ACTIONS,
     FEATURES,
@@ -152,30 +150,7 @@ def test_the_natural_gradient_learns_to_clear_lines_in_fifteen_iterations(spawn)
 
 
 def run(*options: str, budget: int = 3000) -> dict:
-    command = [
-        sys.executable,
-        "-m",
-        "rlbench_server",
-        "run",
-        "--problem",
-        "tetris-v1",
-        "--access",
-        "reset",
-        "--budget",
-        str(budget),
-        "--episodes",
-        "3",
-        "--seed",
-        "1",
-        "--eval-secret",
-        TEST_SECRET,
-        "--json",
-        "--",
-        sys.executable,
-        str(AGENT),
-        *options,
-    ]
-    return json.loads(subprocess.run(command, capture_output=True, text=True, timeout=120, check=True).stdout)
+    return run_record("tetris-v1", "reset", [sys.executable, str(AGENT), *options], budget=budget, episodes=3, seed=1)
 
 
 @pytest.mark.parametrize("gradient", ["natural", "standard"])
