@@ -65,10 +65,19 @@ def run_command(problem: str, access: str, agent: Sequence[str], **server_option
     ]
 
 
+def run_process(
+    problem: str, access: str, agent: Sequence[str], timeout: float = 60, **server_options
+) -> subprocess.CompletedProcess:
+    """`rlbench run_command(problem, access, agent, ...)` run to its end: exit status, stdout and stderr."""
+    command = run_command(problem, access, agent, **server_options)
+    return subprocess.run(command, capture_output=True, text=True, timeout=timeout, check=False)
+
+
 def run_record(problem: str, access: str, agent: Sequence[str], timeout: float = 120, **server_options) -> dict:
     """The result record `rlbench run --json` prints for `run_command(problem, access, agent, ...)`."""
-    command = run_command(problem, access, agent, json=True, **server_options)
-    return json.loads(subprocess.run(command, capture_output=True, text=True, timeout=timeout, check=True).stdout)
+    result = run_process(problem, access, agent, timeout, json=True, **server_options)
+    assert result.returncode == 0, result.stderr
+    return json.loads(result.stdout)
 
 
 @pytest.fixture(autouse=True)

@@ -1,13 +1,12 @@
 """agents/kernel-reinforce: kernel REINFORCE (thesis ch. 4), its functional gradient (4.5, 4.6),
 Tikhonov step (4.7), KD-tree evaluation (4.4.1) and sparse projection (4.4.2)."""
 
-import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import run_record
+from conftest import run_process, run_record
 from kernel_reinforce import KernelFunction, KernelTree, Settings, kernel_matrix, move, probabilities, score
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -78,49 +77,11 @@ def test_smoke_mountain_car_with_the_prior_and_the_sparse_projection():
 
 
 def test_bad_settings_name_their_cause():
-    result = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "rlbench_server",
-            "run",
-            "--problem",
-            "kakade-two-state-v1",
-            "--access",
-            "reset",
-            "--",
-            sys.executable,
-            str(AGENT),
-            "--variant",
-            "naive",
-            "--basis-size",
-            "10",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=60,
+    result = run_process(
+        "kakade-two-state-v1", "reset", [sys.executable, str(AGENT), "--variant", "naive", "--basis-size", "10"]
     )
     assert result.returncode != 0 and "naive variant keeps every centre" in result.stderr
-    result = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "rlbench_server",
-            "run",
-            "--problem",
-            "kakade-two-state-v1",
-            "--access",
-            "reset",
-            "--",
-            sys.executable,
-            str(AGENT),
-            "--actions",
-            "0,7",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
+    result = run_process("kakade-two-state-v1", "reset", [sys.executable, str(AGENT), "--actions", "0,7"])
     assert result.returncode != 0 and "--actions needs at least two distinct ids" in result.stderr
 
 

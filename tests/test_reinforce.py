@@ -4,13 +4,12 @@ The gradient checks compare the sampled Algorithm 1 estimate with the exact grad
 discounted finite-horizon return computed from the two-state MDP's tables
 (agents/natural-policy-gradient's `finite_horizon`)."""
 
-import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import run_record
+from conftest import run_process, run_record
 from natural_policy_gradient import Model, finite_horizon, log_linear, tabular_basis
 from reinforce import Episode, EpisodeSampler, Features, Policy, reinforce_delta, step_baseline
 
@@ -125,37 +124,10 @@ def test_the_sampler_cuts_episodes_at_its_horizon_and_never_passes_the_budget(sp
     "options, message", [(["--learning-rate", "-1"], "out of range"), (["--trace-decay", "1.5"], "at most 1")]
 )
 def test_bad_settings_stop_with_a_message(options, message):
-    command = [
-        sys.executable,
-        "-m",
-        "rlbench_server",
-        "run",
-        "--problem",
-        TWO_STATE,
-        "--access",
-        "reset",
-        "--",
-        sys.executable,
-        str(AGENT),
-        *options,
-    ]
-    result = subprocess.run(command, capture_output=True, text=True, timeout=60)
+    result = run_process(TWO_STATE, "reset", [sys.executable, str(AGENT), *options])
     assert result.returncode != 0 and message in result.stderr
 
 
 def test_a_model_it_cannot_use_is_refused_by_name():
-    command = [
-        sys.executable,
-        "-m",
-        "rlbench_server",
-        "run",
-        "--problem",
-        TWO_STATE,
-        "--access",
-        "generative",
-        "--",
-        sys.executable,
-        str(AGENT),
-    ]
-    result = subprocess.run(command, capture_output=True, text=True, timeout=60)
+    result = run_process(TWO_STATE, "generative", [sys.executable, str(AGENT)])
     assert result.returncode != 0 and "reset or trace access model, not generative" in result.stderr

@@ -1,12 +1,11 @@
 """agents/robust-psdp: robust Monte-Carlo PSDP (thesis 10.4.1) over posterior model samples."""
 
-import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import run_record
+from conftest import run_process, run_record
 from guaranteed_performance import Counts
 from robust_psdp import Posterior, Settings, robust_psdp
 
@@ -59,18 +58,5 @@ def test_smoke_a_tiny_budget_run_is_scored(options):
 
 
 def test_a_problem_that_is_not_tabular_is_refused_by_name():
-    command = [
-        sys.executable,
-        "-m",
-        "rlbench_server",
-        "run",
-        "--problem",
-        "mountain-car-v1",
-        "--access",
-        "generative",
-        "--",
-        sys.executable,
-        str(AGENT),
-    ]
-    result = subprocess.run(command, capture_output=True, text=True, timeout=60)
+    result = run_process("mountain-car-v1", "generative", [sys.executable, str(AGENT)])
     assert result.returncode != 0 and "robust-psdp: needs a tabular, fully observed problem" in result.stderr
