@@ -51,8 +51,6 @@ MAX_MESSAGE_BYTES = 512
 """Error messages are cut to this many bytes: they may quote what the client sent."""
 MAX_TYPE_BYTES = 64
 """An error's `in_reply_to` quotes at most this many bytes of the request's type."""
-DRAWING_CALLS = frozenset({"hello", "start", "sample", "reset", "step"})
-"""Calls that draw from the session's training stream, which a failed call rewinds."""
 TRAINING_STREAM_LABEL = b"rlbench training"
 """Appended to secret and session id to key a session's own training stream (SPEC.md 6, "Seeds")."""
 
@@ -173,6 +171,10 @@ class Session:
         """The `id` of the request being answered, copied into its reply."""
         self._encoded: tuple[dict, bytes] | None = None
         """The reply to the request being answered and its encoding, once a handler has checked its size."""
+        self._rewind: dict | None = None
+        """The training stream's state before the call being answered drew from it, if it may be refused after."""
+        self._step_refusable = True
+        """Whether a `step` reply, with the largest id, could exceed max_reply (set at hello)."""
         self.generator = training_generator(config.eval_secret, self.id, config.seed)
         self._seeds = EvaluationSeeds(config.eval_secret, self.id)
         self._handlers = {
@@ -201,7 +203,7 @@ class Session:
         kind = message.get("type")
         self._id = message.get("id", _NO_ID)
         self._encoded = None
-        rewind = self.generator.bit_generator.state if kind in DRAWING_CALLS and not self.closed else None
+        self._rewind = None
         try:
             if self._id is not _NO_ID and not _id_fits(self._id):
                 self._id = _NO_ID
@@ -215,8 +217,8 @@ class Session:
                 raise OutOfSequence("the session has been evaluated; only 'close' and 'ping' remain")
             reply = handler(message)
         except Exception as exc:
-            if rewind is not None:  # a failed call changes nothing, its draws included (SPEC.md 8)
-                self.generator.bit_generator.state = rewind
+            if self._rewind is not None:  # a failed call changes nothing, its draws included (SPEC.md 8)
+                self.generator.bit_generator.state = self._rewind
             if not isinstance(exc, RlbenchError):  # a bug in the problem must not take the server down
                 log.exception("problem %s raised during %r", self.problem.name(), kind)
                 exc = InternalError(f"the problem raised {type(exc).__name__}: {exc}")
@@ -242,6 +244,14 @@ class Session:
             refusal = LimitExceeded(f"the reply would be {len(encoded)} bytes, above max_reply")
             encoded = encode(self._with_id(error_reply(refusal, message["type"])))
         return encoded
+
+    def _rewind_point(self) -> None:
+        """Mark where the training stream stands, for a call that may be refused after it has drawn.
+
+        Taking the mark costs microseconds, so `step`, whose reply size is fixed for the session,
+        takes it only when that size could exceed max_reply (`_step_refusable`).
+        """
+        self._rewind = self.generator.bit_generator.state
 
     def _with_id(self, reply: dict) -> dict:
         """The reply with the request's `id` copied in, directly after `type` (SPEC.md 3.1)."""
@@ -325,6 +335,8 @@ class Session:
         self._episode_steps = np.zeros(instances, dtype=np.int64)
         self._running = np.zeros(instances, dtype=bool)
         self._started = time.monotonic()
+        self._step_refusable = self._step_reply_bound() > self.config.max_reply
+        self._rewind_point()
         welcome = self._checked(self._welcome())  # under trace this starts the lives, which may fail
         self.phase = "open"
         return welcome
@@ -363,6 +375,18 @@ class Session:
             self._life_blocks = np.zeros(min(self.config.evaluation_episodes, self._life_length))
             welcome["observations"] = self._begin_episodes(np.arange(self.instances))
         return welcome
+
+    def _step_reply_bound(self) -> int:
+        """The size of this session's `step` reply with the largest `id`: its batches are of fixed size."""
+        count, space = self.instances, self.problem.observation_space
+        template = {
+            "type": "step_reply",
+            "observations": space.sample(np.random.default_rng(0), count),
+            "rewards": np.zeros(count),
+            "terminated": np.zeros(count, bool),
+            "truncated": np.zeros(count, bool),
+        }
+        return len(encode(template)) + MAX_ID_BYTES
 
     def _ping(self, message: dict) -> dict:
         return {"type": "pong"}
@@ -408,6 +432,8 @@ class Session:
         else:
             generators = self._seeded_generators(seeds, None)
         self._charge("start", len(generators))
+        if seeds is None:
+            self._rewind_point()
         states, observations = self.simulator.start_batch(generators)
         reply = self._checked({"type": "start_reply", "states": states, "observations": observations})
         self._spend("start", len(generators))
@@ -426,6 +452,8 @@ class Session:
         else:
             generators = self._seeded_generators(seeds, count)
         self._charge("sample", count)
+        if seeds is None:
+            self._rewind_point()
         batch = self.simulator.sample_batch(states, actions, generators)
         reply = self._checked(
             {
@@ -488,6 +516,7 @@ class Session:
             if len(np.unique(instances)) != len(instances):
                 raise InvalidArgument("reset.instances must not repeat an instance")
         self._charge("reset", len(instances))
+        self._rewind_point()
         states, observations = self.simulator.start_batch([self.generator] * len(instances))
         reply = self._checked(
             {"type": "reset_reply", "instances": instances.astype(np.int64), "observations": observations}
@@ -503,12 +532,15 @@ class Session:
             idle = int((~self._running).nonzero()[0][0])
             raise OutOfSequence(f"instance {idle} has no running episode: call reset first")
         self._charge("step", self.instances)
+        if self._step_refusable:
+            self._rewind_point()
         try:
             batch = self.simulator.sample_batch(self._states, actions, [self.generator] * self.instances)
         except Exception:
             if not self.hosted.stateless:  # live environments may have moved: their episodes are over
                 if self.access == "trace":
                     self._begin_episodes(np.arange(self.instances))  # the world goes on
+                    self._rewind = None  # those new episodes are committed, their draws with them
                 else:
                     self._running[:] = False
             raise
