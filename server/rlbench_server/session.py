@@ -205,7 +205,7 @@ class Session:
         self._encoded = None
         self._rewind = None
         try:
-            if self._id is not _NO_ID and not _id_fits(self._id):
+            if not _id_fits(self._id):
                 self._id = _NO_ID
                 raise InvalidArgument(f"an id may take at most {MAX_ID_BYTES - 4} bytes; use an integer")
             handler = self._handlers.get(kind) if isinstance(kind, str) else None
@@ -254,10 +254,7 @@ class Session:
         self._rewind = self.generator.bit_generator.state
 
     def _with_id(self, reply: dict) -> dict:
-        """The reply with the request's `id` copied in, directly after `type` (SPEC.md 3.1)."""
-        if self._id is _NO_ID:
-            return reply
-        return {"type": reply["type"], "id": self._id, **{k: v for k, v in reply.items() if k != "type"}}
+        return _with_id(reply, self._id)
 
     def _checked(self, reply: dict) -> dict:
         """The reply as it will be sent; LimitExceeded if it would be larger than max_reply.
@@ -763,15 +760,19 @@ def refuse(body: bytes, error: RlbenchError) -> bytes:
         message = decode(body, bounded=True)
     except MalformedMessage as malformed:
         return encode(error_reply(malformed, None))
-    reply = error_reply(error, message["type"])
     request_id = message.get("id", _NO_ID)
-    if request_id is not _NO_ID and _id_fits(request_id):
-        reply = {"type": "error", "id": request_id, **reply}
-    return encode(reply)
+    return encode(_with_id(error_reply(error, message["type"]), request_id if _id_fits(request_id) else _NO_ID))
+
+
+def _with_id(reply: dict, request_id) -> dict:
+    """The reply with the request's `id` copied in, directly after `type` (SPEC.md 3.1); _NO_ID adds none."""
+    if request_id is _NO_ID:
+        return reply
+    return {"type": reply["type"], "id": request_id, **{k: v for k, v in reply.items() if k != "type"}}
 
 
 def _id_fits(request_id) -> bool:
-    return type(request_id) is int or len(encode({"id": request_id})) <= MAX_ID_BYTES
+    return request_id is _NO_ID or type(request_id) is int or len(encode({"id": request_id})) <= MAX_ID_BYTES
 
 
 def error_reply(error: RlbenchError, in_reply_to) -> dict:
