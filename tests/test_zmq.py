@@ -598,3 +598,21 @@ def test_a_hostile_client_costs_bounded_memory_and_spares_a_bystander(tmp_path, 
 def test_a_malformed_curve_key_is_a_value_error_that_names_the_format(tmp_path):
     with pytest.raises(ValueError, match="40 characters of Z85"):
         rlbench.zmq_transport.ZmqTransport("tcp://127.0.0.1:1", server_key="short", client_key="short")
+
+
+def test_a_large_message_past_max_sessions_is_refused_at_once_not_held(listen):
+    """Waiting for a free session holds at most 1 MiB of messages: a hostile client's large frames are
+    answered at once instead of being kept in memory for a second."""
+    address = listen("kakade-two-state-v1", "--max-sessions", "1")
+    holder = rlbench.connect(address, access="reset", timeout=10)
+    context = zmq.Context()
+    socket = context.socket(zmq.DEALER)
+    socket.connect(address)
+    started = time.monotonic()
+    socket.send(encode({"type": "hello", "id": 2, "protocol": [1], "access": "reset", "x": b"\0" * (2 << 20)}))
+    assert socket.poll(10_000)
+    reply = decode(socket.recv())
+    assert reply["code"] == "limit_exceeded" and reply["id"] == 2 and time.monotonic() - started < 0.8
+    socket.close(linger=0)
+    context.term()
+    holder.close()

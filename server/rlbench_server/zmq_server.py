@@ -41,6 +41,8 @@ SESSION_WAIT_SECONDS = 1.0
 """How long a message that would open a session past max_sessions waits for one to end before it is refused."""
 MAX_WAITING = 64
 """Most messages waiting for a session at once; more are refused at once."""
+MAX_WAITING_BYTES = 1 << 20
+"""Most bytes of messages held waiting, so that waiting never holds a hostile client's large frames."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -135,6 +137,7 @@ class ZmqServer:
         self._identity_on: dict[int, bytes] = {}  # descriptor -> the session's identity
         self._closed: OrderedDict[bytes, None] = OrderedDict()  # identities of closed connections
         self._waiting: deque[_Waiting] = deque()  # messages that wait for a free session, in order
+        self._waiting_bytes = 0  # their total size, bounded by MAX_WAITING_BYTES
         self._opened = 0
         self._signals = 0
         self._grace = 5.0
@@ -214,9 +217,14 @@ class ZmqServer:
             return
         descriptor = _descriptor(frames[-1])
         full = identity not in self.sessions and len(self.sessions) >= self.max_sessions
-        if (full or identity in self._waiting_identities()) and len(self._waiting) < MAX_WAITING:
-            self._waiting.append(_Waiting(time.monotonic() + SESSION_WAIT_SECONDS, identity, bodies, descriptor))
-            return
+        queued = any(waiting.identity == identity for waiting in self._waiting)
+        if full or queued:
+            size = sum(map(len, bodies))
+            if len(self._waiting) < MAX_WAITING and self._waiting_bytes + size <= MAX_WAITING_BYTES:
+                self._waiting.append(_Waiting(time.monotonic() + SESSION_WAIT_SECONDS, identity, bodies, descriptor))
+                self._waiting_bytes += size
+                return
+            self._answer_waiting(lambda waiting: waiting.identity == identity)  # its earlier messages first
         self._answer(identity, bodies, descriptor)
 
     def _answer(self, identity: bytes, bodies: list[bytes], descriptor: int | None) -> None:
@@ -243,8 +251,16 @@ class ZmqServer:
                     self._drop(identity)
         self.socket.send_multipart([identity, reply])
 
-    def _waiting_identities(self) -> set[bytes]:
-        return {waiting.identity for waiting in self._waiting}
+    def _answer_waiting(self, chosen) -> None:
+        """Answer, in order, the waiting messages `chosen` picks; the others keep waiting."""
+        kept: deque[_Waiting] = deque()
+        for waiting in self._waiting:
+            if chosen(waiting):
+                self._waiting_bytes -= sum(map(len, waiting.bodies))
+                self._answer(waiting.identity, waiting.bodies, waiting.descriptor)
+            else:
+                kept.append(waiting)
+        self._waiting = kept
 
     def serve_waiting(self) -> None:
         """Answer the messages that wait for a session, in order, as sessions end or their wait runs out.
@@ -256,11 +272,11 @@ class ZmqServer:
         while self._waiting:
             waiting = self._waiting[0]
             room = waiting.identity in self.sessions or len(self.sessions) < self.max_sessions
-            if waiting.identity in self._closed:
+            if waiting.identity in self._closed or room or time.monotonic() >= waiting.deadline:
                 self._waiting.popleft()
-            elif room or time.monotonic() >= waiting.deadline:
-                self._waiting.popleft()
-                self._answer(waiting.identity, waiting.bodies, waiting.descriptor)
+                self._waiting_bytes -= sum(map(len, waiting.bodies))
+                if waiting.identity not in self._closed:
+                    self._answer(waiting.identity, waiting.bodies, waiting.descriptor)
             else:
                 break
 
