@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 import scipy.stats
-from conftest import in_process
 
 import rlbench
 from rlbench.wire import encode
+from rlbench_server.testing import in_process
 
 # ---- explicit ----------------------------------------------------------------------------
 

@@ -5,9 +5,9 @@ from pathlib import Path
 
 import numpy as np
 from approximate_policy_iteration import Samples, collect, fit_linear_q, improve_table, tabular_q
-from conftest import run_record, serve_command
 
 import rlbench
+from rlbench_server.testing import run_record, serve_command
 
 ROOT = Path(__file__).resolve().parents[1]
 AGENT = ROOT / "agents/approximate-policy-iteration/approximate_policy_iteration.py"

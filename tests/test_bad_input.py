@@ -23,7 +23,6 @@ from pathlib import Path
 import msgpack
 import numpy as np
 import pytest
-from conftest import serve_command
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
@@ -31,6 +30,7 @@ from hypothesis.extra import numpy as hnp
 from rlbench import wire
 from rlbench.access import ACCESS_MODELS
 from rlbench.errors import FATAL_CODES, ErrorCode, MalformedMessage
+from rlbench_server.testing import serve_command
 
 TWO_STATE = "kakade-two-state-v1"
 MOUNTAIN_CAR = "mountain-car-v1"

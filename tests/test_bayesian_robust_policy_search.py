@@ -19,9 +19,9 @@ from bayesian_robust_policy_search import (
     pegasus_returns,
     robust_performance,
 )
-from conftest import TEST_SECRET, serve_command
 
 import rlbench
+from rlbench_server.testing import TEST_SECRET, serve_command
 
 ROOT = Path(__file__).resolve().parents[1]
 AGENT = ROOT / "agents/bayesian-robust-policy-search/bayesian_robust_policy_search.py"

@@ -8,11 +8,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import TEST_SECRET, in_process
 
 import rlbench
 import rlbench_server
 from rlbench_server.session import SessionConfig
+from rlbench_server.testing import TEST_SECRET, in_process
 
 GAMMA, HORIZON = 0.9, 100
 OPTIMAL_TWO_STATE = 2 * (GAMMA - GAMMA**HORIZON) / (1 - GAMMA)  # switch once, then stay in 1

@@ -1,12 +1,9 @@
 """Every client library answers the conformance scenarios exactly as the Python reference does
 (tests/conformance/README.md), over pipes, ipc and CURVE tcp."""
 
-import sys
 from pathlib import Path
 
 import pytest
-
-sys.path.insert(0, str(Path(__file__).resolve().parent / "conformance"))
 import runner
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -8,7 +8,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import run_record
 from covariant_kernel_policy_search import (
     Agent,
     Settings,
@@ -18,6 +17,8 @@ from covariant_kernel_policy_search import (
     orthonormal_basis,
 )
 from kernel_reinforce import kernel_matrix, probabilities
+
+from rlbench_server.testing import run_record
 
 ROOT = Path(__file__).resolve().parents[1]
 HERE = ROOT / "agents/covariant-kernel-policy-search"

@@ -8,12 +8,12 @@ exactly against direct calls into the problem.
 
 import numpy as np
 import pytest
-from conftest import in_process
 from scipy import stats
 
 from rlbench.spaces import Discrete
 from rlbench_server.problem import ExplicitProblem, Tables
 from rlbench_server.session import Hosted, Session, SessionConfig
+from rlbench_server.testing import in_process
 
 SIGNIFICANCE = 1e-3
 

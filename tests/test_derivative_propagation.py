@@ -13,10 +13,10 @@ import derivative_propagation as dp
 import numpy as np
 import pytest
 from brute_force import exact_gradient, exact_value
-from conftest import TEST_SECRET
 
 from rlbench.client import Factored
 from rlbench_problems.sysadmin import SysAdminRing
+from rlbench_server.testing import TEST_SECRET
 
 SETTINGS = dp.Settings(tolerance=1e-13)
 

@@ -10,7 +10,6 @@ from pathlib import Path
 import mbie
 import numpy as np
 import pytest
-from conftest import TEST_SECRET, serve_command
 from guaranteed_performance import (
     Counts,
     Settings,
@@ -24,6 +23,7 @@ from guaranteed_performance import (
 from robust_value_iteration import Model, backward_induction, kl_set, nominal_set
 
 import rlbench
+from rlbench_server.testing import TEST_SECRET, serve_command
 
 ROOT = Path(__file__).resolve().parents[1]
 FOLDER = ROOT / "agents/guaranteed-performance"

@@ -2,9 +2,9 @@
 
 import numpy as np
 import pytest
-from conftest import PROBLEMS, in_process
 
 import rlbench
+from rlbench_server.testing import PROBLEMS, in_process
 
 
 def test_welcome_announces_problem_spaces_and_limits(spawn):

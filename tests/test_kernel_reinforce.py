@@ -6,8 +6,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import run_process, run_record
 from kernel_reinforce import KernelFunction, KernelTree, Settings, kernel_matrix, move, probabilities, score
+
+from rlbench_server.testing import run_process, run_record
 
 ROOT = Path(__file__).resolve().parents[1]
 

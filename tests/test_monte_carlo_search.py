@@ -9,9 +9,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import TEST_SECRET, serve_command
 
 import rlbench
+from rlbench_server.testing import TEST_SECRET, serve_command
 
 ROOT = Path(__file__).resolve().parents[1]
 AGENT = ROOT / "agents/monte-carlo-search/monte_carlo_search.py"

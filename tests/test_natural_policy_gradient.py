@@ -7,7 +7,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import run_record
 from natural_policy_gradient import (
     METRICS,
     Model,
@@ -22,6 +21,8 @@ from natural_policy_gradient import (
 )
 from reinforce import EpisodeSampler, Features, Policy, reinforce_delta, step_baseline
 from reproduce_two_state import LAMBDAS, ascend, lambda_basis, log_odds, start_theta
+
+from rlbench_server.testing import run_record
 
 ROOT = Path(__file__).resolve().parents[1]
 

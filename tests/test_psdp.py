@@ -7,9 +7,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import TEST_SECRET, serve_command
 
 import rlbench
+from rlbench_server.testing import TEST_SECRET, serve_command
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "agents/psdp"))
 from maze_table import policy_values

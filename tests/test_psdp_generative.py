@@ -7,10 +7,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import run_record, serve_command
 from scipy.optimize import check_grad
 
 import rlbench
+from rlbench_server.testing import run_record, serve_command
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "agents/psdp-generative"))

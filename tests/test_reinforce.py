@@ -9,9 +9,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import run_process, run_record
 from natural_policy_gradient import Model, finite_horizon, log_linear, tabular_basis
 from reinforce import Episode, EpisodeSampler, Features, Policy, reinforce_delta, step_baseline
+
+from rlbench_server.testing import run_process, run_record
 
 ROOT = Path(__file__).resolve().parents[1]
 

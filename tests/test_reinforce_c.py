@@ -5,11 +5,11 @@ import sys
 from pathlib import Path
 
 import pytest
-from conftest import TEST_SECRET
 
 from rlbench_server import runner
 from rlbench_server.sandbox import Limits
 from rlbench_server.session import SessionConfig
+from rlbench_server.testing import TEST_SECRET
 
 ROOT = Path(__file__).resolve().parents[1]
 AGENT = str(ROOT / "agents/reinforce-c/build/reinforce")

@@ -12,11 +12,11 @@ import subprocess
 import numpy as np
 import pytest
 import zmq
-from conftest import in_process, serve_command
 from test_bad_input import RawServer, hello
 from test_zmq import start_listening, stop
 
 from rlbench.wire import decode, encode
+from rlbench_server.testing import in_process, serve_command
 
 
 def answer(session, message: dict) -> tuple[dict, int]:

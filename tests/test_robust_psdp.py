@@ -5,9 +5,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import run_process, run_record
 from guaranteed_performance import Counts
 from robust_psdp import Posterior, Settings, robust_psdp
+
+from rlbench_server.testing import run_process, run_record
 
 ROOT = Path(__file__).resolve().parents[1]
 

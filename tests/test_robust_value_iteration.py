@@ -10,7 +10,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import value_iteration
-from conftest import TEST_SECRET, serve_command
 from robust_value_iteration import (
     KL_DIRECTIONS,
     Model,
@@ -28,6 +27,7 @@ from robust_value_iteration import (
 from scipy.optimize import linprog, minimize
 
 import rlbench
+from rlbench_server.testing import TEST_SECRET, serve_command
 
 ROOT = Path(__file__).resolve().parents[1]
 AGENT = ROOT / "agents/robust-value-iteration/robust_value_iteration.py"

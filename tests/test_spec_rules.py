@@ -2,11 +2,11 @@
 
 import numpy as np
 import pytest
-from conftest import in_process
 
 from rlbench.spaces import Box, Discrete
 from rlbench_server.problem import GenerativeProblem, Transition
 from rlbench_server.session import Hosted, Session, SessionConfig
+from rlbench_server.testing import in_process
 
 
 def opened(access="seeded-generative", problem="kakade-two-state-v1", **config):

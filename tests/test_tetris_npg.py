@@ -6,7 +6,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import run_record
 from tetris_gradient import (
     ACTIONS,
     FEATURES,
@@ -21,6 +20,8 @@ from tetris_gradient import (
     scores,
     state_fisher,
 )
+
+from rlbench_server.testing import run_record
 
 ROOT = Path(__file__).resolve().parents[1]
 

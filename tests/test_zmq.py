@@ -16,7 +16,6 @@ import numpy as np
 import pytest
 import zmq
 import zmq.auth
-from conftest import TEST_SECRET, serve_command
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -26,6 +25,7 @@ from rlbench import wire
 from rlbench.wire import decode, encode
 from rlbench_server import registry
 from rlbench_server.session import Hosted, Session, SessionConfig
+from rlbench_server.testing import TEST_SECRET, serve_command
 
 TIGER = Path(__file__).resolve().parents[1] / "problems/rlbench_problems/pomdp_files/tiger.pomdp"
 

@@ -1,25 +1,23 @@
-"""Shared fixtures: real server processes over real pipes, and in-process sessions."""
+"""Test helpers for rlbench and for agents' own tests: real server processes over real pipes,
+scored runs through `rlbench run`, and in-process sessions.
+
+The repository's root `conftest.py` loads this module as a pytest plugin, so the fixtures below
+(`spawn`, and the sandbox's read access to `tmp_path`) serve every test folder; the functions are
+imported by name (`from rlbench_server.testing import run_record`).
+"""
 
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 from collections.abc import Sequence
 
 import pytest
-from hypothesis import settings
 
 import rlbench
 from rlbench_server import registry
 from rlbench_server.session import Hosted, Session, SessionConfig
-
-# CI replays the same examples every run, so a red build always means a change broke something;
-# locally, hypothesis explores new examples each time.
-settings.register_profile("ci", derandomize=True, database=None)
-if os.environ.get("CI"):
-    settings.load_profile("ci")
 
 PROBLEMS = ["kakade-two-state-v1", "mountain-car-v1"]
 TEST_SECRET = "00" * 32
