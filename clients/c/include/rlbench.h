@@ -46,9 +46,9 @@ typedef enum rlb_error {
     /* An error reply whose code this library does not know (rlb_last_error_code names it). */
     RLB_ERR_UNKNOWN_CODE,
     /* Client-side failures. */
-    RLB_ERR_CLOSED,      /* the peer closed the connection or vanished; or the session is closed */
-    RLB_ERR_TRUNCATED,   /* the stream ended inside a frame */
-    RLB_ERR_TIMEOUT,     /* no reply within the deadline; the session is given up */
+    RLB_ERR_CLOSED,    /* the peer closed the connection or vanished; or the session is closed */
+    RLB_ERR_TRUNCATED, /* the stream ended inside a frame */
+    RLB_ERR_TIMEOUT,   /* no reply within the deadline; the session is given up */
     RLB_ERR_NOMEM,
     RLB_ERR_SYSTEM,      /* a system call failed (errno is in the message) */
     RLB_ERR_BAD_REPLY,   /* a valid message, but not the reply the request asks for */
@@ -67,8 +67,17 @@ RLB_API const char *rlb_error_name(rlb_error error);
 
 /* The dtype codes of SPEC.md 3.2. */
 typedef enum rlb_dtype {
-    RLB_BOOL = 1, RLB_INT8, RLB_UINT8, RLB_INT16, RLB_UINT16, RLB_INT32, RLB_UINT32,
-    RLB_INT64, RLB_UINT64, RLB_FLOAT32, RLB_FLOAT64
+    RLB_BOOL = 1,
+    RLB_INT8,
+    RLB_UINT8,
+    RLB_INT16,
+    RLB_UINT16,
+    RLB_INT32,
+    RLB_UINT32,
+    RLB_INT64,
+    RLB_UINT64,
+    RLB_FLOAT32,
+    RLB_FLOAT64
 } rlb_dtype;
 
 #define RLB_MAX_NDIM 32
@@ -82,8 +91,8 @@ typedef struct rlb_array {
     void *data;
 } rlb_array;
 
-RLB_API size_t rlb_dtype_size(rlb_dtype dtype);   /* bytes per element; 0 for an unknown code */
-RLB_API size_t rlb_array_count(const rlb_array *array);   /* product of the shape (1 for ndim 0) */
+RLB_API size_t rlb_dtype_size(rlb_dtype dtype); /* bytes per element; 0 for an unknown code */
+RLB_API size_t rlb_array_count(const rlb_array *array); /* product of the shape (1 for ndim 0) */
 /* Element i (flat, C order) converted to double / int64 (bool gives 0 or 1). */
 RLB_API double rlb_array_f64(const rlb_array *array, size_t i);
 RLB_API int64_t rlb_array_i64(const rlb_array *array, size_t i);
@@ -91,13 +100,16 @@ RLB_API int64_t rlb_array_i64(const rlb_array *array, size_t i);
 /* ---- spaces (SPEC.md 4) --------------------------------------------------------------- */
 
 typedef enum rlb_space_kind {
-    RLB_SPACE_DISCRETE = 1, RLB_SPACE_BOX, RLB_SPACE_MULTI_DISCRETE, RLB_SPACE_MULTI_BINARY
+    RLB_SPACE_DISCRETE = 1,
+    RLB_SPACE_BOX,
+    RLB_SPACE_MULTI_DISCRETE,
+    RLB_SPACE_MULTI_BINARY
 } rlb_space_kind;
 
 typedef struct rlb_space {
     rlb_space_kind kind;
-    rlb_dtype dtype;        /* dtype of a batch on the wire */
-    uint32_t ndim;          /* of one value (0 for discrete) */
+    rlb_dtype dtype; /* dtype of a batch on the wire */
+    uint32_t ndim;   /* of one value (0 for discrete) */
     uint32_t shape[RLB_MAX_NDIM];
     size_t size;            /* elements of one value: product of shape */
     int64_t n, start;       /* discrete: n and start; multi_binary: n */
@@ -137,21 +149,21 @@ RLB_API rlb_error rlb_close(rlb_session *session);
 typedef struct rlb_welcome {
     int64_t protocol;
     const char *session_id;
-    const char *problem;        /* name, "<id>-v<version>" */
+    const char *problem; /* name, "<id>-v<version>" */
     const char *problem_id;
     int64_t problem_version;
     const char *access;
-    const char *explicit_form;  /* "tables" or "factored" at explicit, else NULL */
+    const char *explicit_form; /* "tables" or "factored" at explicit, else NULL */
     int64_t budget, evaluation_episodes, instances, horizon;
     double discount, reward_range[2];
     int64_t max_frame, max_batch, max_instances;
-    int64_t max_reply;          /* largest reply the server sends, bytes; 0 where it does not say */
+    int64_t max_reply; /* largest reply the server sends, bytes; 0 where it does not say */
     /* Checkpoint evaluations (SPEC.md 7.7): at most max_checkpoints of checkpoint_episodes
      * episodes each; 0 where the server does not say. */
     int64_t max_checkpoints, checkpoint_episodes;
     rlb_space observation_space, action_space;
-    const rlb_space *state_space;               /* NULL below generative */
-    const rlb_array *initial_observations;      /* trace only, else NULL */
+    const rlb_space *state_space;          /* NULL below generative */
+    const rlb_array *initial_observations; /* trace only, else NULL */
 } rlb_welcome;
 
 /* NULL until a welcome has arrived. */
@@ -162,7 +174,7 @@ RLB_API const rlb_welcome *rlb_welcome_info(const rlb_session *session);
  * calls below return RLB_ERR_USAGE for it. */
 RLB_API rlb_error rlb_last_error(const rlb_session *session);
 RLB_API const char *rlb_last_error_message(const rlb_session *session); /* "" if none */
-RLB_API int rlb_last_error_fatal(const rlb_session *session); /* 1: the session is over */
+RLB_API int rlb_last_error_fatal(const rlb_session *session);           /* 1: the session is over */
 /* The wire code of the last error reply ("budget_exhausted"), "" if it was client-side. */
 RLB_API const char *rlb_last_error_code(const rlb_session *session);
 RLB_API int rlb_is_closed(const rlb_session *session);
@@ -174,10 +186,16 @@ RLB_API rlb_error rlb_ping(rlb_session *session);
 
 typedef struct rlb_tables {
     int64_t num_states, num_actions, num_observations;
-    struct { rlb_array state, action, next_state, probability; } transition;
-    struct { rlb_array state, observation, probability; } observation;
-    rlb_array reward;   /* float64 (S, A) */
-    struct { rlb_array state, probability; } start;
+    struct {
+        rlb_array state, action, next_state, probability;
+    } transition;
+    struct {
+        rlb_array state, observation, probability;
+    } observation;
+    rlb_array reward; /* float64 (S, A) */
+    struct {
+        rlb_array state, probability;
+    } start;
     rlb_array terminal; /* bool (S,) */
 } rlb_explicit_tables;
 
@@ -187,15 +205,15 @@ RLB_API rlb_error rlb_tables(rlb_session *session, rlb_explicit_tables *tables);
 /* One factor of a dynamic Bayesian network (SPEC.md 7.2b). */
 typedef struct rlb_factor {
     rlb_array state_parents, action_parents; /* int64 indices of the variables it reads */
-    rlb_array table;  /* float64, one axis per parent (a transition factor: one more, last) */
+    rlb_array table; /* float64, one axis per parent (a transition factor: one more, last) */
 } rlb_factor;
 
 typedef struct rlb_factored_tables {
-    rlb_array state_values, action_values;  /* int64: values of each state / action variable */
+    rlb_array state_values, action_values; /* int64: values of each state / action variable */
     size_t transition_count, reward_count, start_count;
-    const rlb_factor *transition;  /* one per state variable */
-    const rlb_factor *reward;      /* the reward is the sum of these */
-    const rlb_array *start;        /* one float64 marginal per state variable */
+    const rlb_factor *transition; /* one per state variable */
+    const rlb_factor *reward;     /* the reward is the sum of these */
+    const rlb_array *start;       /* one float64 marginal per state variable */
 } rlb_factored_tables;
 
 /* Explicit model of a factored problem (welcome explicit_form "factored"). */
@@ -213,8 +231,7 @@ typedef struct rlb_transitions {
 /* N = states->shape[0] transitions from (states[i], actions[i]); seeds NULL for unseeded,
  * else N seeds. Batches may have any dtype the spec allows (SPEC.md 4). */
 RLB_API rlb_error rlb_sample(rlb_session *session, const rlb_array *states,
-                             const rlb_array *actions, const uint64_t *seeds,
-                             rlb_transitions *out);
+                             const rlb_array *actions, const uint64_t *seeds, rlb_transitions *out);
 
 /* Resets the listed instances (instances NULL: all; count 0 with a non-NULL list: none).
  * instances_out (may be NULL) gets the int64 ids reset, observations one per instance. */
@@ -240,11 +257,11 @@ typedef int (*rlb_policy)(void *user, const rlb_array *observations, const int64
 
 typedef struct rlb_result {
     double score;
-    int has_ci95;             /* 0 when the record's ci95 is nil (one episode) */
+    int has_ci95; /* 0 when the record's ci95 is nil (one episode) */
     double ci95[2];
     int64_t episodes, samples_used, budget;
-    const char *record_json;  /* the whole record as JSON (ndarrays as flat lists,
-                                 non-finite floats as "inf"/"-inf"/"nan") */
+    const char *record_json; /* the whole record as JSON (ndarrays as flat lists,
+                                non-finite floats as "inf"/"-inf"/"nan") */
 } rlb_result;
 
 /* Runs the evaluation to its result record (under trace the policy is never called). */

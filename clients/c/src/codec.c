@@ -37,11 +37,11 @@ size_t rlb_array_count(const rlb_array *array)
 }
 
 /* memcpy, not a cast: arrays parsed in place may be unaligned. */
-#define RETURN_ELEMENT(type)                                                    \
-    do {                                                                        \
-        type element;                                                           \
-        memcpy(&element, (const char *)array->data + i * sizeof element, sizeof element); \
-        return element;                                                         \
+#define RETURN_ELEMENT(type)                                                                       \
+    do {                                                                                           \
+        type element;                                                                              \
+        memcpy(&element, (const char *)array->data + i * sizeof element, sizeof element);          \
+        return element;                                                                            \
     } while (0)
 
 double rlb_array_f64(const rlb_array *array, size_t i)
@@ -162,7 +162,7 @@ int rlb_is_str(const msgpack_object *object, const char *text)
 {
     size_t length = strlen(text);
     return object->type == MSGPACK_OBJECT_STR && object->via.str.size == length
-        && memcmp(object->via.str.ptr, text, length) == 0;
+           && memcmp(object->via.str.ptr, text, length) == 0;
 }
 
 const msgpack_object *rlb_map_get(const msgpack_object *map, const char *key)
@@ -237,8 +237,7 @@ static const char *invalid_part(const msgpack_object *object)
         if (object->via.ext.type == RLB_NDARRAY_EXT)
             rlb_ndarray_parse(object->via.ext.ptr, object->via.ext.size, &array, &why);
         return why;
-    default:
-        return NULL;
+    default: return NULL;
     }
 }
 
@@ -412,8 +411,7 @@ static rlb_array vector_of(rlb_dtype dtype, const void *data, size_t count)
 }
 
 int rlb_pack_hello(msgpack_packer *packer, int64_t id, const int64_t *protocols,
-                   size_t protocol_count, const char *access, int64_t instances,
-                   const char *client)
+                   size_t protocol_count, const char *access, int64_t instances, const char *client)
 {
     int status = pack_head(packer, "hello", id, 4);
     status |= pack_str(packer, "protocol") | msgpack_pack_array(packer, protocol_count);
@@ -432,7 +430,8 @@ int rlb_pack_bare(msgpack_packer *packer, const char *type, int64_t id)
 int rlb_pack_evaluate(msgpack_packer *packer, int64_t id, int checkpoint)
 {
     int status = pack_head(packer, "evaluate", id, checkpoint ? 1 : 0);
-    return checkpoint ? status | pack_str(packer, "checkpoint") | msgpack_pack_true(packer) : status;
+    return checkpoint ? status | pack_str(packer, "checkpoint") | msgpack_pack_true(packer)
+                      : status;
 }
 
 int rlb_pack_start(msgpack_packer *packer, int64_t id, const uint64_t *seeds, size_t count)
@@ -467,9 +466,8 @@ int rlb_pack_reset(msgpack_packer *packer, int64_t id, const int64_t *instances,
     return status;
 }
 
-int rlb_pack_actions(msgpack_packer *packer, const char *type, int64_t id,
-                     const rlb_array *actions)
+int rlb_pack_actions(msgpack_packer *packer, const char *type, int64_t id, const rlb_array *actions)
 {
     return pack_head(packer, type, id, 1) | pack_str(packer, "actions")
-         | rlb_pack_ndarray(packer, actions);
+           | rlb_pack_ndarray(packer, actions);
 }

@@ -19,7 +19,7 @@
 typedef struct rlb_failure {
     rlb_error code;
     int fatal;
-    char wire_code[64];  /* an error reply's code, "" for client-side failures */
+    char wire_code[64]; /* an error reply's code, "" for client-side failures */
     char message[512];
 } rlb_failure;
 

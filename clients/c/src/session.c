@@ -14,11 +14,11 @@ typedef struct pool {
 } pool;
 
 struct rlb_session {
-    rlb_transport *transport;  /* NULL once the session is over */
+    rlb_transport *transport; /* NULL once the session is over */
     int64_t last_id;
     rlb_failure failure;
     msgpack_sbuffer request;
-    char *reply_body;          /* the last reply and what was decoded from it */
+    char *reply_body; /* the last reply and what was decoded from it */
     msgpack_unpacked reply;
     pool reply_pool;
     pool welcome_pool;
@@ -34,7 +34,7 @@ struct rlb_session {
 static const struct {
     const char *name;
     const char *description;
-    int fatal;  /* of a wire code, when its error reply does not say */
+    int fatal; /* of a wire code, when its error reply does not say */
 } ERRORS[] = {
     [RLB_OK] = {"ok", "success", 0},
     [RLB_ERR_MALFORMED_MESSAGE] = {"malformed_message", "a frame body is not a valid message", 0},
@@ -196,7 +196,8 @@ static rlb_error error_reply(rlb_session *session, const msgpack_object *reply)
     int is_fatal = fatal != NULL && fatal->type == MSGPACK_OBJECT_BOOLEAN ? fatal->via.boolean
                                                                           : ERRORS[error].fatal;
     if (message != NULL && message->type == MSGPACK_OBJECT_STR && message->via.str.size > 0)
-        rlb_fail(failure, error, is_fatal, "%.*s", (int)message->via.str.size, message->via.str.ptr);
+        rlb_fail(failure, error, is_fatal, "%.*s", (int)message->via.str.size,
+                 message->via.str.ptr);
     else
         rlb_fail(failure, error, is_fatal, "%s", rlb_strerror(error));
     if (code != NULL && code->type == MSGPACK_OBJECT_STR)
@@ -216,8 +217,9 @@ static rlb_error exchange(rlb_session *session, int pack_status, const char *req
         return failed(session);
     }
     size_t size;
-    if (session->transport->send(session->transport, session->request.data,
-                                 session->request.size, failure) != RLB_OK
+    if (session->transport->send(session->transport, session->request.data, session->request.size,
+                                 failure)
+            != RLB_OK
         || session->transport->recv(session->transport, &session->reply_body, &size, failure)
                != RLB_OK
         || rlb_decode_message(session->reply_body, size, &session->reply, failure) != RLB_OK)
@@ -307,7 +309,8 @@ static rlb_error field_map(rlb_session *session, const msgpack_object *map, cons
                            const msgpack_object **out)
 {
     *out = rlb_map_get(map, key);
-    return *out != NULL && (*out)->type == MSGPACK_OBJECT_MAP ? RLB_OK : bad_field(session, key, "a map");
+    return *out != NULL && (*out)->type == MSGPACK_OBJECT_MAP ? RLB_OK
+                                                              : bad_field(session, key, "a map");
 }
 
 typedef struct leaf_tally {
@@ -536,7 +539,8 @@ static rlb_error parse_welcome(rlb_session *session, const msgpack_object *reply
         || (rlb_map_get(limits, "max_checkpoints") != NULL
             && field_int(session, limits, "max_checkpoints", &welcome->max_checkpoints) != RLB_OK)
         || (rlb_map_get(reply, "checkpoint_episodes") != NULL
-            && field_int(session, reply, "checkpoint_episodes", &welcome->checkpoint_episodes) != RLB_OK))
+            && field_int(session, reply, "checkpoint_episodes", &welcome->checkpoint_episodes)
+                   != RLB_OK))
         return session->failure.code;
     if (rlb_map_get(reply, "observations") != NULL) {
         if (field_array(session, reply, "observations", memory, &session->initial_observations)
@@ -554,11 +558,13 @@ static rlb_error hello(rlb_session *session, const char *access, const rlb_optio
     msgpack_packer packer;
     const msgpack_object *reply;
     int64_t instances = options && options->instances > 0 ? options->instances : 1;
-    const char *client = options && options->client_name ? options->client_name : DEFAULT_CLIENT_NAME;
+    const char *client =
+        options && options->client_name ? options->client_name : DEFAULT_CLIENT_NAME;
     rlb_error status = begin_call(session, &packer);
     if (status != RLB_OK)
         return status;
-    int packed = rlb_pack_hello(&packer, ++session->last_id, protocols, 1, access, instances, client);
+    int packed =
+        rlb_pack_hello(&packer, ++session->last_id, protocols, 1, access, instances, client);
     if (exchange(session, packed, "hello", "welcome", NULL, &reply) != RLB_OK)
         return session->failure.code;
     /* A welcome this client cannot read leaves no usable session. */
@@ -611,7 +617,8 @@ static rlb_error open_transport(rlb_session *session, const char *address,
         int read_fd, write_fd;
         if (!parse_fd_address(address, &read_fd, &write_fd))
             return rlb_fail(failure, RLB_ERR_USAGE, 1,
-                            "malformed rlbench address '%s'; expected fd:READ_FD,WRITE_FD", address);
+                            "malformed rlbench address '%s'; expected fd:READ_FD,WRITE_FD",
+                            address);
         return rlb_pipe_transport(read_fd, write_fd, 0, timeout_ms, &session->transport, failure);
     }
     /* CURVE whenever keys are given, as the reference client: a tcp server always asks for
@@ -623,7 +630,8 @@ static rlb_error open_transport(rlb_session *session, const char *address,
             timeout_ms, &session->transport, failure);
     return rlb_fail(failure, RLB_ERR_UNSUPPORTED, 1,
                     "unsupported rlbench address '%s'; expected fd:R,W, ipc:///PATH or "
-                    "tcp://HOST:PORT", address);
+                    "tcp://HOST:PORT",
+                    address);
 }
 
 rlb_error rlb_connect(rlb_session **out, const char *address, const char *access,
@@ -656,7 +664,8 @@ rlb_error rlb_spawn(rlb_session **out, char *const argv[], const char *access,
         return rlb_fail(&session->failure, RLB_ERR_USAGE, 1,
                         "rlb_spawn needs a command and an access model");
     if (rlb_spawn_transport(argv, options ? options->timeout_ms : 0, &session->transport,
-                            &session->failure) != RLB_OK)
+                            &session->failure)
+        != RLB_OK)
         return session->failure.code;
     return hello(session, access, options);
 }
@@ -704,7 +713,8 @@ rlb_error rlb_tables(rlb_session *session, rlb_explicit_tables *tables)
     if (status != RLB_OK)
         return status;
     if (exchange(session, rlb_pack_bare(&packer, "tables", ++session->last_id), "tables",
-                 "tables_reply", NULL, &reply) != RLB_OK)
+                 "tables_reply", NULL, &reply)
+        != RLB_OK)
         return session->failure.code;
     if (field_int(session, reply, "num_states", &tables->num_states) != RLB_OK
         || field_int(session, reply, "num_actions", &tables->num_actions) != RLB_OK
@@ -712,12 +722,18 @@ rlb_error rlb_tables(rlb_session *session, rlb_explicit_tables *tables)
         || field_map(session, reply, "transition", &transition) != RLB_OK
         || field_array(session, transition, "state", memory, &tables->transition.state) != RLB_OK
         || field_array(session, transition, "action", memory, &tables->transition.action) != RLB_OK
-        || field_array(session, transition, "next_state", memory, &tables->transition.next_state) != RLB_OK
-        || field_array(session, transition, "probability", memory, &tables->transition.probability) != RLB_OK
+        || field_array(session, transition, "next_state", memory, &tables->transition.next_state)
+               != RLB_OK
+        || field_array(session, transition, "probability", memory, &tables->transition.probability)
+               != RLB_OK
         || field_map(session, reply, "observation", &observation) != RLB_OK
         || field_array(session, observation, "state", memory, &tables->observation.state) != RLB_OK
-        || field_array(session, observation, "observation", memory, &tables->observation.observation) != RLB_OK
-        || field_array(session, observation, "probability", memory, &tables->observation.probability) != RLB_OK
+        || field_array(session, observation, "observation", memory,
+                       &tables->observation.observation)
+               != RLB_OK
+        || field_array(session, observation, "probability", memory,
+                       &tables->observation.probability)
+               != RLB_OK
         || field_array(session, reply, "reward", memory, &tables->reward) != RLB_OK
         || field_map(session, reply, "start", &start) != RLB_OK
         || field_array(session, start, "state", memory, &tables->start.state) != RLB_OK
@@ -753,7 +769,8 @@ static rlb_error field_factors(rlb_session *session, const msgpack_object *map, 
         if (factor->type != MSGPACK_OBJECT_MAP)
             return bad_field(session, key, "a list of factor maps");
         if (field_array(session, factor, "state_parents", memory, &out[i].state_parents) != RLB_OK
-            || field_array(session, factor, "action_parents", memory, &out[i].action_parents) != RLB_OK
+            || field_array(session, factor, "action_parents", memory, &out[i].action_parents)
+                   != RLB_OK
             || field_array(session, factor, "table", memory, &out[i].table) != RLB_OK)
             return session->failure.code;
     }
@@ -772,13 +789,16 @@ rlb_error rlb_factored(rlb_session *session, rlb_factored_tables *factored)
     if (status != RLB_OK)
         return status;
     if (exchange(session, rlb_pack_bare(&packer, "factored", ++session->last_id), "factored",
-                 "factored_reply", NULL, &reply) != RLB_OK)
+                 "factored_reply", NULL, &reply)
+        != RLB_OK)
         return session->failure.code;
     if (field_array(session, reply, "state_values", memory, &factored->state_values) != RLB_OK
         || field_array(session, reply, "action_values", memory, &factored->action_values) != RLB_OK
         || field_factors(session, reply, "transition", &factored->transition,
-                         &factored->transition_count) != RLB_OK
-        || field_factors(session, reply, "reward", &factored->reward, &factored->reward_count) != RLB_OK
+                         &factored->transition_count)
+               != RLB_OK
+        || field_factors(session, reply, "reward", &factored->reward, &factored->reward_count)
+               != RLB_OK
         || field_list(session, reply, "start", &start) != RLB_OK)
         return failed(session);
     rlb_array *marginals = pool_alloc(memory, start->size * sizeof *marginals);
@@ -794,8 +814,8 @@ rlb_error rlb_factored(rlb_session *session, rlb_factored_tables *factored)
     return RLB_OK;
 }
 
-rlb_error rlb_start(rlb_session *session, const uint64_t *seeds, size_t count,
-                    rlb_array *states, rlb_array *observations)
+rlb_error rlb_start(rlb_session *session, const uint64_t *seeds, size_t count, rlb_array *states,
+                    rlb_array *observations)
 {
     msgpack_packer packer;
     const msgpack_object *reply;
@@ -803,7 +823,8 @@ rlb_error rlb_start(rlb_session *session, const uint64_t *seeds, size_t count,
     if (status != RLB_OK)
         return status;
     if (exchange(session, rlb_pack_start(&packer, ++session->last_id, seeds, count), "start",
-                 "start_reply", NULL, &reply) != RLB_OK)
+                 "start_reply", NULL, &reply)
+        != RLB_OK)
         return session->failure.code;
     if (field_batch(session, reply, "states", (int64_t)count, states) != RLB_OK
         || field_batch(session, reply, "observations", (int64_t)count, observations) != RLB_OK)
@@ -816,7 +837,8 @@ static rlb_error check_batch(rlb_session *session, const rlb_array *batch, const
     if (batch == NULL || batch->ndim < 1 || batch->ndim > RLB_MAX_NDIM
         || rlb_dtype_size(batch->dtype) == 0 || (batch->data == NULL && rlb_array_count(batch)))
         return rlb_fail(&session->failure, RLB_ERR_USAGE, 0,
-                        "%s must be a batch: an array with at least one axis and a known dtype", name);
+                        "%s must be a batch: an array with at least one axis and a known dtype",
+                        name);
     return RLB_OK;
 }
 
@@ -842,7 +864,8 @@ rlb_error rlb_sample(rlb_session *session, const rlb_array *states, const rlb_ar
         return failed(session);
     }
     if (exchange(session, rlb_pack_sample(&packer, ++session->last_id, states, actions, seeds),
-                 "sample", "sample_reply", NULL, &reply) != RLB_OK)
+                 "sample", "sample_reply", NULL, &reply)
+        != RLB_OK)
         return session->failure.code;
     if (field_batch(session, reply, "states", n, &out->states) != RLB_OK
         || field_batch(session, reply, "observations", n, &out->observations) != RLB_OK
@@ -862,7 +885,8 @@ rlb_error rlb_reset(rlb_session *session, const int64_t *instances, size_t count
     if (status != RLB_OK)
         return status;
     if (exchange(session, rlb_pack_reset(&packer, ++session->last_id, instances, count), "reset",
-                 "reset_reply", NULL, &reply) != RLB_OK)
+                 "reset_reply", NULL, &reply)
+        != RLB_OK)
         return session->failure.code;
     int64_t n = instances ? (int64_t)count : -1;
     if (field_batch(session, reply, "instances", n, &reset_ids) != RLB_OK
@@ -883,7 +907,8 @@ rlb_error rlb_step(rlb_session *session, const rlb_array *actions, rlb_steps *ou
     if (check_batch(session, actions, "actions") != RLB_OK)
         return failed(session);
     if (exchange(session, rlb_pack_actions(&packer, "step", ++session->last_id, actions), "step",
-                 "step_reply", NULL, &reply) != RLB_OK)
+                 "step_reply", NULL, &reply)
+        != RLB_OK)
         return session->failure.code;
     int64_t n = actions->shape[0];
     if (field_batch(session, reply, "observations", n, &out->observations) != RLB_OK
@@ -896,8 +921,7 @@ rlb_error rlb_step(rlb_session *session, const rlb_array *actions, rlb_steps *ou
 
 /* ---- evaluation ---- */
 
-static rlb_error read_result(rlb_session *session, const msgpack_object *reply,
-                             rlb_result *result)
+static rlb_error read_result(rlb_session *session, const msgpack_object *reply, rlb_result *result)
 {
     const msgpack_object *record, *ci95;
     if (field_map(session, reply, "record", &record) != RLB_OK
@@ -964,14 +988,16 @@ static rlb_error evaluate(rlb_session *session, int checkpoint, rlb_policy polic
     if (status != RLB_OK)
         return status;
     if (exchange(session, rlb_pack_evaluate(&packer, ++session->last_id, checkpoint), "evaluate",
-                 "observe", "result", &reply) != RLB_OK)
+                 "observe", "result", &reply)
+        != RLB_OK)
         return session->failure.code;
     pool observe_pool = {0};
     /* Episodes run in lockstep, so at most horizon + 1 observes come before the result. */
     for (int64_t round = 0; rlb_is_str(rlb_map_get(reply, "type"), "observe"); round++) {
         rlb_array actions;
         if (round > session->welcome.horizon) {
-            rlb_fail(&session->failure, RLB_ERR_BAD_REPLY, 0, "more observes than the horizon allows");
+            rlb_fail(&session->failure, RLB_ERR_BAD_REPLY, 0,
+                     "more observes than the horizon allows");
             break;
         }
         if (policy == NULL) {

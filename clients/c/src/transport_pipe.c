@@ -72,11 +72,11 @@ rlb_error rlb_frame_read(int fd, uint32_t max_frame, int timeout_ms, char **body
     if (got < sizeof header)
         return rlb_fail(failure, RLB_ERR_TRUNCATED, 1, "the stream ended inside a frame header");
     uint32_t length = (uint32_t)header[0] << 24 | (uint32_t)header[1] << 16
-                    | (uint32_t)header[2] << 8 | header[3];
-    if (length > max_frame)  /* refused before allocating or reading anything more */
+                      | (uint32_t)header[2] << 8 | header[3];
+    if (length > max_frame) /* refused before allocating or reading anything more */
         return rlb_fail(failure, RLB_ERR_FRAME_TOO_LARGE, 1,
                         "frame of %u bytes exceeds the %u-byte limit", length, max_frame);
-    char *buffer = malloc((size_t)length + 1);  /* +1: never malloc(0) */
+    char *buffer = malloc((size_t)length + 1); /* +1: never malloc(0) */
     if (buffer == NULL)
         return rlb_fail(failure, RLB_ERR_NOMEM, 1, "out of memory for a %u-byte frame", length);
     status = read_fully(fd, buffer, length, deadline_ms, &got, failure);
@@ -146,8 +146,7 @@ rlb_error rlb_frame_write(int fd, const char *body, size_t size, rlb_failure *fa
     return status;
 }
 
-static rlb_error pipe_send(rlb_transport *self, const char *body, size_t size,
-                           rlb_failure *failure)
+static rlb_error pipe_send(rlb_transport *self, const char *body, size_t size, rlb_failure *failure)
 {
     return rlb_frame_write(((pipe_transport *)self)->write_fd, body, size, failure);
 }
@@ -168,7 +167,7 @@ static void pipe_destroy(rlb_transport *self)
         close(transport->write_fd);
     if (transport->child > 0) {
         int waited = 0;
-        for (int tries = 0; tries < 1000 && waited == 0; tries++) {  /* 10 s */
+        for (int tries = 0; tries < 1000 && waited == 0; tries++) { /* 10 s */
             waited = waitpid(transport->child, NULL, WNOHANG);
             if (waited == 0)
                 usleep(10000);

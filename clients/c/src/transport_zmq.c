@@ -9,8 +9,8 @@
 #include "internal.h"
 
 /* A disconnect loses the session on the server (SPEC.md 2.3), so it is watched too. */
-#define WATCHED_EVENTS \
-    (ZMQ_EVENT_HANDSHAKE_FAILED_AUTH | ZMQ_EVENT_HANDSHAKE_FAILED_PROTOCOL \
+#define WATCHED_EVENTS                                                                             \
+    (ZMQ_EVENT_HANDSHAKE_FAILED_AUTH | ZMQ_EVENT_HANDSHAKE_FAILED_PROTOCOL                         \
      | ZMQ_EVENT_HANDSHAKE_FAILED_NO_DETAIL | ZMQ_EVENT_DISCONNECTED)
 #define Z85_KEY_LENGTH 40
 
@@ -56,7 +56,7 @@ static rlb_error monitor_event(zmq_transport *transport, rlb_failure *failure)
     if (zmq_msg_recv(&event, transport->monitor, 0) >= 2)
         memcpy(&number, zmq_msg_data(&event), sizeof number);
     while (zmq_msg_more(&event) && zmq_msg_recv(&event, transport->monitor, 0) >= 0)
-        continue;  /* the event's second frame: the endpoint */
+        continue; /* the event's second frame: the endpoint */
     zmq_msg_close(&event);
     if (number == ZMQ_EVENT_DISCONNECTED)
         return rlb_fail(failure, RLB_ERR_CLOSED, 1, "the server dropped the connection");
@@ -148,8 +148,9 @@ static rlb_error set_curve_keys(void *socket, const char *server_key, const char
         || zmq_setsockopt(socket, ZMQ_CURVE_SERVERKEY, server_key, Z85_KEY_LENGTH) != 0
         || zmq_setsockopt(socket, ZMQ_CURVE_PUBLICKEY, public_key, Z85_KEY_LENGTH) != 0
         || zmq_setsockopt(socket, ZMQ_CURVE_SECRETKEY, client_key, Z85_KEY_LENGTH) != 0)
-        return rlb_fail(failure, RLB_ERR_USAGE, 1,
-                        "a CURVE key must be 40 characters of Z85 text (rlbench keygen prints them)");
+        return rlb_fail(
+            failure, RLB_ERR_USAGE, 1,
+            "a CURVE key must be 40 characters of Z85 text (rlbench keygen prints them)");
     return RLB_OK;
 }
 

@@ -43,9 +43,10 @@ static int hex4(reader *in, unsigned *out)
         if (in->at >= in->end)
             return 0;
         char c = *in->at;
-        unsigned digit = c >= '0' && c <= '9' ? (unsigned)(c - '0')
-                       : c >= 'a' && c <= 'f' ? (unsigned)(c - 'a' + 10)
-                       : c >= 'A' && c <= 'F' ? (unsigned)(c - 'A' + 10) : 16u;
+        unsigned digit = c >= '0' && c <= '9'   ? (unsigned)(c - '0')
+                         : c >= 'a' && c <= 'f' ? (unsigned)(c - 'a' + 10)
+                         : c >= 'A' && c <= 'F' ? (unsigned)(c - 'A' + 10)
+                                                : 16u;
         if (digit == 16)
             return 0;
         *out = *out * 16 + digit;
@@ -103,7 +104,7 @@ static int parse_string(reader *in, char **text, size_t *length)
         unsigned code, low;
         if (c != 'u' || !hex4(in, &code))
             break;
-        if (code >= 0xd800 && code < 0xdc00) {  /* a surrogate pair */
+        if (code >= 0xd800 && code < 0xdc00) { /* a surrogate pair */
             if (!literal(in, "\\u") || !hex4(in, &low) || low < 0xdc00 || low >= 0xe000)
                 break;
             code = 0x10000 + ((code - 0xd800) << 10) + (low - 0xdc00);
@@ -193,7 +194,7 @@ static int parse_container(reader *in, json *out, char close)
         json *item = grow(out);
         if (item == NULL)
             return 0;
-        out->count++;  /* counted before parsing, so json_free sees a half-built item */
+        out->count++; /* counted before parsing, so json_free sees a half-built item */
         if (!parse_value(in, item))
             return 0;
     } while (take(in, ','));

@@ -78,9 +78,9 @@ static json *load(const char *folder, const char *name)
 
 /* ---- logical values ---- */
 
-static const char *const DTYPE_NAMES[] = {NULL, "bool", "int8", "uint8", "int16", "uint16",
-                                          "int32", "uint32", "int64", "uint64", "float32",
-                                          "float64"};
+static const char *const DTYPE_NAMES[] = {NULL,    "bool",   "int8",    "uint8",
+                                          "int16", "uint16", "int32",   "uint32",
+                                          "int64", "uint64", "float32", "float64"};
 
 /* The wrapper's key if value is {"$ndarray"|"$bin"|"$ext"|"$float": ...}, else NULL. */
 static const char *wrapper(const json *value)
@@ -100,7 +100,9 @@ static double special_float(const json *value)
         return value->number;
     if (value->kind == JSON_INT)
         return value->negative ? -(double)value->magnitude : (double)value->magnitude;
-    return strcmp(value->text, "nan") == 0 ? NAN : strcmp(value->text, "inf") == 0 ? INFINITY : -INFINITY;
+    return strcmp(value->text, "nan") == 0   ? NAN
+           : strcmp(value->text, "inf") == 0 ? INFINITY
+                                             : -INFINITY;
 }
 
 static int64_t json_int(const json *value)
@@ -130,7 +132,7 @@ static void array_from_json(const json *value, rlb_array *out)
         } else if (out->dtype == RLB_FLOAT64) {
             double real = special_float(element);
             memcpy(bytes + i * item_size, &real, item_size);
-        } else {  /* little-endian: the low bytes of the int64 are the element */
+        } else { /* little-endian: the low bytes of the int64 are the element */
             int64_t integer = element->kind == JSON_INT ? json_int(element) : element->boolean;
             memcpy(bytes + i * item_size, &integer, item_size);
         }
@@ -154,7 +156,7 @@ static int ndarray_matches(const msgpack_object *object, const json *value)
         return 0;
     array_from_json(value, &want);
     int same = got.dtype == want.dtype && got.ndim == want.ndim
-            && memcmp(got.shape, want.shape, 4 * got.ndim) == 0;
+               && memcmp(got.shape, want.shape, 4 * got.ndim) == 0;
     size_t count = rlb_array_count(&want);
     for (size_t i = 0; same && i < count; i++) {
         if (got.dtype == RLB_FLOAT32 || got.dtype == RLB_FLOAT64)
@@ -178,29 +180,32 @@ static int matches(const msgpack_object *object, const json *value)
         return ndarray_matches(object, value);
     if (kind != NULL && strcmp(kind, "$bin") == 0)
         return object->type == MSGPACK_OBJECT_BIN
-            && bytes_match(object->via.bin.ptr, object->via.bin.size, json_get(value, "$bin"));
+               && bytes_match(object->via.bin.ptr, object->via.bin.size, json_get(value, "$bin"));
     if (kind != NULL && strcmp(kind, "$ext") == 0) {
         const json *ext = json_get(value, "$ext");
         return object->type == MSGPACK_OBJECT_EXT
-            && object->via.ext.type == json_int(json_get(ext, "code"))
-            && bytes_match(object->via.ext.ptr, object->via.ext.size, json_get(ext, "hex"));
+               && object->via.ext.type == json_int(json_get(ext, "code"))
+               && bytes_match(object->via.ext.ptr, object->via.ext.size, json_get(ext, "hex"));
     }
-    if (kind != NULL)  /* $float */
+    if (kind != NULL) /* $float */
         return (object->type == MSGPACK_OBJECT_FLOAT64 || object->type == MSGPACK_OBJECT_FLOAT32)
-            && same_double(object->via.f64, special_float(json_get(value, "$float")));
+               && same_double(object->via.f64, special_float(json_get(value, "$float")));
     switch (value->kind) {
     case JSON_NULL: return object->type == MSGPACK_OBJECT_NIL;
-    case JSON_BOOL: return object->type == MSGPACK_OBJECT_BOOLEAN && object->via.boolean == value->boolean;
+    case JSON_BOOL:
+        return object->type == MSGPACK_OBJECT_BOOLEAN && object->via.boolean == value->boolean;
     case JSON_INT:
         if (value->negative)
-            return object->type == MSGPACK_OBJECT_NEGATIVE_INTEGER && object->via.i64 == json_int(value);
-        return object->type == MSGPACK_OBJECT_POSITIVE_INTEGER && object->via.u64 == value->magnitude;
+            return object->type == MSGPACK_OBJECT_NEGATIVE_INTEGER
+                   && object->via.i64 == json_int(value);
+        return object->type == MSGPACK_OBJECT_POSITIVE_INTEGER
+               && object->via.u64 == value->magnitude;
     case JSON_FLOAT:
         return (object->type == MSGPACK_OBJECT_FLOAT64 || object->type == MSGPACK_OBJECT_FLOAT32)
-            && same_double(object->via.f64, value->number);
+               && same_double(object->via.f64, value->number);
     case JSON_STRING:
         return object->type == MSGPACK_OBJECT_STR && object->via.str.size == value->length
-            && memcmp(object->via.str.ptr, value->text, value->length) == 0;
+               && memcmp(object->via.str.ptr, value->text, value->length) == 0;
     case JSON_ARRAY:
         if (object->type != MSGPACK_OBJECT_ARRAY || object->via.array.size != value->count)
             return 0;
@@ -211,7 +216,7 @@ static int matches(const msgpack_object *object, const json *value)
     case JSON_OBJECT:
         if (object->type != MSGPACK_OBJECT_MAP || object->via.map.size != value->count)
             return 0;
-        for (size_t i = 0; i < value->count; i++)  /* same keys in the same order */
+        for (size_t i = 0; i < value->count; i++) /* same keys in the same order */
             if (!rlb_is_str(&object->via.map.ptr[i].key, value->keys[i])
                 || !matches(&object->via.map.ptr[i].val, &value->items[i]))
                 return 0;
@@ -309,8 +314,9 @@ static int decodes_to(const char *hex, const json *value)
     unsigned char *bytes = from_hex(hex, &size);
     msgpack_unpacked unpacked;
     msgpack_unpacked_init(&unpacked);
-    int ok = msgpack_unpack_next(&unpacked, (const char *)bytes, size, &offset) == MSGPACK_UNPACK_SUCCESS
-          && offset == size && matches(&unpacked.data, value);
+    int ok =
+        msgpack_unpack_next(&unpacked, (const char *)bytes, size, &offset) == MSGPACK_UNPACK_SUCCESS
+        && offset == size && matches(&unpacked.data, value);
     msgpack_unpacked_destroy(&unpacked);
     free(bytes);
     return ok;
@@ -323,11 +329,13 @@ static void values_file(const json *vectors)
     for (size_t i = 0; i < vectors->count; i++) {
         const json *vector = &vectors->items[i];
         const char *name = json_get(vector, "name")->text, *hex = json_get(vector, "hex")->text;
-        const json *value = json_get(vector, "value"), *alternatives = json_get(vector, "also_decodes_from");
+        const json *value = json_get(vector, "value"),
+                   *alternatives = json_get(vector, "also_decodes_from");
         check(decodes_to(hex, value), "values", name, "decode");
         check(encodes_to(value, hex), "values", name, "encode");
         for (size_t k = 0; alternatives && k < alternatives->count; k++)
-            check(decodes_to(alternatives->items[k].text, value), "values", name, "also_decodes_from");
+            check(decodes_to(alternatives->items[k].text, value), "values", name,
+                  "also_decodes_from");
     }
 }
 
@@ -368,7 +376,7 @@ static int build_request(const json *message, msgpack_packer *packer)
         free(a.data);
     } else if (strcmp(type, "step") == 0 || strcmp(type, "act") == 0) {
         const json *actions = json_get(message, "actions");
-        built = wrapper(actions) != NULL;  /* a tuple of batches: not a form the C API sends */
+        built = wrapper(actions) != NULL; /* a tuple of batches: not a form the C API sends */
         if (built) {
             array_from_json(actions, &a);
             rlb_pack_actions(packer, type, id, &a);
@@ -405,7 +413,8 @@ static void messages_file(const json *vectors)
             msgpack_sbuffer_init(&buffer);
             msgpack_packer_init(&packer, &buffer, msgpack_sbuffer_write);
             if (build_request(message, &packer))
-                check(same_bytes(hex, buffer.data, buffer.size), "messages", name, "request builder");
+                check(same_bytes(hex, buffer.data, buffer.size), "messages", name,
+                      "request builder");
             msgpack_sbuffer_destroy(&buffer);
         }
     }
@@ -442,13 +451,14 @@ static void frames_file(const json *vectors)
         check(rlb_frame_read(fd, RLB_MAX_FRAME, 0, &more, &body_size, &failure) == RLB_ERR_CLOSED,
               "frames", name, "clean end after the frame");
         close(fd);
-        if (message->kind == JSON_NULL) {  /* frame_empty_body: framing fine, body not */
+        if (message->kind == JSON_NULL) { /* frame_empty_body: framing fine, body not */
             msgpack_unpacked unpacked;
             msgpack_unpacked_init(&unpacked);
-            check(rlb_decode_message(body, size - 4, &unpacked, &failure) == RLB_ERR_MALFORMED_MESSAGE,
+            check(rlb_decode_message(body, size - 4, &unpacked, &failure)
+                      == RLB_ERR_MALFORMED_MESSAGE,
                   "frames", name, "body_error");
             msgpack_unpacked_destroy(&unpacked);
-        } else {  /* Writing: the message through the framing gives exactly the bytes. */
+        } else { /* Writing: the message through the framing gives exactly the bytes. */
             msgpack_sbuffer buffer;
             msgpack_packer packer;
             int ends[2];
@@ -456,12 +466,14 @@ static void frames_file(const json *vectors)
             msgpack_sbuffer_init(&buffer);
             msgpack_packer_init(&packer, &buffer, msgpack_sbuffer_write);
             pack_value(&packer, message);
-            check(pipe(ends) == 0 && rlb_frame_write(ends[1], buffer.data, buffer.size, &failure) == RLB_OK,
+            check(pipe(ends) == 0
+                      && rlb_frame_write(ends[1], buffer.data, buffer.size, &failure) == RLB_OK,
                   "frames", name, "write");
             close(ends[1]);
             ssize_t got = read(ends[0], written, sizeof written);
             close(ends[0]);
-            check(got >= 0 && same_bytes(hex, written, (size_t)got), "frames", name, "written bytes");
+            check(got >= 0 && same_bytes(hex, written, (size_t)got), "frames", name,
+                  "written bytes");
             msgpack_sbuffer_destroy(&buffer);
         }
         free(body);
@@ -503,11 +515,12 @@ static void invalid_file(const json *vectors)
         }
         char *body = NULL;
         size_t body_size;
-        rlb_error expected = strcmp(error, "truncated") == 0 ? RLB_ERR_TRUNCATED : RLB_ERR_FRAME_TOO_LARGE;
+        rlb_error expected =
+            strcmp(error, "truncated") == 0 ? RLB_ERR_TRUNCATED : RLB_ERR_FRAME_TOO_LARGE;
         check(rlb_frame_read(fd, RLB_MAX_FRAME, 0, &body, &body_size, &failure) == expected
                   && failure.fatal,
               "invalid", name, error);
-        if (expected == RLB_ERR_FRAME_TOO_LARGE) {  /* the body was left unread */
+        if (expected == RLB_ERR_FRAME_TOO_LARGE) { /* the body was left unread */
             char rest[64];
             ssize_t left = read(fd, rest, sizeof rest);
             check(left == (ssize_t)(size - consumed - 4), "invalid", name, "body not read");
@@ -519,8 +532,10 @@ static void invalid_file(const json *vectors)
 
 int main(int argc, char **argv)
 {
-    static const char *const FILES[] = {"values.json", "messages.json", "frames.json", "invalid.json"};
-    static void (*const RUN[])(const json *) = {values_file, messages_file, frames_file, invalid_file};
+    static const char *const FILES[] = {"values.json", "messages.json", "frames.json",
+                                        "invalid.json"};
+    static void (*const RUN[])(const json *) = {values_file, messages_file, frames_file,
+                                                invalid_file};
     if (argc != 2) {
         fprintf(stderr, "usage: %s PROTOCOL_VECTORS_FOLDER\n", argv[0]);
         return 2;
@@ -530,7 +545,8 @@ int main(int argc, char **argv)
         const json *vectors = json_get(document, "vectors");
         int before = checks;
         RUN[f](vectors);
-        printf("test_codec: %s: %zu vectors, %d checks\n", FILES[f], vectors->count, checks - before);
+        printf("test_codec: %s: %zu vectors, %d checks\n", FILES[f], vectors->count,
+               checks - before);
         json_free(document);
     }
     printf("test_codec: %d checks, %d failures\n", checks, failures);

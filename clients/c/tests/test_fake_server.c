@@ -17,8 +17,7 @@
 #include "check.h"
 
 static json *messages;
-static int to_client[2], from_client[2];  /* [1] of to_client and [0] of from_client are ours */
-
+static int to_client[2], from_client[2]; /* [1] of to_client and [0] of from_client are ours */
 
 static void write_bytes(const void *bytes, size_t size)
 {
@@ -117,8 +116,8 @@ static rlb_session *open_session(const char *welcome, const rlb_options *options
 
 /* A session replayed from the vectors: it sends the request vector `hello` and gets the reply
  * vector `welcome`. */
-static rlb_session *replayed_session(const char *welcome, const char *access, const rlb_options *options,
-                                     const char *hello)
+static rlb_session *replayed_session(const char *welcome, const char *access,
+                                     const rlb_options *options, const char *hello)
 {
     char address[64];
     rlb_session *session;
@@ -149,7 +148,8 @@ static void discrete_session(void)
     rlb_session *session = replayed_session("welcome_discrete", "explicit", &options, "hello");
     const rlb_welcome *welcome = rlb_welcome_info(session);
     CHECK(welcome != NULL && strcmp(welcome->problem, "kakade-two-state-v1") == 0);
-    CHECK(welcome && welcome->action_space.kind == RLB_SPACE_DISCRETE && welcome->action_space.n == 2);
+    CHECK(welcome && welcome->action_space.kind == RLB_SPACE_DISCRETE
+          && welcome->action_space.n == 2);
     CHECK(welcome && welcome->state_space != NULL && strcmp(welcome->explicit_form, "tables") == 0);
     CHECK(welcome && welcome->max_frame == 67108864 && welcome->max_reply == 67108864
           && welcome->max_checkpoints == 20 && welcome->checkpoint_episodes == 10);
@@ -209,15 +209,18 @@ static void discrete_session(void)
 static void box_session(void)
 {
     rlb_options options = {.instances = 3, .client_name = "rlbench-python/1"};
-    rlb_session *session = replayed_session("welcome_box", "generative", &options, "hello_generative");
+    rlb_session *session =
+        replayed_session("welcome_box", "generative", &options, "hello_generative");
     const rlb_welcome *welcome = rlb_welcome_info(session);
     CHECK(welcome && welcome->observation_space.kind == RLB_SPACE_BOX
-          && welcome->observation_space.size == 2 && rlb_array_f64(&welcome->observation_space.low, 0) == -1.2);
+          && welcome->observation_space.size == 2
+          && rlb_array_f64(&welcome->observation_space.low, 0) == -1.2);
 
     rlb_array states, observations;
     serve("start_reply_box");
     CHECK(rlb_start(session, NULL, 2, &states, &observations) == RLB_OK && sent("start_count"));
-    CHECK(states.ndim == 2 && states.shape[1] == 2 && ((double *)states.data)[0] == -0.4645606286049796);
+    CHECK(states.ndim == 2 && states.shape[1] == 2
+          && ((double *)states.data)[0] == -0.4645606286049796);
 
     double from[] = {-0.5, 0.0, 0.45, 0.05};
     int64_t actions[] = {2, 2};
@@ -225,12 +228,14 @@ static void box_session(void)
     rlb_array action_batch = {.dtype = RLB_INT64, .ndim = 1, .shape = {2}, .data = actions};
     rlb_transitions transitions;
     serve("sample_reply_box");
-    CHECK(rlb_sample(session, &state_batch, &action_batch, NULL, &transitions) == RLB_OK && sent("sample"));
+    CHECK(rlb_sample(session, &state_batch, &action_batch, NULL, &transitions) == RLB_OK
+          && sent("sample"));
 
     int64_t which[] = {0, 2};
     rlb_array instances;
     serve("reset_reply_box");
-    CHECK(rlb_reset(session, which, 2, &instances, &observations) == RLB_OK && sent("reset_instances"));
+    CHECK(rlb_reset(session, which, 2, &instances, &observations) == RLB_OK
+          && sent("reset_instances"));
     CHECK(rlb_array_i64(&instances, 1) == 2 && observations.shape[0] == 2);
     finish(session);
 }
@@ -283,25 +288,27 @@ static void trace_session(void)
     serve_body(buffer.data, buffer.size);
     CHECK(rlb_step(session, &action_batch, &steps) == RLB_OK);
     CHECK(steps.observations.dtype == RLB_FLOAT64 && steps.observations.ndim == 2
-          && ((double *)steps.observations.data)[2] == 1.5 && ((double *)steps.observations.data)[3] == -1);
+          && ((double *)steps.observations.data)[2] == 1.5
+          && ((double *)steps.observations.data)[3] == -1);
     CHECK(steps.rewards.dtype == RLB_INT64 && rlb_array_i64(&steps.rewards, 1) == 7);
     CHECK(steps.truncated.dtype == RLB_BOOL && rlb_array_i64(&steps.truncated, 1) == 1);
-    buffer.data[buffer.size - 1] = (char)0xc0;  /* a nil among the flags */
+    buffer.data[buffer.size - 1] = (char)0xc0; /* a nil among the flags */
     serve_body(buffer.data, buffer.size);
     CHECK(rlb_step(session, &action_batch, &steps) == RLB_ERR_BAD_REPLY && !rlb_is_closed(session));
     msgpack_sbuffer_destroy(&buffer);
     CHECK(drained() && drained());
 
-
     rlb_transitions transitions;
-    CHECK(rlb_sample(session, &action_batch, &action_batch, NULL, &transitions) == RLB_ERR_ACCESS_DENIED);
+    CHECK(rlb_sample(session, &action_batch, &action_batch, NULL, &transitions)
+          == RLB_ERR_ACCESS_DENIED);
     finish(session);
 }
 
 static void factored_session(void)
 {
     rlb_options options = {.client_name = "rlbench-python/1"};
-    rlb_session *session = replayed_session("welcome_factored_spaces", "explicit", &options, "hello");
+    rlb_session *session =
+        replayed_session("welcome_factored_spaces", "explicit", &options, "hello");
     const rlb_welcome *welcome = rlb_welcome_info(session);
     CHECK(welcome && welcome->state_space->kind == RLB_SPACE_MULTI_DISCRETE
           && welcome->state_space->size == 2 && rlb_array_i64(&welcome->state_space->starts, 1) == 0
@@ -310,8 +317,10 @@ static void factored_session(void)
     rlb_factored_tables factored;
     serve("factored_reply");
     CHECK(rlb_factored(session, &factored) == RLB_OK && sent("factored"));
-    CHECK(factored.transition_count == 2 && factored.reward_count == 2 && factored.start_count == 2);
-    CHECK(factored.transition[1].table.ndim == 4 && rlb_array_i64(&factored.transition[1].state_parents, 0) == 1);
+    CHECK(factored.transition_count == 2 && factored.reward_count == 2
+          && factored.start_count == 2);
+    CHECK(factored.transition[1].table.ndim == 4
+          && rlb_array_i64(&factored.transition[1].state_parents, 0) == 1);
     CHECK(rlb_array_f64(&factored.transition[0].table, 12) == 0.050000000000000044);
     CHECK(factored.start[1].dtype == RLB_FLOAT64 && factored.start[1].shape[0] == 2);
     finish(session);
@@ -341,11 +350,12 @@ static void planner_session(void)
     serve("observe_after_act");
     serve("pong");
     serve("result");
-    CHECK(rlb_evaluate(session, planning_policy, session, &result) == RLB_OK && result.episodes == 4);
-    for (int request = 0; request < 5; request++)  /* evaluate, ping, act, ping, act */
+    CHECK(rlb_evaluate(session, planning_policy, session, &result) == RLB_OK
+          && result.episodes == 4);
+    for (int request = 0; request < 5; request++) /* evaluate, ping, act, ping, act */
         CHECK(drained());
 
-    serve("observe");  /* a policy that gives up leaves a usable session */
+    serve("observe"); /* a policy that gives up leaves a usable session */
     CHECK(rlb_evaluate(session, planning_policy, NULL, &result) == RLB_ERR_POLICY
           && !rlb_is_closed(session));
     finish(session);
@@ -359,7 +369,7 @@ static void bad_replies(void)
     rlb_session *session = open_session("welcome_discrete", NULL, &status);
     CHECK(status == RLB_OK);
 
-    serve_body("\xc1", 1);  /* garbage: framing intact, so the session goes on */
+    serve_body("\xc1", 1); /* garbage: framing intact, so the session goes on */
     CHECK(rlb_ping(session) == RLB_ERR_MALFORMED_MESSAGE && !rlb_last_error_fatal(session));
     static const char TRAILING[] = "\x82\xa4type\xa4pong\xa2id\x02\xc0";
     serve_body(TRAILING, sizeof TRAILING - 1);
@@ -368,9 +378,9 @@ static void bad_replies(void)
     CHECK(rlb_ping(session) == RLB_OK && rlb_last_error(session) == RLB_OK);
 
     rlb_explicit_tables tables;
-    serve("pong");  /* an unexpected message type */
+    serve("pong"); /* an unexpected message type */
     CHECK(rlb_tables(session, &tables) == RLB_ERR_BAD_REPLY && !rlb_is_closed(session));
-    serve("reset_reply_discrete");  /* the expected type without its fields */
+    serve("reset_reply_discrete"); /* the expected type without its fields */
     CHECK(rlb_tables(session, &tables) == RLB_ERR_BAD_REPLY);
 
     int64_t zero[] = {0, 0};
@@ -378,17 +388,24 @@ static void bad_replies(void)
     rlb_transitions transitions;
     serve("error_budget_exhausted");
     CHECK(rlb_sample(session, &batch, &batch, NULL, &transitions) == RLB_ERR_BUDGET_EXHAUSTED);
-    CHECK(!rlb_last_error_fatal(session) && strcmp(rlb_last_error_code(session), "budget_exhausted") == 0);
+    CHECK(!rlb_last_error_fatal(session)
+          && strcmp(rlb_last_error_code(session), "budget_exhausted") == 0);
     CHECK(strcmp(rlb_last_error_message(session),
-                 "sample of 2 would exceed the budget: 99999 of 100000 samples used") == 0);
+                 "sample of 2 would exceed the budget: 99999 of 100000 samples used")
+          == 0);
 
-    static const char UNKNOWN[] = "\x84\xa4type\xa5""error\xa4""code\xa9""brand_new\xa5""fatal\xc2"
+    static const char UNKNOWN[] = "\x84\xa4type\xa5"
+                                  "error\xa4"
+                                  "code\xa9"
+                                  "brand_new\xa5"
+                                  "fatal\xc2"
                                   "\xa7message\xa1x";
     serve_body(UNKNOWN, sizeof UNKNOWN - 1);
-    CHECK(rlb_ping(session) == RLB_ERR_UNKNOWN_CODE && strcmp(rlb_last_error_code(session), "brand_new") == 0);
+    CHECK(rlb_ping(session) == RLB_ERR_UNKNOWN_CODE
+          && strcmp(rlb_last_error_code(session), "brand_new") == 0);
     CHECK(!rlb_is_closed(session));
 
-    serve("error_protocol_mismatch");  /* fatal: the session is over */
+    serve("error_protocol_mismatch"); /* fatal: the session is over */
     CHECK(rlb_ping(session) == RLB_ERR_PROTOCOL_MISMATCH && rlb_last_error_fatal(session));
     CHECK(rlb_is_closed(session) && rlb_ping(session) == RLB_ERR_CLOSED);
     finish(session);
@@ -398,26 +415,26 @@ static void broken_streams(void)
 {
     rlb_error status;
     rlb_session *session = open_session("welcome_discrete", NULL, &status);
-    write_bytes("\xff\xff\xff\xff\x00\x00", 6);  /* oversized: refused without reading on */
+    write_bytes("\xff\xff\xff\xff\x00\x00", 6); /* oversized: refused without reading on */
     CHECK(rlb_ping(session) == RLB_ERR_FRAME_TOO_LARGE && rlb_is_closed(session));
     rlb_close(session);
     close_ours();
 
     session = open_session("welcome_discrete", NULL, &status);
     write_bytes("\x00\x00\x00\x0f\x82\xa4typ", 9);
-    close(to_client[1]);  /* the stream ends inside the frame */
+    close(to_client[1]); /* the stream ends inside the frame */
     CHECK(rlb_ping(session) == RLB_ERR_TRUNCATED && rlb_last_error_fatal(session));
     rlb_close(session);
     close(from_client[0]);
 
     session = open_session("welcome_discrete", NULL, &status);
-    close(to_client[1]);  /* a clean end of stream */
+    close(to_client[1]); /* a clean end of stream */
     CHECK(rlb_ping(session) == RLB_ERR_CLOSED && rlb_is_closed(session));
     rlb_close(session);
     close(from_client[0]);
 
     session = open_session("welcome_discrete", NULL, &status);
-    close(from_client[0]);  /* the server vanished: EPIPE, not a SIGPIPE death */
+    close(from_client[0]); /* the server vanished: EPIPE, not a SIGPIPE death */
     CHECK(rlb_ping(session) == RLB_ERR_CLOSED);
     rlb_close(session);
     close(to_client[1]);
@@ -436,7 +453,7 @@ static void broken_streams(void)
 
     char address[64];
     new_pipes(address, sizeof address);
-    close(to_client[1]);  /* the server dies before the welcome */
+    close(to_client[1]); /* the server dies before the welcome */
     CHECK(rlb_connect(&session, address, "explicit", NULL) == RLB_ERR_CLOSED);
     rlb_close(session);
     close(from_client[0]);
@@ -449,9 +466,9 @@ static void broken_streams(void)
     CHECK(rlb_spawn(&session, missing, "reset", NULL) == RLB_ERR_SYSTEM
           && strstr(rlb_last_error_message(session), "No such file") != NULL);
     rlb_close(session);
-    char *echo[] = {"cat", NULL};  /* a "server" that echoes: its reply to hello is a hello */
+    char *echo[] = {"cat", NULL}; /* a "server" that echoes: its reply to hello is a hello */
     CHECK(rlb_spawn(&session, echo, "reset", NULL) == RLB_ERR_BAD_REPLY && !rlb_is_closed(session));
-    CHECK(rlb_close(session) == RLB_ERR_BAD_REPLY);  /* and cat, waited for, is gone */
+    CHECK(rlb_close(session) == RLB_ERR_BAD_REPLY); /* and cat, waited for, is gone */
     CHECK(rlb_ping(NULL) == RLB_ERR_USAGE && rlb_is_closed(NULL) && rlb_welcome_info(NULL) == NULL);
 }
 

@@ -1,9 +1,10 @@
 /* test_zmq: the ZeroMQ transport against a scripted ROUTER server in a thread.
  *
  * ipc: a session, a reply of two frames (malformed, not fatal), a silent server (the
- * deadline), a server that drops the connection (closed, without a deadline). tcp with CURVE and a ZAP handler that admits one client key: keys from options
- * and from the environment work; a refused key, no keys and a wrong server key are each
- * reported as unauthorized at once (well before the deadline); unusable key text is usage. */
+ * deadline), a server that drops the connection (closed, without a deadline). tcp with CURVE and a
+ * ZAP handler that admits one client key: keys from options and from the environment work; a
+ * refused key, no keys and a wrong server key are each reported as unauthorized at once (well
+ * before the deadline); unusable key text is usage. */
 #define _GNU_SOURCE
 #include <pthread.h>
 #include <stdio.h>
@@ -72,7 +73,8 @@ static int answer(void *router)
         for (int frame = 0; frame < script.frames[0]; frame++)
             send_hex(router, script.replies[0], frame + 1 < script.frames[0]);
         script.count--;
-        memmove(script.replies, script.replies + 1, sizeof script.replies[0] * (size_t)script.count);
+        memmove(script.replies, script.replies + 1,
+                sizeof script.replies[0] * (size_t)script.count);
         memmove(script.frames, script.frames + 1, sizeof script.frames[0] * (size_t)script.count);
     }
     pthread_mutex_unlock(&script.lock);
@@ -101,7 +103,7 @@ static void authenticate(void *handler)
     uint8_t admitted[32];
     zmq_z85_decode(admitted, client_public);
     int ok = count == 7 && zmq_msg_size(&frames[6]) == 32
-          && memcmp(zmq_msg_data(&frames[6]), admitted, 32) == 0;
+             && memcmp(zmq_msg_data(&frames[6]), admitted, 32) == 0;
     zmq_send(handler, "1.0", 3, ZMQ_SNDMORE);
     zmq_send(handler, zmq_msg_data(&frames[1]), zmq_msg_size(&frames[1]), ZMQ_SNDMORE);
     zmq_send(handler, ok ? "200" : "400", 3, ZMQ_SNDMORE);
@@ -128,15 +130,15 @@ static void *serve(void *unused)
     size_t size = sizeof tcp_address;
     zmq_getsockopt(tcp, ZMQ_LAST_ENDPOINT, tcp_address, &size);
     pthread_mutex_lock(&script.lock);
-    script.stop = 0;  /* ready */
+    script.stop = 0; /* ready */
     pthread_mutex_unlock(&script.lock);
-    for (int round = 0; round < 3000; round++) {  /* at most 3000 * 20 ms */
-        zmq_pollitem_t items[] = {{handler, 0, ZMQ_POLLIN, 0}, {ipc, 0, ZMQ_POLLIN, 0},
-                                  {tcp, 0, ZMQ_POLLIN, 0}};
+    for (int round = 0; round < 3000; round++) { /* at most 3000 * 20 ms */
+        zmq_pollitem_t items[] = {
+            {handler, 0, ZMQ_POLLIN, 0}, {ipc, 0, ZMQ_POLLIN, 0}, {tcp, 0, ZMQ_POLLIN, 0}};
         zmq_poll(items, 3, 20);
         if (items[0].revents & ZMQ_POLLIN)
             authenticate(handler);
-        if ((items[1].revents & ZMQ_POLLIN) && !answer(ipc)) {  /* a server restart */
+        if ((items[1].revents & ZMQ_POLLIN) && !answer(ipc)) { /* a server restart */
             zmq_close(ipc);
             ipc = bound_router(ipc_address);
         }
@@ -173,10 +175,10 @@ static void ipc_sessions(void)
     CHECK(rlb_ping(session) == RLB_ERR_MALFORMED_MESSAGE && !rlb_is_closed(session));
     expect("pong", 1);
     CHECK(rlb_ping(session) == RLB_OK);
-    CHECK(rlb_ping(session) == RLB_ERR_TIMEOUT && rlb_is_closed(session));  /* silence */
+    CHECK(rlb_ping(session) == RLB_ERR_TIMEOUT && rlb_is_closed(session)); /* silence */
     CHECK(rlb_close(session) == RLB_OK);
 
-    options.timeout_ms = 0;  /* no deadline: only the disconnect can end the wait */
+    options.timeout_ms = 0; /* no deadline: only the disconnect can end the wait */
     expect("welcome_discrete", 1);
     CHECK(rlb_connect(&session, ipc_address, "explicit", &options) == RLB_OK);
     expect(NULL, 0);
@@ -214,9 +216,11 @@ static void tcp_sessions(void)
     unsetenv("RLBENCH_SERVER_KEY");
     unsetenv("RLBENCH_CLIENT_KEY");
 
-    CHECK(tcp_session(server_public, other_secret, &seconds) == RLB_ERR_UNAUTHORIZED && seconds < 2);
+    CHECK(tcp_session(server_public, other_secret, &seconds) == RLB_ERR_UNAUTHORIZED
+          && seconds < 2);
     CHECK(tcp_session(NULL, NULL, &seconds) == RLB_ERR_UNAUTHORIZED && seconds < 2);
-    CHECK(tcp_session(other_public, client_secret, &seconds) == RLB_ERR_UNAUTHORIZED && seconds < 2);
+    CHECK(tcp_session(other_public, client_secret, &seconds) == RLB_ERR_UNAUTHORIZED
+          && seconds < 2);
     CHECK(tcp_session("too short", client_secret, &seconds) == RLB_ERR_USAGE);
     CHECK(tcp_session(server_public, NULL, &seconds) == RLB_ERR_USAGE);
 }
@@ -239,7 +243,7 @@ int main(void)
     script.stop = 1;
     pthread_t server;
     pthread_create(&server, NULL, serve, NULL);
-    for (int tries = 0; tries < 500; tries++) {  /* until the sockets are bound */
+    for (int tries = 0; tries < 500; tries++) { /* until the sockets are bound */
         pthread_mutex_lock(&script.lock);
         int ready = script.stop == 0;
         pthread_mutex_unlock(&script.lock);

@@ -51,7 +51,7 @@ static double pipe_pingpong_median(void)
     if (pipe(there) != 0 || pipe(back) != 0)
         return -1;
     pid_t child = fork();
-    if (child == 0) {  /* echo every word until the stream ends */
+    if (child == 0) { /* echo every word until the stream ends */
         close(there[1]);
         close(back[0]);
         while (read(there[0], word, 4) == 4 && write(back[1], word, 4) == 4)
@@ -68,7 +68,7 @@ static double pipe_pingpong_median(void)
         if (round >= WARMUP)
             samples[round - WARMUP] = now_us() - start;
     }
-    close(there[1]);  /* the child sees the end and exits */
+    close(there[1]); /* the child sees the end and exits */
     close(back[0]);
     if (child > 0)
         waitpid(child, NULL, 0);
@@ -85,7 +85,8 @@ static int time_steps(char **server, int steps, double *samples)
     rlb_array actions = {.dtype = RLB_INT64, .ndim = 1, .shape = {1}, .data = &action};
     if (rlb_spawn(&session, server, "reset", NULL) != RLB_OK
         || rlb_reset(session, NULL, 0, &instances, &observations) != RLB_OK) {
-        fprintf(stderr, "rlb-bench: %s\n", session ? rlb_last_error_message(session) : "out of memory");
+        fprintf(stderr, "rlb-bench: %s\n",
+                session ? rlb_last_error_message(session) : "out of memory");
         rlb_close(session);
         return 0;
     }

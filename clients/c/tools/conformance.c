@@ -83,7 +83,7 @@ static void print_batch(const char *key, const rlb_array *array, int last)
 
 static void print_error(rlb_error error)
 {
-    const char *code = "connection_closed";  /* every client-side failure */
+    const char *code = "connection_closed"; /* every client-side failure */
     if (error >= RLB_ERR_MALFORMED_MESSAGE && error <= RLB_ERR_UNAUTHORIZED)
         code = rlb_error_name(error);
     else if (error == RLB_ERR_UNKNOWN_CODE)
@@ -94,7 +94,10 @@ static void print_error(rlb_error error)
 
 /* ---- arguments ---- */
 
-static int64_t integer(const char *word) { return strtoll(word, NULL, 10); }
+static int64_t integer(const char *word)
+{
+    return strtoll(word, NULL, 10);
+}
 
 /* A batch of `count` copies of the state in words (one number per element of the space).
  * Without a state space (hidden below generative) the words go as float64, as the
@@ -167,8 +170,8 @@ static rlb_error tables_command(void)
     if (error != RLB_OK)
         return error;
     printf("{\"ok\":{\"num_states\":%lld,\"num_actions\":%lld,\"num_observations\":%lld,"
-           "\"transition\":{", (long long)t.num_states, (long long)t.num_actions,
-           (long long)t.num_observations);
+           "\"transition\":{",
+           (long long)t.num_states, (long long)t.num_actions, (long long)t.num_observations);
     print_all("state", &t.transition.state, 0);
     print_all("action", &t.transition.action, 0);
     print_all("next_state", &t.transition.next_state, 0);
@@ -220,12 +223,13 @@ static rlb_error sample_command(const char *command, char **words, int count)
     int64_t actions[MAX_BATCH];
     int batched = strcmp(command, "sample_batch") == 0;
     int seeded = strcmp(command, "sample_unseeded") != 0;
-    int first = seeded + batched;  /* index of ACTION */
+    int first = seeded + batched; /* index of ACTION */
     if (count < first + 2)
         return RLB_ERR_USAGE;
     size_t n = batched ? (size_t)integer(words[1]) : 1;
     rlb_array states;
-    if (n > MAX_BATCH || !state_batch(words + first + 1, count - first - 1, n, &states, integers, reals))
+    if (n > MAX_BATCH
+        || !state_batch(words + first + 1, count - first - 1, n, &states, integers, reals))
         return RLB_ERR_USAGE;
     for (size_t i = 0; i < n; i++) {
         seeds[i] = seeded ? strtoull(words[0], NULL, 10) + i : 0;
@@ -294,12 +298,12 @@ static rlb_error evaluate_command(int checkpoint, char **words, int count)
         return RLB_ERR_USAGE;
     int64_t action = integer(words[0]);
     rlb_result result;
-    rlb_error error = (checkpoint ? rlb_checkpoint : rlb_evaluate)(session, constant_policy, &action,
-                                                                    &result);
+    rlb_error error =
+        (checkpoint ? rlb_checkpoint : rlb_evaluate)(session, constant_policy, &action, &result);
     if (error != RLB_OK)
         return error;
     fputs("{\"ok\":{", stdout);
-    if (checkpoint) {  /* the record's own number, read from its JSON */
+    if (checkpoint) { /* the record's own number, read from its JSON */
         const char *field = strstr(result.record_json, "\"checkpoint\":");
         if (field == NULL)
             return RLB_ERR_BAD_REPLY;
@@ -314,10 +318,9 @@ static rlb_error evaluate_command(int checkpoint, char **words, int count)
 
 static int is_session_command(const char *command)
 {
-    static const char *const COMMANDS[] = {"ping", "tables", "start", "start_batch",
-                                           "start_count", "sample", "sample_batch",
-                                           "sample_unseeded", "reset", "step", "evaluate",
-                                           "checkpoint"};
+    static const char *const COMMANDS[] = {
+        "ping",         "tables",          "start", "start_batch", "start_count", "sample",
+        "sample_batch", "sample_unseeded", "reset", "step",        "evaluate",    "checkpoint"};
     for (size_t i = 0; i < sizeof COMMANDS / sizeof *COMMANDS; i++)
         if (strcmp(command, COMMANDS[i]) == 0)
             return 1;
@@ -329,7 +332,8 @@ static void run(char *line)
 {
     char *words[MAX_WORDS];
     int count = 0;
-    for (char *word = strtok(line, " "); word != NULL && count < MAX_WORDS; word = strtok(NULL, " "))
+    for (char *word = strtok(line, " "); word != NULL && count < MAX_WORDS;
+         word = strtok(NULL, " "))
         words[count++] = word;
     if (count == 0) {
         puts("{\"error\":\"testee_unknown_command\",\"fatal\":false}");
@@ -342,7 +346,7 @@ static void run(char *line)
     if (strcmp(command, "connect") == 0) {
         error = connect_command(arguments, argument_count);
     } else if (strcmp(command, "close") == 0) {
-        rlb_close(session);  /* the reference ignores close's outcome too */
+        rlb_close(session); /* the reference ignores close's outcome too */
         session = NULL;
         error = RLB_OK;
         puts("{\"ok\":null}");
