@@ -37,9 +37,10 @@ def dynamics(x, x_dot, theta, theta_dot, force, cos, sin):
 def step(states: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """One Euler step for a batch: states (N, 4) = [x, x_dot, theta, theta_dot] and actions (N,)
     in {0, 1} give the next states and whether each episode terminated."""
+    x, x_dot, theta, theta_dot = states.T
     next_states = np.empty((len(states), 4))  # filled in place: np.stack costs more on small batches
     next_states[:, 0], next_states[:, 1], next_states[:, 2], next_states[:, 3] = dynamics(
-        *states.T, FORCE * (2.0 * actions - 1.0), np.cos, np.sin
+        x, x_dot, theta, theta_dot, FORCE * (2.0 * actions - 1.0), np.cos, np.sin
     )
     terminated = (np.abs(next_states[:, 0]) > X_THRESHOLD) | (np.abs(next_states[:, 2]) > THETA_THRESHOLD)
     return next_states, terminated
@@ -95,8 +96,9 @@ class CartPole(GenerativeProblem):
         return state, state.astype(np.float32)
 
     def sample(self, state, action, rng):
+        x, x_dot, theta, theta_dot = (float(v) for v in state)
         x, x_dot, theta, theta_dot = dynamics(
-            *(float(v) for v in state), FORCE if action == 1 else -FORCE, math.cos, math.sin
+            x, x_dot, theta, theta_dot, FORCE if action == 1 else -FORCE, math.cos, math.sin
         )
         next_state = np.array([x, x_dot, theta, theta_dot])
         return Transition(

@@ -102,6 +102,7 @@ def _tokenize(text: str, source: str) -> list[_Token]:
     for line, code in enumerate(lines, start=1):
         for match in _TOKEN.finditer(code.split("#", 1)[0]):
             kind = match.lastgroup
+            assert kind is not None  # every alternative of _TOKEN is a named group
             column = match.start(kind) + 1
             if kind == "malformed":
                 raise PomdpFormatError(
@@ -168,10 +169,10 @@ class _Parser:
         self.seen: dict[str, _Token] = {}
         self.discount = 1.0
         self.values = "reward"
-        self.count: dict[str, int | None] = {"state": None, "action": None, "observation": None}
+        self.count: dict[str, int] = {}  # per kind, once its states:, actions: or observations: is read
         self.names: dict[str, list[str] | None] = {"state": None, "action": None, "observation": None}
         self.index: dict[str, dict[str, int]] = {"state": {}, "action": {}, "observation": {}}
-        self.start: np.ndarray | None = None
+        self.start: np.ndarray | None = None  # as start: gives it; _prepare makes start_distribution
         self.start_token: _Token | None = None
         self.ready = False
         self.reward_ops: list[tuple] = []
@@ -304,8 +305,7 @@ class _Parser:
                 f"states:, actions: and observations: before {where})",
             )
         S, A, O = self.count["state"], self.count["action"], self.count["observation"]
-        if self.start is None:
-            self.start = np.full(S, 1.0 / S)
+        self.start_distribution = np.full(S, 1.0 / S) if self.start is None else self.start
         self.transition = np.zeros((A, S, S))
         self.transition_set = np.zeros((A, S), dtype=bool)
         self.transition_at = np.zeros((A, S, 2), dtype=np.int64)
@@ -382,7 +382,7 @@ class _Parser:
         return value
 
     def _numbers(self, count: int, probability: bool, what: str, expected: str) -> np.ndarray:
-        values = []
+        values: list[float] = []
         tokens = self.tokens
         token = tokens[self.position]
         while token.kind == "number" or token.kind == "sign":
@@ -403,7 +403,9 @@ class _Parser:
             )
         return np.array(values)
 
-    def _distribution(self, what: str, shape: tuple[int, ...], allowed: tuple[str, ...], expected: str):
+    def _distribution(
+        self, what: str, shape: tuple[int, ...], allowed: tuple[str, ...], expected: str
+    ) -> np.ndarray | str:
         """Probabilities of `shape`, or one of the keywords `allowed` (returned as a str)."""
         token = self._peek()
         if token.kind == "name" and token.text in ("uniform", "identity", "reset"):
@@ -447,7 +449,7 @@ class _Parser:
                 what, (S,), ("uniform", "reset"), f"a row of {S} probabilities, 'uniform' or 'reset'"
             )
             if isinstance(row, str):
-                row = np.full(S, 1.0 / S) if row == "uniform" else self.start
+                row = np.full(S, 1.0 / S) if row == "uniform" else self.start_distribution
             self.transition[a, s, :] = row
         else:
             self._next()
@@ -517,7 +519,7 @@ class _Parser:
         if self.start_token is not None:
             raise self._error(head, f"start is given twice (first on line {self.start_token.line})")
         self.start_token = head
-        S = self.count["state"]
+        S = self.count.get("state")
         if S is None:
             raise self._error(head, "start needs states: to be declared before it")
         token = self._next()
@@ -583,7 +585,7 @@ class _Parser:
             states=names["state"],
             actions=names["action"],
             observations=names["observation"],
-            start=self.start,
+            start=self.start_distribution,
             transition=transition,
             observation=observation,
             reward=reward + 0.0,
@@ -755,6 +757,7 @@ class CassandraPomdp(ExplicitProblem):
 
     id = "cassandra-pomdp"
     version = 1
+    state_space: Discrete
 
     def __init__(
         self,
@@ -809,7 +812,7 @@ class CassandraPomdp(ExplicitProblem):
         doc = (
             f"Cassandra POMDP {Path(model.source).name}: {len(model.states)} states, {len(model.actions)} "
             f"actions, {len(model.observations)} observations, discount {model.discount:g}.\n\n"
-            + inspect.cleandoc(CassandraPomdp.__doc__)
+            + inspect.cleandoc(CassandraPomdp.__doc__ or "")  # None only under python -OO
         )
         subclass = type(
             f"CassandraPomdp_{stem}",

@@ -84,6 +84,7 @@ class GymProblem(EnvironmentProblem):
         spec = gymnasium.spec(env_id)
         self._spec = dataclasses.replace(spec, max_episode_steps=None)
         self._make_kwargs = make_kwargs
+        # A gym: problem takes its id and version from its environment, not from its class.
         self.id = "gym-" + re.sub(r"[^a-z0-9]+", "-", spec.name.lower()).strip("-")
         self.version = spec.version if spec.version is not None else 1
         probe = self._make()

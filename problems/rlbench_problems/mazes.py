@@ -160,9 +160,11 @@ class GridMazeProblem(ExplicitProblem):
     The maze is built once per class, when the subclass is defined; the spaces follow from it.
     """
 
-    layout: ClassVar[tuple[str, ...]]
-    sensor: ClassVar[Sensor]
-    maze: ClassVar[GridMaze]
+    # Class attributes of the fixed mazes; a RandomMaze sets layout and maze per instance.
+    layout: tuple[str, ...]
+    maze: GridMaze
+    # Set as staticmethod(function), so that it does not bind as a method on an instance.
+    sensor: ClassVar[staticmethod[[GridMaze, Cell], Hashable]]
 
     action_space = Discrete(len(MOVES))
     discount = 1.0

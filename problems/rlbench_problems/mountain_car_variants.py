@@ -266,7 +266,8 @@ class MountainCarPomdpExtended(GenerativeProblem):
         return Transition(np.array([position, velocity]), sensor(position, velocity), -float(steps), terminal)
 
     def start_batch(self, generators):
-        return MountainCarPomdp.start_batch(self, generators)
+        states, _ = _STANDARD.start_batch(generators)
+        return states, sensors(states[:, 0], states[:, 1])
 
     def sample_batch(self, states, actions, generators):
         repeats, controls = np.array(REPEATS)[actions // 3], actions % 3

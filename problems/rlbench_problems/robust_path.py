@@ -80,6 +80,7 @@ class RobustPathPlanning(ExplicitProblem):
 
     id = "robust-path-planning"
     version = 1
+    state_space: Discrete
     action_space = Discrete(len(MOVES))
     discount = 1.0
     horizon = 100
@@ -125,12 +126,21 @@ class RobustPathPlanning(ExplicitProblem):
 
     def tables(self) -> Tables:
         count, goal = len(self.cells), self._find("G")
-        states, actions, next_states, probability, low, high = [], [], [], [], [], []
+        states: list[int] = []
+        actions: list[int] = []
+        next_states: list[int] = []
+        probability: list[float] = []
+        low: list[float] = []
+        high: list[float] = []
         reward = np.zeros((self.state_space.n, len(MOVES)))
 
-        def add(state, action, next_state, p, bounds):
-            states.append(state), actions.append(action), next_states.append(next_state)
-            probability.append(p), low.append(bounds[0]), high.append(bounds[1])
+        def add(state: int, action: int, next_state: int, p: float, bounds: tuple[float, float]) -> None:
+            states.append(state)
+            actions.append(action)
+            next_states.append(next_state)
+            probability.append(p)
+            low.append(bounds[0])
+            high.append(bounds[1])
 
         for robot in range(count):
             for obstacle in range(count):
