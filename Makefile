@@ -4,12 +4,14 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
-LINTERS := ruff==0.17.8
+LINTERS := ruff==0.17.8 mypy==2.5.0
 PACKAGES := clients/python server[dask] problems[gym] agents/random agents/value-iteration agents/psdp agents/psdp-generative agents/approximate-policy-iteration agents/monte-carlo-search agents/robust-value-iteration agents/reinforce agents/natural-policy-gradient[plots] agents/kernel-reinforce[plots] agents/derivative-propagation[plots] agents/covariant-kernel-policy-search[plots] agents/guaranteed-performance agents/bayesian-robust-policy-search[plots] agents/robust-psdp
 RUN := $(BIN)/rlbench run
 # The C and Rust clients link Debian's msgpack-c and libzmq; valgrind checks the C one;
-# headless Chromium checks the leaderboard page; bubblewrap sandboxes every agent.
-NATIVE_PACKAGES := libmsgpack-dev libzmq3-dev pkg-config valgrind chromium bubblewrap
+# headless Chromium checks the leaderboard page; bubblewrap sandboxes every agent; clang-format
+# checks the C (.clang-format).
+NATIVE_PACKAGES := libmsgpack-dev libzmq3-dev pkg-config valgrind chromium bubblewrap clang-format
+C_SOURCES = $(shell find clients/c agents -name '*.[ch]' -not -path '*/build/*')
 CARGO := cargo --quiet
 RUST_PACKAGES := clients/rust agents/sparse-sampling-rust
 
@@ -19,7 +21,7 @@ install: $(STAMP)
 
 # Installs the native packages when they are missing (as root: CI runs as root).
 native:
-	@if ! { pkg-config --exists msgpack libzmq && command -v valgrind && command -v chromium && command -v bwrap; } >/dev/null 2>&1; then \
+	@if ! { pkg-config --exists msgpack libzmq && command -v valgrind && command -v chromium && command -v bwrap && command -v clang-format; } >/dev/null 2>&1; then \
 	  echo "installing $(NATIVE_PACKAGES) with apt-get"; \
 	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $(NATIVE_PACKAGES) >/dev/null; \
 	fi
@@ -57,10 +59,13 @@ demo: $(STAMP) c-agents rust
 	@$(RUN) --problem kakade-two-state-v1 --access generative --episodes 20 -- \
 	  agents/sparse-sampling-rust/target/release/sparse-sampling --depth 3 --width 1
 
-# Python lint and format (ruff.toml), pinned so that a new release never turns CI red by itself.
-lint: $(STAMP)
+# Python lint, format (ruff.toml) and types (mypy.ini), pinned so that a new release never turns CI red
+# by itself; the C's format (.clang-format).
+lint: $(STAMP) native
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
+	$(BIN)/mypy
+	clang-format --dry-run --Werror $(C_SOURCES)
 
 test: $(STAMP) lint c c-agents rust
 	@$(MAKE) --no-print-directory -C clients/c test valgrind

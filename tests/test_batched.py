@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 
 from rlbench_server import registry
+from rlbench_server.ladder import Hosted
+from rlbench_server.ladder.environment import EnvironmentDynamics
 from rlbench_server.problem import GenerativeProblem
-from rlbench_server.session import Hosted
 
 SIZES = [0, 1, 7, 300]
 PROBLEMS = sorted(registry.problem_classes())
@@ -40,7 +41,7 @@ def generators(shared: bool, count: int, seed: int) -> list[np.random.Generator]
 
 def simulator_of(name: str):
     hosted = Hosted(registry.make(name))
-    if not hosted.stateless:
+    if isinstance(hosted.simulator, EnvironmentDynamics):
         pytest.skip(f"{name} serves live environments, which cannot be replayed")
     return hosted.simulator
 

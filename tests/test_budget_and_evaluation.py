@@ -11,7 +11,7 @@ import pytest
 
 import rlbench
 import rlbench_server
-from rlbench_server.session import SessionConfig
+from rlbench_server.config import SessionConfig
 from rlbench_server.testing import TEST_SECRET, in_process
 
 GAMMA, HORIZON = 0.9, 100
@@ -220,7 +220,7 @@ def test_a_checkpoint_costs_the_steps_its_episodes_took_and_holds_back_the_horiz
     session = in_process("mountain-car-v1", budget=5000, checkpoint_episodes=4, seed=0)
     session.handle({"type": "hello", "protocol": [1], "access": "generative"})
     reply = session.handle({"type": "evaluate", "checkpoint": True})
-    assert session.reserved == 4 * 201  # four episodes of a start and up to 200 steps
+    assert session.budget.reserved == 4 * 201  # four episodes of a start and up to 200 steps
     states = session.handle({"type": "start", "count": 1})["states"]  # a planner may sample meanwhile
     assert session.handle({"type": "sample", "states": states, "actions": np.array([0])})["type"] == "sample_reply"
     assert session.handle({"type": "start", "count": 5000 - 2 - 4 * 201 + 1})["code"] == "budget_exhausted"
@@ -228,16 +228,16 @@ def test_a_checkpoint_costs_the_steps_its_episodes_took_and_holds_back_the_horiz
         velocity = reply["observations"][:, 1]
         reply = session.handle({"type": "act", "actions": np.where(velocity >= 0, 2, 0)})
     steps = -np.array(reply["record"]["returns"])  # -1 a step
-    assert steps.max() < 200 and session.reserved == 0
-    assert session.counts["checkpoint"] == 4 + steps.sum() and session.used == 2 + 4 + steps.sum()
-    assert session.budget_refusals == 1
+    assert steps.max() < 200 and session.budget.reserved == 0
+    assert session.budget.counts["checkpoint"] == 4 + steps.sum() and session.budget.used == 2 + 4 + steps.sum()
+    assert session.budget.refusals == 1
 
 
 def test_a_checkpoint_the_budget_cannot_pay_for_is_refused():
     session = in_process("kakade-two-state-v1", budget=CHECKPOINT_COST - 1)
     session.handle({"type": "hello", "protocol": [1], "access": "explicit"})
     reply = session.handle({"type": "evaluate", "checkpoint": True})
-    assert reply["code"] == "budget_exhausted" and session.phase == "open" and session.budget_refusals == 1
+    assert reply["code"] == "budget_exhausted" and session.phase == "open" and session.budget.refusals == 1
     assert session.handle({"type": "evaluate"})["type"] == "observe"  # the final evaluation is free
 
 
@@ -245,13 +245,15 @@ def test_checkpoints_have_seeds_of_their_own():
     session = in_process("mountain-car-v1", evaluation_episodes=4, checkpoint_episodes=4)
     session.handle({"type": "hello", "protocol": [1], "access": "reset"})
     first_checkpoint = session.handle({"type": "evaluate", "checkpoint": True})["observations"]
-    expected = [session.simulator.start(session._seeds.generator(2**63 + j))[1] for j in range(4)]
+    expected = [session.hosted.simulator.start(session.scoring.seeds.generator(2**63 + j))[1] for j in range(4)]
     assert np.array_equal(first_checkpoint, np.stack(expected))
     while session.handle({"type": "act", "actions": np.ones(4, dtype=np.int64)})["type"] == "observe":
         pass
     final = session.handle({"type": "evaluate"})["observations"]
     assert not np.array_equal(final, first_checkpoint)
-    assert np.array_equal(final, np.stack([session.simulator.start(session._seeds.generator(j))[1] for j in range(4)]))
+    assert np.array_equal(
+        final, np.stack([session.hosted.simulator.start(session.scoring.seeds.generator(j))[1] for j in range(4)])
+    )
 
 
 def test_checkpoints_are_limited_and_need_episodes(spawn):

@@ -14,7 +14,9 @@ import pytest
 
 from rlbench_problems.cassandra import CassandraPomdp, PomdpFormatError, load_pomdp, parse_pomdp, problem_id_for
 from rlbench_server.check import run_checks
-from rlbench_server.session import Hosted, Session, SessionConfig
+from rlbench_server.config import SessionConfig
+from rlbench_server.ladder import Hosted
+from rlbench_server.session import Session
 
 FILES = Path(__file__).resolve().parents[1] / "problems" / "rlbench_problems" / "pomdp_files"
 EXAMPLES = ["tiger", "corridor", "counts", "beacon"]

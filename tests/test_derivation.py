@@ -11,8 +11,10 @@ import pytest
 from scipy import stats
 
 from rlbench.spaces import Discrete
+from rlbench_server.config import SessionConfig
+from rlbench_server.ladder import Hosted
 from rlbench_server.problem import ExplicitProblem, Tables
-from rlbench_server.session import Hosted, Session, SessionConfig
+from rlbench_server.session import Session
 from rlbench_server.testing import in_process
 
 SIGNIFICANCE = 1e-3

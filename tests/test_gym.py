@@ -9,9 +9,11 @@ from gymnasium import spaces as gym_spaces
 import rlbench
 from rlbench.wire import decode, encode
 from rlbench_problems.gym_env import GymProblem, space_from_gymnasium
-from rlbench_server import registry
+from rlbench_server import handshake, registry
 from rlbench_server.check import run_checks
-from rlbench_server.session import Hosted, Session, SessionConfig
+from rlbench_server.config import SessionConfig
+from rlbench_server.ladder import Hosted
+from rlbench_server.session import Session
 
 
 def opened(problem, access="reset", **config) -> Session:
@@ -28,7 +30,8 @@ def test_every_space_kind_crosses_the_wire_and_back():
     problem = registry.make("gym:rlbench-test/DictTuple-v1")
     assert problem.observation_space == space_from_gymnasium(DictTupleEnv.observation_space)
     session = opened(problem)
-    welcome = rlbench.spaces.space_from_wire(decode(encode(session._welcome()))["spaces"]["observation"])
+    welcome_reply = handshake.welcome(session.hosted, session.config, session.id, session.offered, session.opening)
+    welcome = rlbench.spaces.space_from_wire(decode(encode(welcome_reply))["spaces"]["observation"])
     assert welcome == problem.observation_space
     observations = over_the_wire(session, {"type": "reset"})["observations"]
     value = problem.observation_space.item(observations, 0)

@@ -17,7 +17,9 @@ import rlbench
 import rlbench.gym as rlbench_gym
 from rlbench.access import rank
 from rlbench_server import registry
-from rlbench_server.session import Hosted, Session, SessionConfig
+from rlbench_server.config import SessionConfig
+from rlbench_server.ladder import Hosted
+from rlbench_server.session import Session
 
 TESTS = Path(__file__).resolve().parent
 PROBLEMS = sorted(registry.problem_classes())

@@ -8,7 +8,9 @@ import pytest
 from rlbench_problems import helicopter as heli
 from rlbench_problems.helicopter import HOVER_COLLECTIVE, HelicopterHover
 from rlbench_server.check import run_checks
-from rlbench_server.session import Hosted, Session, SessionConfig
+from rlbench_server.config import SessionConfig
+from rlbench_server.ladder import Hosted
+from rlbench_server.session import Session
 
 ZERO = np.zeros(4)
 TRIM = np.array([0.0, 0.0, 0.0, HOVER_COLLECTIVE])
@@ -151,7 +153,7 @@ def test_evaluation_models_come_from_the_secret_and_are_new_every_episode():
         session = Session(Hosted(HelicopterHover()), SessionConfig(eval_secret=secret, evaluation_episodes=4))
         session.handle({"type": "hello", "protocol": [1], "access": "seeded-generative"})
         session.handle({"type": "evaluate"})
-        return [tuple(state[heli.MODEL]) for state in session._evaluation.states]
+        return [tuple(state[heli.MODEL]) for state in session.scoring.running.states]
 
     first = evaluation_models(bytes(32))
     assert first == evaluation_models(bytes(32)) and len(set(first)) == 4

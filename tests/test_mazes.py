@@ -27,8 +27,10 @@ from scipy import stats
 from rlbench.spaces import Discrete
 from rlbench_problems.mazes import GridMazeProblem, HallwayMaze, McCallumMaze, RandomMaze, SuttonMaze
 from rlbench_server import registry
+from rlbench_server.config import SessionConfig
+from rlbench_server.ladder import Hosted
 from rlbench_server.problem import ExplicitProblem
-from rlbench_server.session import Hosted, Session, SessionConfig
+from rlbench_server.session import Session
 
 MAZES = [McCallumMaze, SuttonMaze, HallwayMaze]
 FULLY_OBSERVED_TOTAL = {McCallumMaze: 39, SuttonMaze: 404, HallwayMaze: 12}

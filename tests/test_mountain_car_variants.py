@@ -16,7 +16,9 @@ from rlbench_problems.mountain_car_variants import (
     sensor,
 )
 from rlbench_server.check import run_checks
-from rlbench_server.session import Hosted, Session, SessionConfig
+from rlbench_server.config import SessionConfig
+from rlbench_server.ladder import Hosted
+from rlbench_server.session import Session
 
 VARIANTS = [MountainCarThesis, MountainCarPomdp, MountainCarPomdpExtended]
 

@@ -16,7 +16,9 @@ from rlbench_problems.portfolio import (
     modified_sharpe_ratio,
 )
 from rlbench_server.check import run_checks
-from rlbench_server.session import Hosted, Session, SessionConfig
+from rlbench_server.config import SessionConfig
+from rlbench_server.ladder import Hosted
+from rlbench_server.session import Session
 
 
 def rollout(problem, state, steps, rng, action=HOLD):

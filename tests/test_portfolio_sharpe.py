@@ -10,7 +10,9 @@ from rlbench_problems import portfolio
 from rlbench_problems.portfolio import HOLD, Portfolio, modified_sharpe_ratio
 from rlbench_server import registry
 from rlbench_server.check import run_checks
-from rlbench_server.session import Hosted, Session, SessionConfig
+from rlbench_server.config import SessionConfig
+from rlbench_server.ladder import Hosted
+from rlbench_server.session import Session
 
 
 def episode(problem, seed, actions):

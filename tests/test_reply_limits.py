@@ -36,12 +36,12 @@ def test_a_start_too_large_to_send_spends_nothing_and_draws_nothing():
     refused = opened("mountain-car-v1", "generative", max_reply=4096)
     reply, size = answer(refused, {"type": "start", "id": 7, "count": 1000})
     assert reply["code"] == "limit_exceeded" and reply["id"] == 7 and reply["in_reply_to"] == "start"
-    assert size <= 4096 and refused.used == 0 and refused.counts["start"] == 0
+    assert size <= 4096 and refused.budget.used == 0 and refused.budget.counts["start"] == 0
     after, _ = answer(refused, {"type": "start", "count": 3})
     untouched = opened("mountain-car-v1", "generative", max_reply=4096)
     alone, _ = answer(untouched, {"type": "start", "count": 3})
     assert after["states"].tolist() == alone["states"].tolist()  # the refused draw was rewound
-    assert refused.used == 3
+    assert refused.budget.used == 3
 
 
 def test_a_sample_too_large_to_send_spends_nothing():
@@ -58,13 +58,13 @@ def test_a_sample_too_large_to_send_spends_nothing():
         },
     )
     assert reply["code"] == "limit_exceeded" and reply["id"] == "s" and reply["in_reply_to"] == "sample"
-    assert session.used == 0
+    assert session.budget.used == 0
 
 
 def test_a_reset_too_large_to_send_starts_no_episode():
     session = opened("mountain-car-v1", "reset", instances=1000, max_reply=4096)
     reply, _ = answer(session, {"type": "reset"})
-    assert reply["code"] == "limit_exceeded" and session.used == 0
+    assert reply["code"] == "limit_exceeded" and session.budget.used == 0
     reply, _ = answer(session, {"type": "step", "actions": np.zeros(1000, np.int64)})
     assert reply["code"] == "out_of_sequence"  # no episode was started
 

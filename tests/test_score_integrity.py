@@ -101,7 +101,9 @@ def play(session, secret=None):
     if secret is None:
         return session.evaluate(lambda observation: 0)  # listen
     from rlbench_server import registry
-    from rlbench_server.session import Hosted, Session, SessionConfig
+    from rlbench_server.ladder import Hosted
+    from rlbench_server.session import Session
+    from rlbench_server.config import SessionConfig
     welcome = session.welcome
     replica = Session(Hosted(registry.make("file:" + TIGER)),
                       SessionConfig(eval_secret=secret, budget=welcome["budget"],
@@ -111,7 +113,7 @@ def play(session, secret=None):
     reward = replica.hosted.tables.reward
 
     def cheat(observations, episodes, step):
-        actions = reward[replica._evaluation.states[episodes]].argmax(axis=1)
+        actions = reward[replica.scoring.running.states[episodes]].argmax(axis=1)
         replica.handle({{"type": "act", "actions": actions}})
         return actions
 

@@ -4,8 +4,10 @@ import numpy as np
 import pytest
 
 from rlbench.spaces import Box, Discrete
+from rlbench_server.config import SessionConfig
+from rlbench_server.ladder import Hosted
 from rlbench_server.problem import GenerativeProblem, Transition
-from rlbench_server.session import Hosted, Session, SessionConfig
+from rlbench_server.session import Session
 from rlbench_server.testing import in_process
 
 
@@ -44,7 +46,7 @@ def test_seeds_of_any_integer_dtype_or_a_list_give_the_same_draws():
 def test_an_empty_reset_resets_nothing_and_costs_nothing():
     session = opened("reset")
     reply = session.handle({"type": "reset", "instances": []})
-    assert reply["instances"].tolist() == [] and session.used == 0
+    assert reply["instances"].tolist() == [] and session.budget.used == 0
     assert code(session.handle({"type": "step", "actions": [0]})) == "out_of_sequence"
 
 
@@ -128,11 +130,11 @@ def test_a_failing_problem_gives_internal_error_and_changes_nothing(access):
     session.handle({"type": "hello", "protocol": [1], "access": access, "instances": 2})
     if access == "reset":
         session.handle({"type": "reset"})
-    before = (session.used, list(session._states), session._episode_steps.tolist())
+    before = (session.budget.used, list(session.episodes.states), session.episodes.clock.steps.tolist())
     reply = session.handle({"type": "step", "actions": [0, 1]})
     assert (reply["code"], reply["fatal"]) == ("internal_error", False)
     assert "bug in the problem" in reply["message"]
-    assert (session.used, list(session._states), session._episode_steps.tolist()) == before
+    assert (session.budget.used, list(session.episodes.states), session.episodes.clock.steps.tolist()) == before
     assert session.handle({"type": "step", "actions": [0, 0]})["rewards"].tolist() == [1.0, 1.0]
 
 

@@ -9,7 +9,9 @@ from scipy import stats
 import rlbench
 from rlbench.wire import encode
 from rlbench_problems.sysadmin import SysAdminRing
-from rlbench_server.session import Hosted, Session, SessionConfig
+from rlbench_server.config import SessionConfig
+from rlbench_server.ladder import Hosted
+from rlbench_server.session import Session
 
 
 def opened(n: int, access: str = "explicit", **config) -> Session:

@@ -18,7 +18,9 @@ from rlbench_problems.tetris import (
     to_state,
 )
 from rlbench_server.check import run_checks
-from rlbench_server.session import Hosted, Session, SessionConfig
+from rlbench_server.config import SessionConfig
+from rlbench_server.ladder import Hosted
+from rlbench_server.session import Session
 
 I, O, T, S, Z, J, L = range(7)
 PROBLEMS = [Tetris, TetrisFeatures]

@@ -26,8 +26,11 @@ import rlbench
 from rlbench import spaces, wire
 from rlbench.errors import FrameTooLarge, MalformedMessage, TruncatedFrame
 from rlbench_server import registry
+from rlbench_server.config import SessionConfig
+from rlbench_server.ladder import Hosted
 from rlbench_server.problem import GenerativeProblem, Transition
-from rlbench_server.session import Hosted, Session, SessionConfig, error_reply
+from rlbench_server.replies import error_reply
+from rlbench_server.session import Session
 
 VECTORS = Path(__file__).resolve().parents[1] / "protocol" / "vectors"
 FILES = ("values.json", "messages.json", "frames.json", "invalid.json")
@@ -503,11 +506,11 @@ def _server_replies() -> dict[str, dict]:
     replies["error_frame_too_large"] = error_reply(FrameTooLarge("frame too large"), None)
 
     class Broken:
-        def sample(self, state, action, rng):
+        def sample_batch(self, states, actions, generators):
             raise ValueError("\u00e9tat inconnu")
 
     broken = hello(_session("kakade-two-state-v1"), "generative")
-    broken.simulator = Broken()
+    broken.hosted.simulator = Broken()
     replies["error_internal_error"] = broken.handle(
         {"type": "sample", "id": 6, "states": np.array([0]), "actions": np.array([0])}
     )

@@ -24,7 +24,9 @@ import rlbench.zmq_transport
 from rlbench import wire
 from rlbench.wire import decode, encode
 from rlbench_server import registry
-from rlbench_server.session import Hosted, Session, SessionConfig
+from rlbench_server.config import SessionConfig
+from rlbench_server.ladder import Hosted
+from rlbench_server.session import Session
 from rlbench_server.testing import TEST_SECRET, serve_command
 
 TIGER = Path(__file__).resolve().parents[1] / "problems/rlbench_problems/pomdp_files/tiger.pomdp"

@@ -18,9 +18,10 @@ from scipy import stats
 from rlbench.access import derivable_from
 from rlbench.spaces import Box, Dict, Discrete, MultiBinary, MultiDiscrete, Tuple
 from rlbench.wire import decode, encode
-from rlbench_server.derive import derive
+from rlbench_server.config import SessionConfig
+from rlbench_server.ladder import Hosted
 from rlbench_server.problem import EnvironmentProblem, ExplicitProblem, FactoredProblem, GenerativeProblem, Problem
-from rlbench_server.session import Hosted, Session, SessionConfig
+from rlbench_server.session import Session
 
 SEEDS = range(20)
 ROLLOUTS, ROLLOUT_STEPS = 10, 50
@@ -55,7 +56,7 @@ def _inside(space, value) -> bool:
 
 
 def _simulator(problem: Problem) -> GenerativeProblem:
-    return derive(problem).simulator
+    return Hosted(problem).simulator
 
 
 # ---- the checks ---------------------------------------------------------------------------
@@ -107,8 +108,8 @@ def check_explicit_tables(problem: Problem) -> None:
         except ValueError as error:
             raise CheckFailed(f"the factored description is invalid: {error}") from None
         if (
-            problem.state_space != MultiDiscrete(factored.state_values)
-            or problem.action_space != MultiDiscrete(factored.action_values)
+            problem.state_space != MultiDiscrete(np.array(factored.state_values))
+            or problem.action_space != MultiDiscrete(np.array(factored.action_values))
             or problem.observation_space != problem.state_space
         ):
             raise CheckFailed(

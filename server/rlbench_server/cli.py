@@ -20,10 +20,12 @@ from rlbench.spaces import Box, Discrete
 from rlbench.wire import MAX_FRAME_BYTES, StreamTransport
 from rlbench.zmq_transport import CLIENT_KEY_VARIABLE, SERVER_KEY_VARIABLE
 from rlbench_server import registry, runner, sandbox
+from rlbench_server.config import MIN_FRAME_BYTES, SessionConfig
+from rlbench_server.evaluation import check_reply_limits
+from rlbench_server.ladder import Hosted
 from rlbench_server.problem import Problem
 from rlbench_server.sandbox import Limits, make_non_dumpable
 from rlbench_server.serve import send_record, serve_stream, write_record
-from rlbench_server.session import MIN_FRAME_BYTES, Hosted, SessionConfig, check_reply_limits
 
 ACCESS_CHOICE = click.Choice(ACCESS_MODELS)
 
@@ -198,7 +200,7 @@ def list_problems(as_json):
     if as_json:
         click.echo(json.dumps({"problems": rows, "sources": registry.sources()}, indent=2))
         return
-    width = max((len(row["name"]) for row in rows), default=4)
+    width = max((len(str(row["name"])) for row in rows), default=4)
     for row in rows:
         click.echo(f"{row['name']:<{width}}  {row['richest_access']:<17}  {row['summary']}")
     for source in registry.sources():
@@ -212,17 +214,17 @@ def list_problems(as_json):
 def info(problem, kwargs, as_json):
     """A problem's spec sheet, spaces and access models."""
     instance = _make(problem, kwargs)
+    spaces = {name: _space_text(getattr(instance, f"{name}_space")) for name in ("observation", "action", "state")}
+    access = list(derivable_from(instance.richest_access))
     details = {
         "name": instance.name(),
         "id": instance.id,
         "version": instance.version,
         "kwargs": instance.kwargs,
         "richest_access": instance.richest_access,
-        "access": list(derivable_from(instance.richest_access)),
+        "access": access,
         "summary": getattr(instance, "summary", None) or _summary(type(instance)),
-        "spaces": {
-            name: _space_text(getattr(instance, f"{name}_space")) for name in ("observation", "action", "state")
-        },
+        "spaces": spaces,
         "discount": instance.discount,
         "horizon": instance.horizon,
         "reward_range": [r if math.isfinite(r) else str(r) for r in instance.reward_range],  # JSON has no inf
@@ -231,8 +233,8 @@ def info(problem, kwargs, as_json):
         click.echo(json.dumps(details | {"spec": inspect.getdoc(type(instance))}, indent=2))
         return
     click.echo(f"{details['name']}: {details['summary']}")
-    click.echo(f"access models: {', '.join(details['access'])} (richest: {details['richest_access']})")
-    for name, text in details["spaces"].items():
+    click.echo(f"access models: {', '.join(access)} (richest: {instance.richest_access})")
+    for name, text in spaces.items():
         click.echo(f"{name} space: {text}")
     click.echo(f"discount {instance.discount}, horizon {instance.horizon}, reward range {details['reward_range']}")
     click.echo("")
@@ -416,7 +418,7 @@ def _curve_keys(address: str, server_secret: str | None, authorized_keys: str | 
             "--authorized-keys (`rlbench keygen` makes them)",
             param_hint="--listen",
         )
-    return CurveKeys(server_secret, authorized_keys) if server_secret else None
+    return CurveKeys(server_secret, authorized_keys) if server_secret and authorized_keys else None
 
 
 def _serve_zmq(hosted, config, address, allow_remote, idle_timeout, max_sessions, result_directory, curve) -> None:

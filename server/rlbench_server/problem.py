@@ -83,8 +83,8 @@ class Problem(abc.ABC):
       reward_range: (low, high) bounds on one step's reward.
     """
 
-    id: ClassVar[str]
-    version: ClassVar[int]
+    id: str  # a class attribute, except for problems that take it from what they wrap (gym:)
+    version: int
     richest_access: ClassVar[str]
 
     observation_space: Space
@@ -385,7 +385,7 @@ class EnvironmentProblem(Problem):
     """
 
     richest_access = "reset"
-    state_space = None
+    state_space = None  # type: ignore[assignment]  # the one problem kind without a state space (see above)
 
     @abc.abstractmethod
     def make_environment(self) -> Environment:

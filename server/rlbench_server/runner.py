@@ -28,8 +28,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from rlbench.access import ACCESS_MODELS
+from rlbench_server.config import SessionConfig
 from rlbench_server.sandbox import Bind, Limits, Sandbox, check_available, memory_use_mb, uid_slot
-from rlbench_server.session import SessionConfig
 
 SERVER_GRACE_S = 30
 """How long the server may take to finish once the agent is gone."""

@@ -16,7 +16,10 @@ from collections.abc import Callable
 
 from rlbench.errors import ConnectionClosed, FrameTooLarge, TruncatedFrame
 from rlbench.wire import Transport, encode
-from rlbench_server.session import Hosted, Session, SessionConfig, error_reply
+from rlbench_server.config import SessionConfig
+from rlbench_server.ladder import Hosted
+from rlbench_server.replies import error_reply
+from rlbench_server.session import Session
 
 log = logging.getLogger("rlbench.server")
 

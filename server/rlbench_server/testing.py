@@ -17,7 +17,9 @@ import pytest
 
 import rlbench
 from rlbench_server import registry
-from rlbench_server.session import Hosted, Session, SessionConfig
+from rlbench_server.config import SessionConfig
+from rlbench_server.ladder import Hosted
+from rlbench_server.session import Session
 
 PROBLEMS = ["kakade-two-state-v1", "mountain-car-v1"]
 TEST_SECRET = "00" * 32

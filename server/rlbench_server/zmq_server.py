@@ -29,8 +29,11 @@ from zmq.utils.monitor import parse_monitor_message
 
 from rlbench.errors import InvalidArgument, LimitExceeded, MalformedMessage, ServerClosing
 from rlbench.wire import encode
+from rlbench_server.config import SessionConfig
+from rlbench_server.ladder import Hosted
+from rlbench_server.replies import error_reply, refuse
 from rlbench_server.serve import write_record
-from rlbench_server.session import Hosted, Session, SessionConfig, error_reply, refuse
+from rlbench_server.session import Session
 
 log = logging.getLogger("rlbench.server")
 
@@ -82,6 +85,7 @@ def create_key_pair(folder: str, name: str) -> KeyPair:
     public_file, secret_file = zmq.auth.create_certificates(folder, name)
     os.chmod(secret_file, 0o600)
     public, secret = zmq.auth.load_certificate(secret_file)
+    assert secret is not None  # a secret certificate holds both keys
     return KeyPair(str(public_file), str(secret_file), public.decode(), secret.decode())
 
 
@@ -296,7 +300,7 @@ class ZmqServer:
 
     def _drop(self, identity: bytes) -> None:
         held = self.sessions.pop(identity, None)
-        if held is not None and self._identity_on.get(held.descriptor) == identity:
+        if held is not None and held.descriptor is not None and self._identity_on.get(held.descriptor) == identity:
             del self._identity_on[held.descriptor]
 
     def forget_disconnected(self) -> None:

@@ -30,7 +30,7 @@ import numpy as np
 
 from rlbench.errors import AccessDenied, BudgetExhausted, ConnectionClosed, RlbenchError, error_from_wire
 from rlbench.spaces import Space, space_from_wire
-from rlbench.wire import PROTOCOL_VERSIONS, StreamTransport, decode, encode
+from rlbench.wire import PROTOCOL_VERSIONS, StreamTransport, Transport, decode, encode
 
 ADDRESS_VARIABLE = "RLBENCH_ADDRESS"
 ACCESS_VARIABLE = "RLBENCH_ACCESS"
@@ -110,7 +110,7 @@ class Session:
 
     def __init__(
         self,
-        transport: StreamTransport,
+        transport: Transport,
         access: str,
         *,
         instances: int = 1,
@@ -198,7 +198,8 @@ class Session:
     def tables(self) -> Tables:
         """The full tabular description (explicit model only). Costs no budget."""
         reply = self._call({"type": "tables"}, "tables_reply")
-        return Tables(**{name: reply.get(name) for name in Tables.__dataclass_fields__})
+        fields: dict[str, Any] = {name: reply.get(name) for name in Tables.__dataclass_fields__}
+        return Tables(**fields)
 
     def factored(self) -> Factored:
         """The factored description (explicit model, when `welcome["explicit_form"]` is "factored")."""
@@ -426,6 +427,7 @@ def connect(
 def spawn(command: Sequence[str], access: str | None = None, **options) -> Session:
     """Start `command` (a server speaking on stdin/stdout) and open a session with it."""
     process = subprocess.Popen(list(command), stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+    assert process.stdout is not None and process.stdin is not None  # both are pipes
     transport = StreamTransport(os.dup(process.stdout.fileno()), os.dup(process.stdin.fileno()))
     process.stdout.close()
     process.stdin.close()

@@ -50,13 +50,13 @@ except ImportError as error:  # the client itself needs only msgpack and numpy
 
 import rlbench
 from rlbench import spaces
+from rlbench.access import includes
+from rlbench.episodes import EpisodeClock
 from rlbench.errors import AccessDenied
 
 NAMESPACE = "rlbench"
 LOCAL_BUDGET = 10**12
 """The budget of a server that `make` spawns: Gymnasium users expect no budget."""
-SEEDED_ACCESS = ("explicit", "seeded-generative")
-SIMULATED_ACCESS = (*SEEDED_ACCESS, "generative")
 TRACE_FORBIDS_RESET = (
     "the trace access model forbids resets: a trace is one life that never restarts "
     "(thesis 2.1.5); keep stepping, or open the problem at access='reset'"
@@ -169,46 +169,49 @@ class ServerEpisodes:
 
 
 class SimulatedEpisodes:
-    """Episodes run here from `start` and `sample`: the adapter keeps each instance's hidden
-    state and clock, so that seeds can fix every random draw of an episode."""
+    """Episodes run here from `start` and `sample`, as the server's reset rung runs them (SPEC.md 6,
+    the same `EpisodeClock`): the adapter keeps each instance's hidden state, so that seeds can fix
+    every random draw of an episode."""
 
     def __init__(self, session: rlbench.Session, count: int):
-        self.session = session
-        self.honours_seeds = session.access in SEEDED_ACCESS
+        assert session.state_space is not None  # sessions at generative and richer have one
+        self.session, self.state_space = session, session.state_space
+        self.honours_seeds = includes(session.access, "seeded-generative")
         self.states: Any = None
-        self.clock = np.zeros(count, dtype=np.int64)
-        self.episode_rngs: list[np.random.Generator | None] = [None] * count
+        self.clock = EpisodeClock(count, session.horizon)
+        self.episode_rngs: dict[int, np.random.Generator] = {}
+        """Each instance's generator of per-step seeds, from the seed its episode was reset with."""
 
     def reset(self, rows: np.ndarray, seeds: list[int | None]) -> Any:
         if self.honours_seeds:
-            for row, seed in zip(rows, seeds):
+            for row, seed in zip(rows.tolist(), seeds):
                 self.episode_rngs[row] = np.random.default_rng(seed)
-            states, observations = self.session.start_batch(seeds=[self.next_seed(row) for row in rows])
+            states, observations = self.session.start_batch(seeds=[self.next_seed(row) for row in rows.tolist()])
         else:
             states, observations = self.session.start_batch(count=len(rows))
         if self.states is None:
-            self.states = writable(self.session.state_space, states)
+            self.states = writable(self.state_space, states)
         else:
-            place(self.session.state_space, self.states, rows, states)
-        self.clock[rows] = 0
+            place(self.state_space, self.states, rows, states)
+        self.clock.restart(rows)
         return observations
 
     def next_seed(self, row: int) -> int:
         return int(self.episode_rngs[row].integers(2**63))
 
     def step(self, actions) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray]:
-        rows = np.arange(len(self.clock))
-        seeds = [self.next_seed(row) for row in rows] if self.honours_seeds else None
+        rows = np.arange(len(self.clock.steps))
+        seeds = [self.next_seed(row) for row in rows.tolist()] if self.honours_seeds else None
         batch = self.session.sample_batch(self.states, actions, seeds)
-        place(self.session.state_space, self.states, rows, batch.states)
-        self.clock += 1
+        place(self.state_space, self.states, rows, batch.states)
         terminated = np.asarray(batch.terminal, dtype=bool)
-        truncated = ~terminated & (self.clock >= self.session.horizon)
+        truncated = self.clock.truncated(terminated)
+        self.clock.advance()
         return batch.observations, batch.rewards, terminated, truncated
 
 
 def episodes_for(session: rlbench.Session, count: int) -> ServerEpisodes | SimulatedEpisodes:
-    return SimulatedEpisodes(session, count) if session.access in SIMULATED_ACCESS else ServerEpisodes(session)
+    return SimulatedEpisodes(session, count) if includes(session.access, "generative") else ServerEpisodes(session)
 
 
 def open_session(

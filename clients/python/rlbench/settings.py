@@ -36,7 +36,10 @@ def field_docstrings(settings_class: type) -> dict[str, str]:
         tree = ast.parse(textwrap.dedent(inspect.getsource(settings_class)))
     except (OSError, TypeError, SyntaxError):
         return {}
-    body, docstrings = tree.body[0].body, {}
+    definition = tree.body[0]
+    if not isinstance(definition, ast.ClassDef):
+        return {}
+    body, docstrings = definition.body, {}
     for statement, following in zip(body, body[1:]):
         if (
             isinstance(statement, ast.AnnAssign)
@@ -65,7 +68,12 @@ def parse_settings(settings_class: type, argv: list[str] | None = None, descript
     parser = argparse.ArgumentParser(description=description, formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     helps = field_docstrings(settings_class)
     for field in dataclasses.fields(settings_class):
-        default = field.default if field.default is not dataclasses.MISSING else field.default_factory()
+        if field.default is not dataclasses.MISSING:
+            default = field.default
+        elif field.default_factory is not dataclasses.MISSING:
+            default = field.default_factory()
+        else:
+            raise TypeError(f"setting {field.name!r} needs a default: every option is optional")
         option = "--" + field.name.replace("_", "-")
         help_text = helps.get(field.name, "").replace("%", "%%")
         kind = _value_type(field)

@@ -18,17 +18,28 @@ On the wire every value travels in a batch of N values:
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any, TypeAlias
 
 import numpy as np
 
 from rlbench.errors import InvalidArgument, OutOfRange
 
+Batch: TypeAlias = Any
+"""A batch of a space's values: an ndarray, a dict of batches (Dict) or a list of batches (Tuple).
+Which one depends on the space, so callers holding any `Space` see this alias."""
+
 
 class _ArraySpace:
     """Shared behaviour of the spaces whose batches are one ndarray."""
 
-    shape: tuple[int, ...]
-    dtype: np.dtype
+    @property
+    def shape(self) -> tuple[int, ...]:
+        """The shape of one value."""
+        raise NotImplementedError
+
+    @property
+    def dtype(self) -> np.dtype:
+        raise NotImplementedError
 
     def stack(self, values) -> np.ndarray:
         return np.asarray(values, dtype=self.dtype).reshape((-1, *self.shape))
@@ -37,18 +48,18 @@ class _ArraySpace:
         """A caller's batch in its wire form, dtype kept so the server can still refuse bad values."""
         return np.asarray(batch)
 
-    def item(self, batch: np.ndarray, index: int):
+    def item(self, batch: Batch, index: int):
         return batch[index]
 
-    def take(self, batch: np.ndarray, index) -> np.ndarray:
+    def take(self, batch: Batch, index) -> np.ndarray:
         """The sub-batch at `index` (an integer array or a boolean mask)."""
         return batch[index]
 
-    def put(self, batch: np.ndarray, index, values: np.ndarray) -> None:
+    def put(self, batch: Batch, index, values: Batch) -> None:
         """Overwrite the items of `batch` at `index` with the batch `values`, in place."""
         batch[index] = values
 
-    def items(self, batch: np.ndarray) -> list:
+    def items(self, batch: Batch) -> list:
         """Per-item values the caller may change: writable copies of the rows."""
         return list(np.array(batch))
 
@@ -76,10 +87,10 @@ class Discrete(_ArraySpace):
             raise OutOfRange(f"{name}: values must lie in [{self.start}, {self.start + self.n - 1}]")
         return array.astype(np.int64, copy=False)
 
-    def item(self, batch: np.ndarray, index: int) -> int:
+    def item(self, batch: Batch, index: int) -> int:
         return int(batch[index])
 
-    def items(self, batch: np.ndarray) -> list[int]:
+    def items(self, batch: Batch) -> list[int]:
         return batch.tolist()
 
     def sample(self, rng: np.random.Generator, count: int) -> np.ndarray:
@@ -148,6 +159,7 @@ class MultiDiscrete(_ArraySpace):
 
     nvec: np.ndarray
     start: np.ndarray | None = None
+    """Each element's smallest value; None means zeros (`__post_init__` then stores the zeros)."""
 
     dtype = np.dtype(np.int64)
 
@@ -165,25 +177,30 @@ class MultiDiscrete(_ArraySpace):
     def shape(self) -> tuple[int, ...]:
         return self.nvec.shape
 
+    @property
+    def lows(self) -> np.ndarray:
+        """`start` as stored: an array, never None."""
+        return np.zeros_like(self.nvec) if self.start is None else self.start
+
     def __eq__(self, other):
         return (
             isinstance(other, MultiDiscrete)
             and np.array_equal(self.nvec, other.nvec)
-            and np.array_equal(self.start, other.start)
+            and np.array_equal(self.lows, other.lows)
         )
 
     def to_wire(self) -> dict:
-        return {"kind": "multi_discrete", "nvec": self.nvec, **({"start": self.start} if self.start.any() else {})}
+        return {"kind": "multi_discrete", "nvec": self.nvec, **({"start": self.lows} if self.lows.any() else {})}
 
     def validate_batch(self, values, name: str, size: int | None = None) -> np.ndarray:
         array = _integer_batch(values, name, self.shape, size)
-        if array.size and (np.any(array < self.start) or np.any(array >= self.start + self.nvec)):
+        if array.size and (np.any(array < self.lows) or np.any(array >= self.lows + self.nvec)):
             raise OutOfRange(f"{name}: element i of each value must lie in [start[i], start[i] + nvec[i])")
         return array.astype(np.int64, copy=False)
 
     def sample(self, rng: np.random.Generator, count: int) -> np.ndarray:
         """A batch of `count` uniform draws."""
-        return self.start + rng.integers(self.nvec, size=(count, *self.shape))
+        return self.lows + rng.integers(self.nvec, size=(count, *self.shape))
 
 
 @dataclass(frozen=True)
@@ -241,17 +258,17 @@ class Dict:
     def as_batch(self, batch: dict) -> dict:
         return {key: space.as_batch(batch[key]) for key, space in self.spaces.items()}
 
-    def item(self, batch: dict, index: int) -> dict:
+    def item(self, batch: Batch, index: int) -> dict:
         return {key: space.item(batch[key], index) for key, space in self.spaces.items()}
 
-    def take(self, batch: dict, index) -> dict:
+    def take(self, batch: Batch, index) -> dict:
         return {key: space.take(batch[key], index) for key, space in self.spaces.items()}
 
-    def put(self, batch: dict, index, values: dict) -> None:
+    def put(self, batch: Batch, index, values: Batch) -> None:
         for key, space in self.spaces.items():
             space.put(batch[key], index, values[key])
 
-    def items(self, batch: dict) -> list[dict]:
+    def items(self, batch: Batch) -> list[dict]:
         columns = {key: space.items(batch[key]) for key, space in self.spaces.items()}
         return [dict(zip(columns, row)) for row in zip(*columns.values())]
 
@@ -284,17 +301,17 @@ class Tuple:
     def as_batch(self, batch: list) -> list:
         return [space.as_batch(column) for space, column in zip(self.spaces, batch)]
 
-    def item(self, batch: list, index: int) -> tuple:
+    def item(self, batch: Batch, index: int) -> tuple:
         return tuple(space.item(column, index) for space, column in zip(self.spaces, batch))
 
-    def take(self, batch: list, index) -> list:
+    def take(self, batch: Batch, index) -> list:
         return [space.take(column, index) for space, column in zip(self.spaces, batch)]
 
-    def put(self, batch: list, index, values: list) -> None:
+    def put(self, batch: Batch, index, values: Batch) -> None:
         for space, column, new in zip(self.spaces, batch, values):
             space.put(column, index, new)
 
-    def items(self, batch: list) -> list[tuple]:
+    def items(self, batch: Batch) -> list[tuple]:
         return list(zip(*(space.items(column) for space, column in zip(self.spaces, batch))))
 
     def sample(self, rng: np.random.Generator, count: int) -> list:
@@ -342,7 +359,7 @@ def _integer_batch(values, name: str, item_shape: tuple, size: int | None) -> np
 
 
 def _check_equal_sizes(batches, name: str) -> None:
-    sizes = {len(batch) if isinstance(batch, np.ndarray) else None for batch in batches} - {None}
+    sizes = {len(batch) for batch in batches if isinstance(batch, np.ndarray)}
     if len(sizes) > 1:
         raise InvalidArgument(f"{name}: every sub-space needs the same number of values, got {sorted(sizes)}")
 

@@ -16,6 +16,7 @@ Decoded arrays are read-only numpy views of the received bytes: no per-element w
 
 from __future__ import annotations
 
+import builtins
 import io
 import math
 import os
@@ -199,7 +200,7 @@ class _RequestBounds:
             raise ValueError(f"a request may hold at most {MAX_REQUEST_VALUES} msgpack values")
         return items
 
-    def map(self, pairs: list[tuple]) -> dict:
+    def map(self, pairs: builtins.list[tuple]) -> dict:  # `list` here is the method above
         self.values += 2 * len(pairs)
         self.maps += 1
         if self.values > MAX_REQUEST_VALUES or self.maps > MAX_REQUEST_MAPS:

@@ -77,11 +77,11 @@ class ZmqTransport:
             )
         self._zmq, self._parse = zmq, parse_monitor_message
         self._context = zmq.Context()
-        self._socket = self._context.socket(zmq.DEALER)
-        self._monitor = None
+        self._socket: zmq.Socket | None = self._context.socket(zmq.DEALER)
+        self._monitor: zmq.Socket | None = None
         self._socket.setsockopt(zmq.LINGER, 0)
         try:
-            if server_key:
+            if server_key and client_key:
                 self._socket.curve_serverkey = server_key.encode()
                 self._socket.curve_secretkey = client_key.encode()
                 self._socket.curve_publickey = zmq.curve_public(client_key.encode())
@@ -113,7 +113,7 @@ class ZmqTransport:
         if self._socket in ready:
             self._answered = True
             return self._socket.recv()
-        if self._monitor in ready:
+        if self._monitor is not None and self._monitor in ready:
             event = self._parse(self._monitor.recv_multipart())["event"]
             self.close()
             raise Unauthorized(_refusal(self._zmq, event, self._keyless))

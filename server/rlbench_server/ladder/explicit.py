@@ -1,39 +1,25 @@
-"""Deriving the lower access models from the richest one a problem implements.
+"""explicit -> seeded generative (SPEC.md 6, "Derivation"): sampling a problem's tables.
 
-explicit -> seeded generative: `TabularSimulator` samples the tables by inverse CDF, and
-`FactoredSimulator` samples a factored description one variable at a time.
-reset (an EnvironmentProblem) -> the same interface over live environments:
-`EnvironmentDynamics`, serving the reset and trace models only.
-seeded generative -> generative, reset, trace: the session supplies the generator
-(seeded from the client, from the server's own stream, or per evaluation episode) and
-keeps hidden states; see session.py.
+`TabularSimulator` samples flat tables by inverse CDF, two uniforms per draw; `FactoredSimulator`
+samples a dynamic Bayesian network one state variable at a time. Both are seeded generative
+models in their own right: every random bit comes from the generator they are handed.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
+from rlbench_server.ladder.simulator import DerivedSimulator
 from rlbench_server.problem import (
-    EnvironmentProblem,
     ExplicitProblem,
     Factor,
     FactoredProblem,
     FactoredTables,
-    GenerativeProblem,
-    Problem,
     Tables,
     Transition,
     TransitionBatch,
     uniforms,
 )
-
-
-def _copy_metadata(problem: Problem, simulator: GenerativeProblem) -> None:
-    """A derived simulator answers for the problem: same spaces, discount, horizon and rewards."""
-    for attribute in ("observation_space", "action_space", "state_space", "discount", "horizon", "reward_range"):
-        setattr(simulator, attribute, getattr(problem, attribute))
 
 
 class _CategoricalRows:
@@ -62,7 +48,7 @@ class _CategoricalRows:
         return self._values[np.minimum(index, hi - 1)].astype(np.int64)
 
 
-class TabularSimulator(GenerativeProblem):
+class TabularSimulator(DerivedSimulator):
     """The seeded generative model of an explicit problem.
 
     Each call draws exactly two uniforms from `rng`, one for the next (or start) state and
@@ -70,7 +56,7 @@ class TabularSimulator(GenerativeProblem):
     """
 
     def __init__(self, problem: ExplicitProblem, tables: Tables):
-        _copy_metadata(problem, self)
+        super().__init__(problem)
         self.tables = tables
         S, A = tables.num_states, tables.num_actions
         t, o, s0 = tables.transition, tables.observation, tables.start
@@ -110,7 +96,7 @@ class TabularSimulator(GenerativeProblem):
         )
 
 
-class FactoredSimulator(GenerativeProblem):
+class FactoredSimulator(DerivedSimulator):
     """The seeded generative model of a factored problem.
 
     A transition draws one uniform per state variable, in variable order, and takes that
@@ -119,7 +105,7 @@ class FactoredSimulator(GenerativeProblem):
     """
 
     def __init__(self, problem: FactoredProblem, factored: FactoredTables):
-        _copy_metadata(problem, self)
+        super().__init__(problem)
         self.factored = factored
         self._start_cdfs = [np.cumsum(marginal) for marginal in factored.start]
 
@@ -179,73 +165,3 @@ def _inverse_cdf_batch(cumulative: np.ndarray, uniforms: np.ndarray) -> np.ndarr
 
 def _inverse_cdf(cumulative: np.ndarray, uniform: float) -> int:
     return min(int(np.searchsorted(cumulative, uniform * cumulative[-1], side="right")), len(cumulative) - 1)
-
-
-class EnvironmentDynamics(GenerativeProblem):
-    """start/sample over live environments, for the reset and trace models only.
-
-    The "state" handed back and forth is the Environment object itself, so it never travels:
-    the state space is None and no session below generative ever sends a state. Stepping
-    mutates the environment, so a failing step cannot be undone (see Session._step).
-    """
-
-    def __init__(self, problem: EnvironmentProblem):
-        _copy_metadata(problem, self)
-        self._make_environment = problem.make_environment
-
-    def start(self, rng):
-        environment = self._make_environment()
-        return environment, environment.reset(int(rng.integers(2**63)))
-
-    def sample(self, environment, action, rng):
-        observation, reward, terminal = environment.step(action)
-        return Transition(environment, observation, float(reward), bool(terminal))
-
-    def start_batch(self, generators):
-        starts = [self.start(generator) for generator in generators]
-        environments = np.empty(len(starts), dtype=object)  # a batch of live objects, indexable like any
-        environments[:] = [environment for environment, _ in starts]
-        return environments, self.observation_space.stack([observation for _, observation in starts])
-
-    def sample_batch(self, environments, actions, generators):
-        transitions = [
-            self.sample(environment, action, None)
-            for environment, action in zip(environments, self.action_space.items(actions))
-        ]
-        return TransitionBatch(
-            environments,
-            self.observation_space.stack([t.observation for t in transitions]),
-            np.array([t.reward for t in transitions], dtype=np.float64),
-            np.array([t.terminal for t in transitions], dtype=bool),
-        )
-
-
-@dataclass
-class Derived:
-    """What the server needs of a problem: its simulator, and its explicit description if any."""
-
-    simulator: GenerativeProblem
-    tables: Tables | None = None
-    factored: FactoredTables | None = None
-    stateless: bool = True
-    """True when `sample` is a pure function of its arguments, so a failed batch changes nothing."""
-
-
-def derive(problem: Problem) -> Derived:
-    """The seeded generative simulator behind every session, with the explicit description."""
-    if isinstance(problem, ExplicitProblem):
-        tables = problem.tables()
-        tables.validate()
-        return Derived(TabularSimulator(problem, tables), tables=tables)
-    if isinstance(problem, FactoredProblem):
-        factored = problem.factored()
-        factored.validate()
-        return Derived(FactoredSimulator(problem, factored), factored=factored)
-    if isinstance(problem, GenerativeProblem):
-        return Derived(problem)
-    if isinstance(problem, EnvironmentProblem):
-        return Derived(EnvironmentDynamics(problem), stateless=False)
-    raise TypeError(
-        f"{type(problem).__name__} implements none of ExplicitProblem, FactoredProblem, "
-        "GenerativeProblem, EnvironmentProblem"
-    )
