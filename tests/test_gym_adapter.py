@@ -40,6 +40,8 @@ def checked(env) -> list[str]:
     """Gymnasium's checker on env; the warnings it raised."""
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
+        # A collection during the check may finalise another test's leftovers: not the checker's warning.
+        warnings.simplefilter("ignore", ResourceWarning)
         check_env(env)
     return [str(warning.message) for warning in caught]
 
