@@ -5,8 +5,12 @@ import subprocess
 import sys
 from pathlib import Path
 
+import click
 import pytest
+from click.testing import CliRunner
 from test_budget_and_evaluation import ALWAYS_STAY_TWO_STATE, OPTIMAL_TWO_STATE
+
+from rlbench_server import cli
 
 ROOT = Path(__file__).resolve().parent.parent
 AGENTS = ROOT / "agents"
@@ -159,3 +163,25 @@ def test_an_agent_that_cannot_start_is_a_clear_error():
     )
     assert result.returncode == 1 and "cannot start the agent" in result.stderr
     assert "Traceback" not in result.stderr
+
+
+def test_an_installed_package_adds_a_subcommand_and_without_it_there_is_none(monkeypatch):
+    @click.command()
+    def hello():
+        """Say hello."""
+        click.echo("hello from a package")
+
+    class Entry:  # an entry point of the rlbench.commands group, as importlib.metadata gives it
+        name = "hello"
+
+        def load(self):
+            return hello
+
+    monkeypatch.setattr(cli, "entry_points", lambda group: [Entry()] if group == cli.COMMAND_GROUP else [])
+    runner = CliRunner()
+    assert runner.invoke(cli.main, ["hello"]).output == "hello from a package\n"
+    listed = runner.invoke(cli.main, ["--help"]).output.splitlines()
+    assert ["hello", "Say", "hello."] in [line.split() for line in listed]
+    monkeypatch.setattr(cli, "entry_points", lambda group: [])
+    missing = runner.invoke(cli.main, ["hello"])
+    assert missing.exit_code == 2 and "No such command 'hello'" in missing.output

@@ -1,4 +1,5 @@
-"""The `rlbench` command line: list, info, check, serve, run, keygen and leaderboard."""
+"""The `rlbench` command line: list, info, check, serve, run and keygen, and the subcommands that
+installed packages add under the `rlbench.commands` entry-point group (the leaderboard's)."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ import math
 import os
 import signal
 import sys
+from importlib.metadata import EntryPoint, entry_points
 from pathlib import Path
 
 import click
@@ -175,7 +177,29 @@ def _require_access(problem: Problem, access: str | None) -> None:
         )
 
 
-@click.group()
+COMMAND_GROUP = "rlbench.commands"
+"""Entry points of this group name click commands that installed packages add to `rlbench`."""
+
+
+class _Commands(click.Group):
+    """The built-in commands and the installed ones, each installed one imported only when used.
+    A built-in command wins over an installed one of the same name."""
+
+    def list_commands(self, ctx: click.Context) -> list[str]:
+        return sorted({*super().list_commands(ctx), *_installed_commands()})
+
+    def get_command(self, ctx: click.Context, cmd_name: str) -> click.Command | None:
+        command = super().get_command(ctx, cmd_name)
+        if command is None and (entry := _installed_commands().get(cmd_name)) is not None:
+            command = entry.load()
+        return command
+
+
+def _installed_commands() -> dict[str, EntryPoint]:
+    return {entry.name: entry for entry in entry_points(group=COMMAND_GROUP)}
+
+
+@click.group(cls=_Commands)
 def main():
     """rlbench: benchmarks for learning decisions, served over pipes (protocol/SPEC.md)."""
 
@@ -546,10 +570,7 @@ def leaderboard(agents, tracks, tracks_file, agents_dir, out, workers, seeds, da
     cells = board.grid(chosen_agents, chosen_tracks, seeds)
     todo = board.pending(cells, out)
     click.echo(f"{len(cells)} cells, {len(cells) - len(todo)} already recorded in {out}", err=True)
-    with (
-        _stoppable(),
-        click.progressbar(length=len(todo), label="running cells", show_eta=True, file=sys.stderr) as bar,
-    ):
+    with stoppable(), click.progressbar(length=len(todo), label="running cells", show_eta=True, file=sys.stderr) as bar:
         try:
             board.run_grid(cells, arena, workers=workers, dask_address=dask_address, progress=bar.update)
         except sandbox.SandboxUnavailable as error:  # a folder of ours the sandbox cannot show: rerun resumes
@@ -575,8 +596,9 @@ class Stopped(BaseException):
 
 
 @contextlib.contextmanager
-def _stoppable():
-    """Turn SIGINT and SIGTERM into `Stopped` for the block; exit 128 + the signal's number after it."""
+def stoppable():
+    """Turn SIGINT and SIGTERM into `Stopped` for the block; exit 128 + the signal's number after it.
+    For any command that starts processes (`run`, installed ones)."""
 
     def stop(signum, frame):
         raise Stopped(signum)
@@ -652,7 +674,7 @@ def run(
     _require_access(_make(problem, kwargs), access)
     limits = Limits(memory_mb=memory_mb, max_processes=max_processes, time_limit_s=time_limit)
     try:
-        with _stoppable():
+        with stoppable():
             outcome = runner.run(
                 problem,
                 access,
