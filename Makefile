@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 LINTERS := ruff==0.17.8
-PACKAGES := clients/python server[dask] problems[gym] agents/random agents/value-iteration agents/psdp agents/psdp-generative agents/approximate-policy-iteration agents/monte-carlo-search agents/robust-value-iteration agents/reinforce agents/natural-policy-gradient[plots] agents/kernel-reinforce[plots] agents/derivative-propagation[plots] agents/covariant-kernel-policy-search[plots] agents/guaranteed-performance agents/bayesian-robust-policy-search[plots] agents/robust-psdp
+PACKAGES := clients/python server problems[gym] leaderboard[dask] agents/random agents/value-iteration agents/psdp agents/psdp-generative agents/approximate-policy-iteration agents/monte-carlo-search agents/robust-value-iteration agents/reinforce agents/natural-policy-gradient[plots] agents/kernel-reinforce[plots] agents/derivative-propagation[plots] agents/covariant-kernel-policy-search[plots] agents/guaranteed-performance agents/bayesian-robust-policy-search[plots] agents/robust-psdp
 RUN := $(BIN)/rlbench run
 # The C and Rust clients link Debian's msgpack-c and libzmq; valgrind checks the C one;
 # headless Chromium checks the leaderboard page; bubblewrap sandboxes every agent.
@@ -69,19 +69,19 @@ test: $(STAMP) lint c c-agents rust
 	  $(CARGO) fmt --check $$manifest && $(CARGO) clippy --all-targets $$manifest -- -D warnings && \
 	  $(CARGO) test $$manifest || exit 1; \
 	done
-	$(BIN)/python -m pytest -q -n auto tests
+	$(BIN)/python -m pytest -q -n auto tests leaderboard/tests
 
 # The full leaderboard (every agent, every track, every seed); reruns resume where they stopped.
 # The clients and the Rust agents' crates are built here, outside the sandbox: a build inside
 # it has no network, and the agents' copies of the client folders are read-only.
 leaderboard: $(STAMP) c rust
 	$(BIN)/rlbench leaderboard --out results/leaderboard
-	$(BIN)/python leaderboard/check_page.py results/leaderboard/index.html
+	$(BIN)/python -m rlbench_leaderboard.check_page results/leaderboard/index.html
 
 # The small one CI runs: four tracks at small budgets, two seeds each.
 leaderboard-ci: $(STAMP) c rust
 	$(BIN)/rlbench leaderboard --tracks-file leaderboard/tracks-ci.toml --seeds 2 --out results/leaderboard-ci
-	$(BIN)/python leaderboard/check_page.py results/leaderboard-ci/index.html
+	$(BIN)/python -m rlbench_leaderboard.check_page results/leaderboard-ci/index.html
 
 # Thesis section 7.7.1's maze table, then PSDP on the generative model (score against samples).
 reproduce-psdp: $(STAMP)

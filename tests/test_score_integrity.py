@@ -23,9 +23,9 @@ from pathlib import Path
 
 import pytest
 
-from rlbench_server import leaderboard as board
-from rlbench_server import report
-from rlbench_server.manifest import load_agents, load_tracks
+from rlbench_leaderboard import engine as board
+from rlbench_leaderboard import report
+from rlbench_leaderboard.manifest import load_agents, load_tracks
 
 ROOT = Path(__file__).resolve().parents[1]
 RLBENCH = [sys.executable, "-m", "rlbench_server"]

@@ -15,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from rlbench_server.manifest import Track
-from rlbench_server.statistics import (
+from rlbench_leaderboard.manifest import Track
+from rlbench_leaderboard.statistics import (
     iqm,
     optimality_gap,
     probability_of_improvement,

@@ -33,8 +33,8 @@ from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 
+from rlbench_leaderboard.manifest import Agent, Track
 from rlbench_server import runner
-from rlbench_server.manifest import Agent, Track
 from rlbench_server.sandbox import Bind, Limits, Sandbox, toolchain_homes, uid_slot
 from rlbench_server.session import SessionConfig
 

@@ -13,19 +13,20 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rlbench_server import leaderboard as board
-from rlbench_server import report, runner
-from rlbench_server.manifest import load_agent, load_agents, load_tracks
-from rlbench_server.session import SessionConfig
-from rlbench_server.statistics import (
+from rlbench_leaderboard import check_page, report
+from rlbench_leaderboard import engine as board
+from rlbench_leaderboard.manifest import load_agent, load_agents, load_tracks
+from rlbench_leaderboard.statistics import (
     iqm,
     optimality_gap,
     probability_of_improvement,
     stratified_bootstrap_ci,
     tie_groups,
 )
+from rlbench_server import runner
+from rlbench_server.session import SessionConfig
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 GAMMA, HORIZON = 0.9, 100
 ALWAYS_STAY_TWO_STATE = (1 - GAMMA**HORIZON) / (1 - GAMMA)
 
@@ -435,9 +436,6 @@ def test_checkpoints_become_learning_curves(arena):
 
 
 def test_headless_chromium_renders_the_page(arena):
-    sys.path.insert(0, str(ROOT / "leaderboard"))
-    import check_page
-
     agents, tracks, out = arena()
     make_agent(agents, "stay", STAY)
     rows_of(agents, tracks, out, "--seeds", "2")
@@ -445,3 +443,26 @@ def test_headless_chromium_renders_the_page(arena):
     assert check_page.png_size(out / "screenshot.png") == (1200, 1600)
     gutted = (out / "index.html").read_text().replace("<table>", "<div>")
     assert check_page.problems(gutted, (out / "index.html").read_text())  # a page without tables fails
+
+
+# ---- the command ------------------------------------------------------------------------------------
+
+
+def test_rlbench_leaderboard_is_this_packages_command_and_the_server_imports_none_of_it():
+    from rlbench_server import cli
+
+    assert "leaderboard" not in cli.main.commands  # it comes in through the rlbench.commands entry point
+    usage = subprocess.run(
+        [sys.executable, "-m", "rlbench_server", "leaderboard", "--help"], capture_output=True, text=True, check=True
+    )
+    assert "--tracks-file" in usage.stdout
+    every_server_module = """
+import importlib, pkgutil, sys
+import rlbench_server
+for module in pkgutil.iter_modules(rlbench_server.__path__):
+    if module.name != "__main__":
+        importlib.import_module(f"rlbench_server.{module.name}")
+print(sorted(name for name in sys.modules if name.startswith("rlbench_leaderboard")))
+"""
+    imported = subprocess.run([sys.executable, "-c", every_server_module], capture_output=True, text=True, check=True)
+    assert imported.stdout == "[]\n"

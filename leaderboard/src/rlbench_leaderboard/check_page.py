@@ -1,6 +1,6 @@
 """Open a leaderboard page in headless Chromium, check that it renders, and save a screenshot.
 
-    python leaderboard/check_page.py results/leaderboard/index.html
+    python -m rlbench_leaderboard.check_page results/leaderboard/index.html
 
 It checks the DOM Chromium built (a table per track, the cross-track table, the score bars)
 and writes `screenshot.png` next to the page. Exit status 1 names what is missing.
