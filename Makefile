@@ -80,7 +80,7 @@ leaderboard: $(STAMP) c rust
 
 # The small one CI runs: four tracks at small budgets, two seeds each.
 leaderboard-ci: $(STAMP) c rust
-	$(BIN)/rlbench leaderboard --tracks-file leaderboard/tracks-ci.toml --seeds 2 --out results/leaderboard-ci
+	$(BIN)/rlbench leaderboard --tracks-file leaderboard/tracks/ci.toml --seeds 2 --out results/leaderboard-ci
 	$(BIN)/python -m rlbench_leaderboard.check_page results/leaderboard-ci/index.html
 
 # Thesis section 7.7.1's maze table, then PSDP on the generative model (score against samples).

@@ -12,7 +12,7 @@ from rlbench_server.testing import run_record, serve_command
 ROOT = Path(__file__).resolve().parents[1]
 AGENT = ROOT / "agents/approximate-policy-iteration/approximate_policy_iteration.py"
 
-RANDOM_TWO_STATE = 7.23596  # leaderboard/tracks.toml: the random agent over 1000 episodes
+RANDOM_TWO_STATE = 7.23596  # leaderboard/tracks/full.toml: the random agent over 1000 episodes
 RANDOM_MAZE = -79.586
 
 

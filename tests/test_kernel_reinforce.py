@@ -201,7 +201,7 @@ STAY_IN_STATE_0 = (1 - 0.9**100) / (1 - 0.9)  # 9.99973: never switching to the 
 @pytest.mark.parametrize("variant", ["functional", "naive"])
 def test_on_the_two_state_mdp_the_functional_variant_beats_the_naive_one(variant):
     """Fixed seeds, the two-state-reset track's 20,000 samples, the same step size for both.
-    Uniform actions score 7.2 (leaderboard/tracks.toml), the optimum is 17.9995. The naive step
+    Uniform actions score 7.2 (leaderboard/tracks/full.toml), the optimum is 17.9995. The naive step
     is the functional one times K, whose row sums count the centres at a state: it grows with
     every episode, and the policy locks into its first habit, staying in state 0 (seeds 1-3 all
     did; the functional variant scored 17.58, 17.46 and 17.19)."""

@@ -43,7 +43,7 @@ def test_smoke_a_tiny_budget_run_is_scored_by_the_server(problem, access, option
 
 
 def test_reinforce_learns_the_two_state_mdp_within_the_track_budget():
-    assert run(TWO_STATE, "reset", 20_000)["score"] > 17.0  # random 7.2 (leaderboard/tracks.toml), optimum 17.9995
+    assert run(TWO_STATE, "reset", 20_000)["score"] > 17.0  # random 7.2 (leaderboard/tracks/full.toml), optimum 17.9995
 
 
 def test_gpomdp_learns_while_it_lives_under_trace():

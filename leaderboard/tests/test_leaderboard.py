@@ -117,8 +117,9 @@ def test_every_agent_in_the_repository_has_a_valid_manifest():
         assert agent.version and agent.language and agent.run and agent.access
 
 
-def test_the_track_file_loads_and_every_track_has_enough_seeds():
-    tracks = load_tracks(ROOT / "leaderboard/tracks.toml")
+@pytest.mark.parametrize("name", ["full", "ci"])
+def test_each_track_file_loads_and_every_track_has_enough_seeds(name):
+    tracks = load_tracks(ROOT / f"leaderboard/tracks/{name}.toml")
     assert len(tracks) >= 3 and all(track.seeds >= 5 for track in tracks)
     assert len({track.key for track in tracks}) == len(tracks)
 

@@ -28,7 +28,7 @@ def _names(context: click.Context, parameter: click.Parameter, values: tuple[str
 @click.option(
     "--tracks-file",
     type=click.Path(exists=True, dir_okay=False),
-    default="leaderboard/tracks.toml",
+    default="leaderboard/tracks/full.toml",
     show_default=True,
     help="The versioned track definitions.",
 )

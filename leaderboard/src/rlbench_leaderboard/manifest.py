@@ -1,4 +1,4 @@
-"""Agent manifests (`agents/<name>/agent.toml`) and leaderboard tracks (`leaderboard/tracks.toml`).
+"""Agent manifests (`agents/<name>/agent.toml`) and leaderboard tracks (`leaderboard/tracks/*.toml`).
 
 An agent in any language needs only a manifest: the runner builds it with its `build` command
 and runs it with its `run` command, both in the agent's folder. A track fixes everything a
