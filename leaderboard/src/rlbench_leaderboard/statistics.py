@@ -10,40 +10,41 @@ each track (the strata), never across tracks.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy import stats
 
 BOOTSTRAP_REPETITIONS = 2000
 BOOTSTRAP_SEED = 20211206  # fixed: the same rows always give the same intervals
 
 
-def iqm(scores) -> float:
+def iqm(scores: ArrayLike) -> float:
     """The mean of the middle 50% of the scores (25% trimmed from each end)."""
     return float(stats.trim_mean(np.asarray(scores, dtype=np.float64), 0.25))
 
 
-def optimality_gap(scores, target: float = 1.0) -> float:
+def optimality_gap(scores: ArrayLike, target: float = 1.0) -> float:
     """How far the scores fall short of `target` on average; scores above it count as reaching it."""
     return float(np.mean(np.maximum(target - np.asarray(scores, dtype=np.float64), 0.0)))
 
 
-def probability_of_improvement(agent: Sequence[Sequence[float]], baseline: Sequence[Sequence[float]]) -> float:
+def probability_of_improvement(agent: Iterable[ArrayLike], baseline: Iterable[ArrayLike]) -> float:
     """P(X > Y) averaged over tracks: X a run of the agent and Y of the baseline on the same track.
 
     Within a track it is the Mann-Whitney statistic, ties counting one half. `agent[m]` and
     `baseline[m]` are the runs on track m.
     """
     per_track = []
-    for x, y in zip(agent, baseline):
-        x, y = np.asarray(x, dtype=np.float64)[:, None], np.asarray(y, dtype=np.float64)[None, :]
+    for runs, baseline_runs in zip(agent, baseline):
+        x, y = np.asarray(runs, dtype=np.float64)[:, None], np.asarray(baseline_runs, dtype=np.float64)[None, :]
         per_track.append(float(np.mean((x > y) + 0.5 * (x == y))))
     return float(np.mean(per_track))
 
 
 def stratified_bootstrap_ci(
-    strata: Sequence[Sequence[float]],
+    strata: Iterable[ArrayLike],
     statistic: Callable[[np.ndarray], float],
     repetitions: int = BOOTSTRAP_REPETITIONS,
     seed: int = BOOTSTRAP_SEED,
@@ -51,10 +52,10 @@ def stratified_bootstrap_ci(
 ) -> tuple[float, float]:
     """The percentile interval of `statistic` over the runs of all strata, each resampled within itself."""
     rng = np.random.default_rng(seed)
-    strata = [np.asarray(stratum, dtype=np.float64) for stratum in strata]
+    runs = [np.asarray(stratum, dtype=np.float64) for stratum in strata]
     values = np.empty(repetitions)
     for r in range(repetitions):
-        values[r] = statistic(np.concatenate([s[rng.integers(0, len(s), len(s))] for s in strata]))
+        values[r] = statistic(np.concatenate([s[rng.integers(0, len(s), len(s))] for s in runs]))
     tail = (1 - level) / 2 * 100
     low, high = np.percentile(values, [tail, 100 - tail])
     return float(low), float(high)
