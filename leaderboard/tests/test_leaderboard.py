@@ -137,6 +137,46 @@ def test_a_manifest_without_a_run_command_names_the_field(tmp_path):
         load_agent(tmp_path / "agent.toml")
 
 
+PYPROJECT = '[project]\nname = "agent"\nversion = "2.1"\n'
+CARGO = '[package]\nname = "agent"\nversion = "0.3.0"\nedition = "2021"\n'
+MANIFEST = 'name = "agent"\nlanguage = "any"\nrun = "./agent"\naccess = ["reset"]\n'
+
+
+def agent_folder(folder: Path, manifest: str, files: dict[str, str] | None = None) -> Path:
+    """A folder holding `agent.toml` and `files` ({name: text}); returns the manifest's path."""
+    folder.mkdir()
+    for name, text in {"agent.toml": manifest, **(files or {})}.items():
+        (folder / name).write_text(text)
+    return folder / "agent.toml"
+
+
+def test_the_version_is_the_package_files_else_the_manifests(tmp_path):
+    python = agent_folder(tmp_path / "python", MANIFEST, {"pyproject.toml": PYPROJECT})
+    rust = agent_folder(tmp_path / "rust", MANIFEST, {"Cargo.toml": CARGO})
+    both = agent_folder(tmp_path / "both", MANIFEST, {"pyproject.toml": PYPROJECT, "Cargo.toml": CARGO})
+    neither = agent_folder(tmp_path / "c", MANIFEST + 'version = "1.0.0"\n')
+    assert [load_agent(path).version for path in (python, rust, both, neither)] == ["2.1", "0.3.0", "2.1", "1.0.0"]
+
+
+@pytest.mark.parametrize("package_file, text", [("pyproject.toml", PYPROJECT), ("Cargo.toml", CARGO)])
+def test_a_version_in_the_manifest_beside_a_package_file_is_refused_naming_both(tmp_path, package_file, text):
+    manifest = agent_folder(tmp_path / "agent", MANIFEST + 'version = "2.1"\n', {package_file: text})
+    with pytest.raises(ValueError) as refused:
+        load_agent(manifest)
+    assert str(manifest) in str(refused.value) and str(tmp_path / "agent" / package_file) in str(refused.value)
+
+
+def test_an_agent_without_a_version_is_refused_naming_where_it_belongs(tmp_path):
+    with pytest.raises(ValueError, match="agent.toml: missing `version`"):
+        load_agent(agent_folder(tmp_path / "c", MANIFEST))
+    dynamic = '[project]\nname = "agent"\ndynamic = ["version"]\n'
+    with pytest.raises(ValueError, match=r"pyproject.toml: missing `\[project\].version`"):
+        load_agent(agent_folder(tmp_path / "python", MANIFEST, {"pyproject.toml": dynamic}))
+    inherited = '[package]\nname = "agent"\nversion.workspace = true\n'
+    with pytest.raises(ValueError, match=r"Cargo.toml: `\[package\].version` = \{'workspace': True\}"):
+        load_agent(agent_folder(tmp_path / "rust", MANIFEST, {"Cargo.toml": inherited}))
+
+
 def test_the_grid_holds_each_entered_track_for_each_seed(arena):
     agents, tracks, _ = arena()
     make_agent(agents, "stay", STAY)

@@ -1,8 +1,9 @@
 """Agent manifests (`agents/<name>/agent.toml`) and leaderboard tracks (`leaderboard/tracks/*.toml`).
 
 An agent in any language needs only a manifest: the runner builds it with its `build` command
-and runs it with its `run` command, both in the agent's folder. A track fixes everything a
-score depends on, so scores are only ever compared within one track and version.
+and runs it with its `run` command, both in the agent's folder. Its version is written once: in
+its package's `pyproject.toml` or `Cargo.toml` where it has one, else in the manifest. A track
+fixes everything a score depends on, so scores are only ever compared within one track and version.
 """
 
 from __future__ import annotations
@@ -28,6 +29,8 @@ NAME = re.compile(r"[a-z0-9][a-z0-9._-]*")
 """Agent and track names: safe as file names and as table cells (no '/', '..', '|' or newline)."""
 VERSION = re.compile(r"[A-Za-z0-9][A-Za-z0-9._+-]*")
 LANGUAGE = re.compile(r"[a-z0-9][a-z0-9+#._-]*")
+PACKAGE_FILES = (("pyproject.toml", "project"), ("Cargo.toml", "package"))
+"""Package files of an agent folder that hold its version, with the table that holds it, by precedence."""
 
 
 def _checked(pattern: re.Pattern, value, field: str, where: str) -> str:
@@ -97,6 +100,20 @@ def _required(table: dict, name: str, where: str):
     return table[name]
 
 
+def _version(table: dict, manifest: Path) -> str:
+    """The agent's version, from its package file if it has one, else from `agent.toml`."""
+    for name, section in PACKAGE_FILES:
+        package = manifest.parent / name
+        if package.is_file():
+            if "version" in table:
+                raise ValueError(f"{manifest}: remove `version`: the agent's version is the one in {package}")
+            version = tomllib.loads(package.read_text()).get(section, {}).get("version")
+            if version is None:
+                raise ValueError(f"{package}: missing `[{section}].version`, the agent's version")
+            return _checked(VERSION, version, f"[{section}].version", str(package))
+    return _checked(VERSION, str(_required(table, "version", str(manifest))), "version", str(manifest))
+
+
 def load_agent(manifest: Path) -> Agent:
     """Read `agent.toml`; ValueError names the file and the field at fault."""
     table = tomllib.loads(manifest.read_text())
@@ -110,7 +127,7 @@ def load_agent(manifest: Path) -> Agent:
         raise ValueError(f"{where}: `run` is empty")
     return Agent(
         name=_checked(NAME, _required(table, "name", where), "name", where),
-        version=_checked(VERSION, str(_required(table, "version", where)), "version", where),
+        version=_version(table, manifest),
         language=_checked(LANGUAGE, _required(table, "language", where), "language", where),
         folder=manifest.parent.resolve(),
         build=table.get("build", ""),
