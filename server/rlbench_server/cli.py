@@ -1,4 +1,5 @@
-"""The `rlbench` command line: list, info, check, serve, run, keygen and leaderboard."""
+"""The `rlbench` command line: list, info, check, serve, run and keygen, and the subcommands that
+installed packages add under the `rlbench.commands` entry-point group (the leaderboard's)."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ import math
 import os
 import signal
 import sys
+from importlib.metadata import EntryPoint, entry_points
 from pathlib import Path
 
 import click
@@ -177,7 +179,29 @@ def _require_access(problem: Problem, access: str | None) -> None:
         )
 
 
-@click.group()
+COMMAND_GROUP = "rlbench.commands"
+"""Entry points of this group name click commands that installed packages add to `rlbench`."""
+
+
+class _Commands(click.Group):
+    """The built-in commands and the installed ones, each installed one imported only when used.
+    A built-in command wins over an installed one of the same name."""
+
+    def list_commands(self, ctx: click.Context) -> list[str]:
+        return sorted({*super().list_commands(ctx), *_installed_commands()})
+
+    def get_command(self, ctx: click.Context, cmd_name: str) -> click.Command | None:
+        command = super().get_command(ctx, cmd_name)
+        if command is None and (entry := _installed_commands().get(cmd_name)) is not None:
+            command = entry.load()
+        return command
+
+
+def _installed_commands() -> dict[str, EntryPoint]:
+    return {entry.name: entry for entry in entry_points(group=COMMAND_GROUP)}
+
+
+@click.group(cls=_Commands)
 def main():
     """rlbench: benchmarks for learning decisions, served over pipes (protocol/SPEC.md)."""
 
@@ -468,99 +492,6 @@ def keygen(folder, name):
     )
 
 
-def _names(context, parameter, values: tuple[str, ...]) -> list[str] | None:
-    """Repeatable options that also take comma-separated lists."""
-    names = [name for value in values for name in value.split(",") if name]
-    return names or None
-
-
-@main.command()
-@click.option("--agents", multiple=True, callback=_names, help="Agents to run (default: every agent's manifest).")
-@click.option("--tracks", multiple=True, callback=_names, help="Tracks to run (default: every track).")
-@click.option(
-    "--tracks-file",
-    type=click.Path(exists=True, dir_okay=False),
-    default="leaderboard/tracks.toml",
-    show_default=True,
-    help="The versioned track definitions.",
-)
-@click.option(
-    "--agents-dir",
-    type=click.Path(exists=True, file_okay=False),
-    default="agents",
-    show_default=True,
-    help="The folder of agent packages, each with an agent.toml.",
-)
-@click.option(
-    "--out",
-    type=click.Path(file_okay=False),
-    default="results/leaderboard",
-    show_default=True,
-    help="Where results.jsonl, leaderboard.md, index.html and the logs go.",
-)
-@click.option(
-    "--workers",
-    type=click.IntRange(min=1),
-    default=os.cpu_count() or 1,
-    show_default=True,
-    help="Cells run at once on this machine.",
-)
-@click.option(
-    "--seeds",
-    type=click.IntRange(min=1),
-    default=None,
-    help="Run only the first N training seeds of each track (a quick look; the track says how many count).",
-)
-@click.option(
-    "--dask",
-    "dask_address",
-    default=None,
-    metavar="ADDRESS",
-    help="Send the cells to this Dask distributed scheduler instead of local workers.",
-)
-@click.option(
-    "--readable",
-    multiple=True,
-    type=click.Path(exists=True, file_okay=False),
-    help="A folder every agent may read, besides the system, Python and the clients next to --agents-dir.",
-)
-def leaderboard(agents, tracks, tracks_file, agents_dir, out, workers, seeds, dask_address, readable):
-    """Run every (agent, track, seed) cell not yet recorded in OUT, then write the tables and the page.
-
-    Every build and every cell runs sandboxed; there is no way to turn that off here.
-    """
-    from rlbench_server import leaderboard as board
-    from rlbench_server import report
-    from rlbench_server.manifest import load_agents, load_tracks
-
-    make_non_dumpable()
-    try:
-        chosen_tracks = load_tracks(Path(tracks_file), tracks)
-        chosen_agents = load_agents(Path(agents_dir), agents)
-    except ValueError as error:
-        raise click.ClickException(str(error)) from None
-    try:
-        sandbox.check_available()
-    except sandbox.SandboxUnavailable as error:
-        raise click.ClickException(f"the leaderboard runs every agent sandboxed, and cannot here: {error}") from None
-    out = Path(out).resolve()
-    arena = board.Arena(out, (*board.default_readable(Path(agents_dir)), *(Path(p).resolve() for p in readable)))
-    cells = board.grid(chosen_agents, chosen_tracks, seeds)
-    todo = board.pending(cells, out)
-    click.echo(f"{len(cells)} cells, {len(cells) - len(todo)} already recorded in {out}", err=True)
-    with (
-        _stoppable(),
-        click.progressbar(length=len(todo), label="running cells", show_eta=True, file=sys.stderr) as bar,
-    ):
-        try:
-            board.run_grid(cells, arena, workers=workers, dask_address=dask_address, progress=bar.update)
-        except sandbox.SandboxUnavailable as error:  # a folder of ours the sandbox cannot show: rerun resumes
-            raise click.ClickException(f"cannot sandbox a cell: {error}") from None
-    table, page = report.write(out, board.read_rows(out), chosen_tracks)
-    click.echo(table.read_text())
-    click.echo(f"page: {page.resolve()}")
-
-
 def _secret(text: str) -> bytes:
     try:
         return bytes.fromhex(text)
@@ -577,8 +508,9 @@ class Stopped(BaseException):
 
 
 @contextlib.contextmanager
-def _stoppable():
-    """Turn SIGINT and SIGTERM into `Stopped` for the block; exit 128 + the signal's number after it."""
+def stoppable():
+    """Turn SIGINT and SIGTERM into `Stopped` for the block; exit 128 + the signal's number after it.
+    For any command that starts processes (`run`, installed ones)."""
 
     def stop(signum, frame):
         raise Stopped(signum)
@@ -654,7 +586,7 @@ def run(
     _require_access(_make(problem, kwargs), access)
     limits = Limits(memory_mb=memory_mb, max_processes=max_processes, time_limit_s=time_limit)
     try:
-        with _stoppable():
+        with stoppable():
             outcome = runner.run(
                 problem,
                 access,

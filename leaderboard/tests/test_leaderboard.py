@@ -13,19 +13,20 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rlbench_server import leaderboard as board
-from rlbench_server import report, runner
-from rlbench_server.manifest import load_agent, load_agents, load_tracks
-from rlbench_server.session import SessionConfig
-from rlbench_server.statistics import (
+from rlbench_leaderboard import check_page, report
+from rlbench_leaderboard import engine as board
+from rlbench_leaderboard.manifest import load_agent, load_agents, load_tracks
+from rlbench_leaderboard.statistics import (
     iqm,
     optimality_gap,
     probability_of_improvement,
     stratified_bootstrap_ci,
     tie_groups,
 )
+from rlbench_server import runner
+from rlbench_server.config import SessionConfig
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 GAMMA, HORIZON = 0.9, 100
 ALWAYS_STAY_TWO_STATE = (1 - GAMMA**HORIZON) / (1 - GAMMA)
 
@@ -116,8 +117,9 @@ def test_every_agent_in_the_repository_has_a_valid_manifest():
         assert agent.version and agent.language and agent.run and agent.access
 
 
-def test_the_track_file_loads_and_every_track_has_enough_seeds():
-    tracks = load_tracks(ROOT / "leaderboard/tracks.toml")
+@pytest.mark.parametrize("name", ["full", "ci"])
+def test_each_track_file_loads_and_every_track_has_enough_seeds(name):
+    tracks = load_tracks(ROOT / f"leaderboard/tracks/{name}.toml")
     assert len(tracks) >= 3 and all(track.seeds >= 5 for track in tracks)
     assert len({track.key for track in tracks}) == len(tracks)
 
@@ -133,6 +135,46 @@ def test_a_manifest_without_a_run_command_names_the_field(tmp_path):
     (tmp_path / "agent.toml").write_text('name = "x"\nversion = "1"\nlanguage = "c"\naccess = ["reset"]\n')
     with pytest.raises(ValueError, match="`run`"):
         load_agent(tmp_path / "agent.toml")
+
+
+PYPROJECT = '[project]\nname = "agent"\nversion = "2.1"\n'
+CARGO = '[package]\nname = "agent"\nversion = "0.3.0"\nedition = "2021"\n'
+MANIFEST = 'name = "agent"\nlanguage = "any"\nrun = "./agent"\naccess = ["reset"]\n'
+
+
+def agent_folder(folder: Path, manifest: str, files: dict[str, str] | None = None) -> Path:
+    """A folder holding `agent.toml` and `files` ({name: text}); returns the manifest's path."""
+    folder.mkdir()
+    for name, text in {"agent.toml": manifest, **(files or {})}.items():
+        (folder / name).write_text(text)
+    return folder / "agent.toml"
+
+
+def test_the_version_is_the_package_files_else_the_manifests(tmp_path):
+    python = agent_folder(tmp_path / "python", MANIFEST, {"pyproject.toml": PYPROJECT})
+    rust = agent_folder(tmp_path / "rust", MANIFEST, {"Cargo.toml": CARGO})
+    both = agent_folder(tmp_path / "both", MANIFEST, {"pyproject.toml": PYPROJECT, "Cargo.toml": CARGO})
+    neither = agent_folder(tmp_path / "c", MANIFEST + 'version = "1.0.0"\n')
+    assert [load_agent(path).version for path in (python, rust, both, neither)] == ["2.1", "0.3.0", "2.1", "1.0.0"]
+
+
+@pytest.mark.parametrize("package_file, text", [("pyproject.toml", PYPROJECT), ("Cargo.toml", CARGO)])
+def test_a_version_in_the_manifest_beside_a_package_file_is_refused_naming_both(tmp_path, package_file, text):
+    manifest = agent_folder(tmp_path / "agent", MANIFEST + 'version = "2.1"\n', {package_file: text})
+    with pytest.raises(ValueError) as refused:
+        load_agent(manifest)
+    assert str(manifest) in str(refused.value) and str(tmp_path / "agent" / package_file) in str(refused.value)
+
+
+def test_an_agent_without_a_version_is_refused_naming_where_it_belongs(tmp_path):
+    with pytest.raises(ValueError, match="agent.toml: missing `version`"):
+        load_agent(agent_folder(tmp_path / "c", MANIFEST))
+    dynamic = '[project]\nname = "agent"\ndynamic = ["version"]\n'
+    with pytest.raises(ValueError, match=r"pyproject.toml: missing `\[project\].version`"):
+        load_agent(agent_folder(tmp_path / "python", MANIFEST, {"pyproject.toml": dynamic}))
+    inherited = '[package]\nname = "agent"\nversion.workspace = true\n'
+    with pytest.raises(ValueError, match=r"Cargo.toml: `\[package\].version` = \{'workspace': True\}"):
+        load_agent(agent_folder(tmp_path / "rust", MANIFEST, {"Cargo.toml": inherited}))
 
 
 def test_the_grid_holds_each_entered_track_for_each_seed(arena):
@@ -435,9 +477,6 @@ def test_checkpoints_become_learning_curves(arena):
 
 
 def test_headless_chromium_renders_the_page(arena):
-    sys.path.insert(0, str(ROOT / "leaderboard"))
-    import check_page
-
     agents, tracks, out = arena()
     make_agent(agents, "stay", STAY)
     rows_of(agents, tracks, out, "--seeds", "2")
@@ -445,3 +484,26 @@ def test_headless_chromium_renders_the_page(arena):
     assert check_page.png_size(out / "screenshot.png") == (1200, 1600)
     gutted = (out / "index.html").read_text().replace("<table>", "<div>")
     assert check_page.problems(gutted, (out / "index.html").read_text())  # a page without tables fails
+
+
+# ---- the command ------------------------------------------------------------------------------------
+
+
+def test_rlbench_leaderboard_is_this_packages_command_and_the_server_imports_none_of_it():
+    from rlbench_server import cli
+
+    assert "leaderboard" not in cli.main.commands  # it comes in through the rlbench.commands entry point
+    usage = subprocess.run(
+        [sys.executable, "-m", "rlbench_server", "leaderboard", "--help"], capture_output=True, text=True, check=True
+    )
+    assert "--tracks-file" in usage.stdout
+    every_server_module = """
+import importlib, pkgutil, sys
+import rlbench_server
+for module in pkgutil.iter_modules(rlbench_server.__path__):
+    if module.name != "__main__":
+        importlib.import_module(f"rlbench_server.{module.name}")
+print(sorted(name for name in sys.modules if name.startswith("rlbench_leaderboard")))
+"""
+    imported = subprocess.run([sys.executable, "-c", every_server_module], capture_output=True, text=True, check=True)
+    assert imported.stdout == "[]\n"
