@@ -153,7 +153,7 @@ def run(
     environment = dict(minimal_environment() if environment is None else environment, RLBENCH_ACCESS=access)
     if config.seed is not None:
         environment["RLBENCH_SEED"] = str(config.seed)
-    _require_program(agent_command[0], cwd, environment)
+    _require_program(agent_command[0], _on_host(cwd, binds) if sandbox else cwd, environment)
     if sandbox:
         check_available()
         environment.update(HOME="/tmp", TMPDIR="/tmp")
@@ -260,6 +260,15 @@ def run_confined(
     finally:
         _reap(process)
     return Confined(process.returncode, timed_out, memory_exceeded, peak)
+
+
+def _on_host(path: Path, binds: Sequence[Bind]) -> Path:
+    """The host folder the sandbox shows at `path`: a bind's source where one covers it (a staged copy)."""
+    for bind in binds:
+        target = bind.target.resolve()
+        if path == target or target in path.parents:
+            return bind.source.resolve() / path.relative_to(target)
+    return path
 
 
 def _require_program(program: str, cwd: Path, environment: dict) -> None:
