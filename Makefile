@@ -5,7 +5,11 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 LINTERS := ruff==0.17.8
-PACKAGES := clients/python server[dask] problems[gym] agents/random agents/value-iteration agents/psdp agents/psdp-generative agents/approximate-policy-iteration agents/monte-carlo-search agents/robust-value-iteration agents/reinforce agents/natural-policy-gradient[plots] agents/kernel-reinforce[plots] agents/derivative-propagation[plots] agents/covariant-kernel-policy-search[plots] agents/guaranteed-performance agents/bayesian-robust-policy-search[plots] agents/robust-psdp
+# Every folder of agents/ with a pyproject.toml is a Python package (an agent, or agents/shared);
+# those whose studies draw figures declare the extra `plots`, installed with them.
+AGENT_PACKAGES := $(patsubst %/pyproject.toml,%,$(wildcard agents/*/pyproject.toml))
+PLOTTING := $(patsubst %/pyproject.toml,%,$(shell grep -l '^plots *=' $(addsuffix /pyproject.toml,$(AGENT_PACKAGES))))
+PACKAGES := clients/python server[dask] problems[gym] $(foreach p,$(AGENT_PACKAGES),$(p)$(if $(filter $(p),$(PLOTTING)),[plots]))
 RUN := $(BIN)/rlbench run
 # The C and Rust clients link Debian's msgpack-c and libzmq; valgrind checks the C one;
 # headless Chromium checks the leaderboard page; bubblewrap sandboxes every agent.
@@ -69,7 +73,7 @@ test: $(STAMP) lint c c-agents rust
 	  $(CARGO) fmt --check $$manifest && $(CARGO) clippy --all-targets $$manifest -- -D warnings && \
 	  $(CARGO) test $$manifest || exit 1; \
 	done
-	$(BIN)/python -m pytest -q -n auto tests
+	$(BIN)/python -m pytest -q -n auto tests $(wildcard agents/*/tests)
 
 # The full leaderboard (every agent, every track, every seed); reruns resume where they stopped.
 # The clients and the Rust agents' crates are built here, outside the sandbox: a build inside
