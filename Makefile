@@ -48,13 +48,13 @@ $(STAMP): $(foreach p,$(PACKAGES),$(firstword $(subst [, ,$(p)))/pyproject.toml)
 
 demo: $(STAMP) c-agents rust
 	@echo "== value iteration (explicit) and the random agent (reset, trace) on Kakade's two-state MDP"
-	@$(RUN) --problem kakade-two-state-v1 --access explicit -- $(BIN)/python agents/value-iteration/value_iteration.py
-	@$(RUN) --problem kakade-two-state-v1 --access reset -- $(BIN)/python agents/random/random_agent.py
-	@$(RUN) --problem kakade-two-state-v1 --access trace --budget 10000 -- $(BIN)/python agents/random/random_agent.py
+	@$(RUN) --problem kakade-two-state-v1 --access explicit -- $(BIN)/python -m rlbench_agent_value_iteration
+	@$(RUN) --problem kakade-two-state-v1 --access reset -- $(BIN)/python -m rlbench_agent_random
+	@$(RUN) --problem kakade-two-state-v1 --access trace --budget 10000 -- $(BIN)/python -m rlbench_agent_random
 	@echo "== the random agent on mountain car (reset), SysAdmin on a ring of 20 (generative) and Gymnasium's CartPole (reset)"
-	@$(RUN) --problem mountain-car-v1 --access reset -- $(BIN)/python agents/random/random_agent.py
-	@$(RUN) --problem sysadmin-ring-v1 --access generative --episodes 20 -- $(BIN)/python agents/random/random_agent.py
-	@$(RUN) --problem gym:CartPole-v1 --access reset --episodes 20 -- $(BIN)/python agents/random/random_agent.py
+	@$(RUN) --problem mountain-car-v1 --access reset -- $(BIN)/python -m rlbench_agent_random
+	@$(RUN) --problem sysadmin-ring-v1 --access generative --episodes 20 -- $(BIN)/python -m rlbench_agent_random
+	@$(RUN) --problem gym:CartPole-v1 --access reset --episodes 20 -- $(BIN)/python -m rlbench_agent_random
 	@echo "== REINFORCE in C (reset) on the two-state MDP and McCallum's maze; sparse sampling in Rust (generative)"
 	@$(RUN) --problem kakade-two-state-v1 --access reset --budget 20000 -- agents/reinforce-c/build/reinforce
 	@$(RUN) --problem mccallum-maze-v1 --access reset --budget 50000 -- agents/reinforce-c/build/reinforce

@@ -9,7 +9,6 @@ import pytest
 from test_budget_and_evaluation import ALWAYS_STAY_TWO_STATE, OPTIMAL_TWO_STATE
 
 ROOT = Path(__file__).resolve().parent.parent
-AGENTS = ROOT / "agents"
 RLBENCH = [sys.executable, "-m", "rlbench_server"]
 
 
@@ -42,9 +41,7 @@ def test_unknown_problem_is_a_usage_error():
 
 
 def test_value_iteration_scores_the_optimum():
-    record = run_json(
-        "kakade-two-state-v1", "explicit", sys.executable, str(AGENTS / "value-iteration/value_iteration.py")
-    )
+    record = run_json("kakade-two-state-v1", "explicit", sys.executable, "-m", "rlbench_agent_value_iteration")
     assert record["score"] == pytest.approx(OPTIMAL_TWO_STATE, rel=1e-12)
     assert record["access"] == "explicit" and record["problem"] == "kakade-two-state-v1"
 
@@ -52,11 +49,7 @@ def test_value_iteration_scores_the_optimum():
 @pytest.mark.parametrize("problem,access", [("kakade-two-state-v1", "trace"), ("mountain-car-v1", "reset")])
 def test_random_agent_scores_below_the_optimum(problem, access):
     record = run_json(
-        problem,
-        access,
-        sys.executable,
-        str(AGENTS / "random/random_agent.py"),
-        options=("--budget", "500", "--episodes", "20"),
+        problem, access, sys.executable, "-m", "rlbench_agent_random", options=("--budget", "500", "--episodes", "20")
     )
     if access == "trace":
         assert record["criterion"] == "average_reward" and record["samples_used"] == 500
@@ -67,7 +60,7 @@ def test_random_agent_scores_below_the_optimum(problem, access):
 
 def test_a_run_with_fixed_seed_and_secret_is_reproducible():
     options = ("--seed", "3", "--eval-secret", "ab" * 16, "--episodes", "10")
-    agent = (sys.executable, str(AGENTS / "random/random_agent.py"))
+    agent = (sys.executable, "-m", "rlbench_agent_random")
     first, second = (run_json("kakade-two-state-v1", "reset", *agent, options=options) for _ in range(2))
     for record in (first, second):
         record.pop("wall_time_s")
@@ -146,7 +139,8 @@ def test_a_cassandra_file_is_served_by_path():
         f"file:{tiger}",
         "reset",
         sys.executable,
-        str(AGENTS / "random/random_agent.py"),
+        "-m",
+        "rlbench_agent_random",
         options=("--episodes", "5", "--kwargs", '{"horizon": 10}'),
     )
     assert record["problem"] == "file-tiger-v1" and record["problem_kwargs"] == {"horizon": 10}

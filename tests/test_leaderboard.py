@@ -309,7 +309,7 @@ def test_a_killed_leaderboard_resumes_without_running_a_recorded_cell_twice(aren
 def test_dask_gives_the_records_local_workers_give(arena, tmp_path):
     distributed = pytest.importorskip("distributed")
     agents, tracks, out = arena()
-    make_agent(agents, "random", (ROOT / "agents/random/random_agent.py").read_text())
+    make_agent(agents, "random", (ROOT / "agents/random/src/rlbench_agent_random/__main__.py").read_text())
     cells = board.grid(load_agents(agents), load_tracks(tracks))
     local = board.run_grid(cells, board.Arena(tmp_path / "local"), workers=2)
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:

@@ -9,7 +9,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import value_iteration
 from robust_value_iteration import (
     KL_DIRECTIONS,
     Model,
@@ -27,6 +26,7 @@ from robust_value_iteration import (
 from scipy.optimize import linprog, minimize
 
 import rlbench
+from rlbench_agent_value_iteration import value_iteration
 from rlbench_server.testing import TEST_SECRET, serve_command
 
 ROOT = Path(__file__).resolve().parents[1]

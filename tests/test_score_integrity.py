@@ -268,7 +268,7 @@ def test_listening_scores_exactly_its_value_and_the_cheat_would_score_far_more(t
 
 
 def test_an_honest_score_is_bit_identical_with_and_without_the_sandbox(tmp_path):
-    script = ROOT / "agents/random/random_agent.py"  # random actions from RLBENCH_SEED
+    script = ROOT / "agents/random/src/rlbench_agent_random/__main__.py"  # random actions from RLBENCH_SEED
     records = [run(script, *options, problem="mccallum-maze-v1")[0] for options in ((), ("--no-sandbox",))]
     assert records[0]["sandbox"] is True and records[1]["sandbox"] is False
     for field in ("score", "returns", "ci95", "samples_used", "eval_seed_commitment", "session"):

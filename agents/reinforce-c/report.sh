@@ -12,7 +12,7 @@ for problem in kakade-two-state-v1 mccallum-maze-v1; do
   # No checkpoints: they would be paid from the budget, and the random agent, scored next, takes none.
   $RUN --problem "$problem" -- agents/reinforce-c/build/reinforce --checkpoints 0 --curve - 2> "$scratch/$problem.log"
   grep -E '^(update,|[0-9]+,)' "$scratch/$problem.log" > "$scratch/$problem.csv"
-  $RUN --problem "$problem" -- .venv/bin/python agents/random/random_agent.py 2>/dev/null
+  $RUN --problem "$problem" -- .venv/bin/python -m rlbench_agent_random 2>/dev/null
   echo "learning curve (ten rows of the CSV, evenly spaced):"
   rows=$(($(wc -l < "$scratch/$problem.csv") - 1))
   awk -F, -v every=$(( rows >= 10 ? rows / 10 : 1 )) 'NR == 1 || (NR - 1) % every == 0' "$scratch/$problem.csv" \

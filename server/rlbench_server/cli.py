@@ -646,7 +646,7 @@ def run(
 ):
     """Run AGENT_COMMAND, sandboxed, against PROBLEM over pipes and print the server's score.
 
-    Example: rlbench run --problem mountain-car-v1 --access reset -- python agents/random/random_agent.py
+    Example: rlbench run --problem mountain-car-v1 --access reset -- python -m rlbench_agent_random
     """
     make_non_dumpable()  # this process knows the secret too
     _require_access(_make(problem, kwargs), access)

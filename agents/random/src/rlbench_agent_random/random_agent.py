@@ -2,7 +2,7 @@
 
 It learns nothing. Under the trace model it lives its whole budget at random (the trace
 score is the life's average reward); under every other model it asks to be evaluated at once.
-Run it with `rlbench run --problem P --access MODEL -- python random_agent.py`.
+Run it with `rlbench run --problem P --access MODEL -- python -m rlbench_agent_random`.
 """
 
 from __future__ import annotations
@@ -31,7 +31,3 @@ def main(settings: Settings) -> None:
             lambda observations, episodes, step: session.action_space.sample(rng, len(episodes))
         )
     print(f"random agent: server score {record['score']:.4f} on {record['problem']}")
-
-
-if __name__ == "__main__":
-    main(Settings())

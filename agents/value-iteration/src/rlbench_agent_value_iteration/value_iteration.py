@@ -10,7 +10,7 @@ Puterman 1994, ch. 4) over the announced horizon computes it exactly:
 
 Entering a terminal state ends the episode, hence the indicator. The agent acts with pi_t at
 step t of each evaluation episode. Run with
-`rlbench run --problem kakade-two-state-v1 --access explicit -- python value_iteration.py`.
+`rlbench run --problem kakade-two-state-v1 --access explicit -- python -m rlbench_agent_value_iteration`.
 """
 
 from __future__ import annotations
@@ -70,7 +70,3 @@ def main(settings: Settings) -> None:
     print(
         f"value iteration: planned value {start_value:.6f}, server score {record['score']:.6f} on {record['problem']}"
     )
-
-
-if __name__ == "__main__":
-    main(Settings())

@@ -11,9 +11,8 @@ from rlbench_server.sandbox import Limits
 from rlbench_server.session import SessionConfig
 from rlbench_server.testing import TEST_SECRET
 
-ROOT = Path(__file__).resolve().parents[1]
-AGENT = str(ROOT / "agents/reinforce-c/build/reinforce")
-RANDOM = [sys.executable, str(ROOT / "agents/random/random_agent.py")]
+AGENT = str(Path(__file__).resolve().parents[1] / "build/reinforce")
+RANDOM = [sys.executable, "-m", "rlbench_agent_random"]
 
 
 def score(problem: str, agent: list[str], budget: int, seed: int = 1) -> float:
