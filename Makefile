@@ -89,7 +89,7 @@ leaderboard-ci: $(STAMP) c rust
 
 # Thesis section 7.7.1's maze table, then PSDP on the generative model (score against samples).
 reproduce-psdp: $(STAMP)
-	$(BIN)/python agents/psdp/maze_table.py
+	$(BIN)/python -m rlbench_agent_psdp.maze_table
 	$(BIN)/python agents/psdp-generative/score_vs_samples.py
 
 # Thesis 5.6 (Figs. 5.2, 5.5 and 5.6 on the two-state MDP), then the server's scores of both gradient agents.

@@ -1,17 +1,17 @@
 """PSDP on the generative model: the server's score against the samples the agent used.
 
-Each row is one `rlbench run` of psdp_generative.py with a budget; the agent spreads it over
+Each row is one `rlbench run` of the psdp-generative agent with a budget; the agent spreads it over
 the steps (states_per_step = 0), and the server scores the returned policy on 100 episodes
 from secret seeds. References: exact PSDP on the same problem's tables (random maze) and the
 random agent.
 
-    make reproduce-psdp        (or: python agents/psdp-generative/score_vs_samples.py)
+    make reproduce-psdp        (or: python -m rlbench_agent_psdp_generative.score_vs_samples)
 
 Each row above is one run, and chance moves it: the server's training stream and evaluation
 seeds come from a fresh secret. `--spread K` reruns every maze row K times, run k with
 --seed k and the secret k repeated (reproducible bit for bit), and prints the spread of the scores.
 
-    python agents/psdp-generative/score_vs_samples.py --spread 10
+    python -m rlbench_agent_psdp_generative.score_vs_samples --spread 10
 """
 
 from __future__ import annotations
@@ -20,11 +20,8 @@ import json
 import statistics
 import subprocess
 import sys
-from pathlib import Path
 
-HERE = Path(__file__).resolve().parent
-AGENTS = HERE.parent
-
+AGENT = ["-m", "rlbench_agent_psdp_generative"]
 CASES = [
     # (problem, kwargs, access, agent options, budgets)
     ("random-maze-v1", "{}", "generative", ["--learner", "tabular"], [100_000, 300_000, 1_000_000]),
@@ -92,14 +89,16 @@ def run(
 
 
 REFERENCES = [
-    # (problem, access, agent command): exact PSDP where the problem has tables, and the random agent
-    ("random-maze-v1", "explicit", [str(AGENTS / "psdp/psdp.py"), "--baseline", "uniform"]),
-    ("random-maze-v1", "explicit", [str(AGENTS / "psdp/psdp.py"), "--baseline", "iterated"]),
-    ("random-maze-v1", "generative", [str(AGENTS / "random/random_agent.py")]),
-    ("mccallum-maze-v1", "explicit", [str(AGENTS / "psdp/psdp.py"), "--baseline", "iterated"]),
-    ("mccallum-maze-v1", "generative", [str(AGENTS / "random/random_agent.py")]),
-    ("mountain-car-v1", "generative", [str(AGENTS / "random/random_agent.py")]),
+    # (problem, access, agent, its options): exact PSDP where the problem has tables, and the random agent
+    ("random-maze-v1", "explicit", "psdp", ["--baseline", "uniform"]),
+    ("random-maze-v1", "explicit", "psdp", ["--baseline", "iterated"]),
+    ("random-maze-v1", "generative", "random_agent", []),
+    ("mccallum-maze-v1", "explicit", "psdp", ["--baseline", "iterated"]),
+    ("mccallum-maze-v1", "generative", "random_agent", []),
+    ("mountain-car-v1", "generative", "random_agent", []),
 ]
+MODULES = {"psdp": "rlbench_agent_psdp", "random_agent": "rlbench_agent_random"}
+"""The reference agents' packages, by the names the table gives them."""
 
 
 def row(problem: str, agent: str, budget: str, record: dict) -> str:
@@ -114,15 +113,15 @@ def main() -> None:
     print("|---|---|---|---|---|---|")
     for problem, kwargs, access, options, budgets in CASES:
         for budget in budgets:
-            record = run(problem, kwargs, access, [str(HERE / "psdp_generative.py"), *options], budget)
+            record = run(problem, kwargs, access, [*AGENT, *options], budget)
             print(row(problem, f"psdp-generative {' '.join(options)}", f"{budget:,}", record), flush=True)
-    for problem, access, command in REFERENCES:
+    for problem, access, agent, options in REFERENCES:
         print(
             row(
                 problem,
-                f"{Path(command[0]).stem} {' '.join(command[1:])} ({access})",
+                f"{agent} {' '.join(options)} ({access})",
                 "",
-                run(problem, "{}", access, command, 0 if access == "explicit" else 1),
+                run(problem, "{}", access, ["-m", MODULES[agent], *options], 0 if access == "explicit" else 1),
             ),
             flush=True,
         )
@@ -137,15 +136,7 @@ def spread(runs: int) -> None:
             continue
         for budget in budgets:
             records = [
-                run(
-                    problem,
-                    kwargs,
-                    access,
-                    [str(HERE / "psdp_generative.py"), *options],
-                    budget,
-                    seed=k,
-                    secret=f"{k:02x}" * 32,
-                )
+                run(problem, kwargs, access, [*AGENT, *options], budget, seed=k, secret=f"{k:02x}" * 32)
                 for k in range(runs)
             ]
             scores = [record["score"] for record in records]

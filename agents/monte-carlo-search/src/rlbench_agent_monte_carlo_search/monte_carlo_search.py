@@ -23,7 +23,7 @@ V(pi) = E[sum_t gamma^t r_t] from rollouts, which reduces policy search to an n-
   6. the survivor with the best mean is scored by the server.
 
     rlbench run --problem hallway-maze-v1 --access seeded-generative --budget 3000000 \
-        -- python agents/monte-carlo-search/monte_carlo_search.py
+        -- python -m rlbench_agent_monte_carlo_search
 """
 
 from __future__ import annotations
@@ -36,7 +36,6 @@ from dataclasses import dataclass
 import numpy as np
 
 import rlbench
-from rlbench.settings import parse_settings
 from rlbench.spaces import Discrete
 
 
@@ -237,7 +236,3 @@ def main(settings: Settings) -> None:
         f"on {record['problem']}; {outcome.candidates} candidates, {outcome.survivors} survivors, "
         f"{record['samples_used']} samples used; policy {outcome.policy.tolist()}"
     )
-
-
-if __name__ == "__main__":
-    main(parse_settings(Settings, description=__doc__.splitlines()[0]))

@@ -3,13 +3,13 @@
 leaderboard's tracks. Each row is one `rlbench run` with fixed seeds and evaluation secret,
 and the chosen map's exact value from the explicit tables.
 
-    .venv/bin/python agents/monte-carlo-search/search_table.py      # about 10 minutes on 2 cores
+    .venv/bin/python -m rlbench_agent_monte_carlo_search.search_table      # about 10 minutes on 2 cores
 
 One run per row leaves chance to decide what is compared across rows. `--spread K` reruns the
 raced maze rows and the McCallum track at --seed 0 .. K-1 (the agent's and the server's seed;
 same secret) and prints the spread of the samples used and of the chosen map's exact value:
 
-    .venv/bin/python agents/monte-carlo-search/search_table.py --spread 5     # about 18 minutes
+    .venv/bin/python -m rlbench_agent_monte_carlo_search.search_table --spread 5     # about 18 minutes
 
 `--best-candidates K` prints, for the same McCallum cases and seeds, the exact value of the best
 map among the candidates the search races (the search run without its race), to tell a race
@@ -23,17 +23,13 @@ import json
 import re
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 
 import rlbench
+from rlbench_agent_monte_carlo_search import monte_carlo_search as mcs
+from rlbench_agent_shared.explicit_pomdp import Model, policy_values
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "psdp"))
-from maze_table import policy_values
-from psdp import Model
-
-AGENT = Path(__file__).with_name("monte_carlo_search.py")
 SERVER = [sys.executable, "-m", "rlbench_server"]
 SECRET = "ab" * 32
 MAZES = {
@@ -49,7 +45,7 @@ TRACKS = [
 
 def exact_values(problem: str, policies: np.ndarray) -> np.ndarray:
     """V(pi) from the start distribution of each stationary map policies[i, o] = a, evaluated
-    exactly on the explicit tables by agents/psdp's policy evaluation."""
+    exactly on the explicit tables by PSDP's policy evaluation (rlbench_agent_shared.explicit_pomdp)."""
     with rlbench.spawn([*SERVER, "serve", problem], access="explicit") as session:
         model, discount, horizon = Model.from_tables(session.tables()), session.discount, session.horizon
     return np.array(
@@ -76,7 +72,8 @@ def measure(problem: str, access: str, budget: int, options: list[str], seed: in
             "--json",
             "--",
             sys.executable,
-            str(AGENT),
+            "-m",
+            "rlbench_agent_monte_carlo_search",
             *options,
         ],
         capture_output=True,
@@ -146,9 +143,6 @@ def main() -> None:
 
 
 def best_candidates(runs: int) -> None:
-    sys.path.insert(0, str(AGENT.parent))
-    import monte_carlo_search as mcs
-
     captured = {}
 
     def no_race(session, policies, settings, spent=0):  # keep the candidates, race nothing

@@ -3,19 +3,15 @@
 import json
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 import rlbench
+from rlbench_agent_psdp.maze_table import random_tie_totals
+from rlbench_agent_psdp.psdp import induced_distribution, iterated_psdp, psdp, uniform_baseline
+from rlbench_agent_shared.explicit_pomdp import Model, policy_values
 from rlbench_server.testing import TEST_SECRET, serve_command
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "agents/psdp"))
-from maze_table import policy_values
-from psdp import Model, induced_distribution, iterated_psdp, psdp, uniform_baseline
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def maze(name: str):
@@ -89,7 +85,8 @@ def test_the_server_scores_the_planned_policy():
             "--json",
             "--",
             sys.executable,
-            str(ROOT / "agents/psdp/psdp.py"),
+            "-m",
+            "rlbench_agent_psdp",
         ],
         capture_output=True,
         text=True,
@@ -172,8 +169,6 @@ def test_with_random_ties_the_thesis_figures_are_the_best_outcomes():
     """The thesis does not say how PSDP breaks ties; over 200 runs that break them at random,
     McCallum's totals span 51-76 (uniform mu) and 48-76 (iterated): the thesis's 48 is the best
     Iterated PSDP reaches and its 55 is among the uniform outcomes. Hallway gives 21 or 23."""
-    from maze_table import random_tie_totals
-
     model, discount, horizon = maze("mccallum-maze-v1")
     uniform, iterated = random_tie_totals(model, discount, horizon)
     assert min(iterated) == 48 and min(uniform) == 51 and 55 in uniform

@@ -7,7 +7,7 @@ times the number of start cells (with its 95% interval). Next to them, the exact
 from the tables checks them.
 
     make reproduce-psdp
-    python agents/psdp/maze_table.py --sweep mccallum-maze-v1
+    python -m rlbench_agent_psdp.maze_table --sweep mccallum-maze-v1
 
 `--sweep` shows how a maze's totals depend on what the thesis leaves open: the horizon T and
 which action wins a tie. `--ties` counts the totals over 200 runs that break ties at random.
@@ -19,30 +19,20 @@ import json
 import subprocess
 import sys
 from collections import Counter
-from pathlib import Path
 
 import numpy as np
-from psdp import Model, iterated_psdp, psdp, uniform_baseline
 
 import rlbench
+from rlbench_agent_psdp.psdp import iterated_psdp, psdp, uniform_baseline
+from rlbench_agent_shared.explicit_pomdp import Model, policy_values
 
-HERE = Path(__file__).resolve().parent
 MAZES = {"hallway-maze-v1": (21, 21), "mccallum-maze-v1": (55, 48), "sutton-maze-v1": (412, 412)}
 SERVER = [sys.executable, "-m", "rlbench_server", "serve"]
 EPISODES = 10000
 
 
-def policy_values(model: Model, policy: np.ndarray, discount: float) -> np.ndarray:
-    """V_0(s) of the non-stationary policy pi[t, o]."""
-    value = np.zeros(len(model.start))
-    for t in reversed(range(len(policy))):
-        q = model.reward + discount * model.transition @ (model.continues * value)
-        value = np.einsum("so,so->s", model.observation, q[:, policy[t]])
-    return value
-
-
 def server_total(maze: str, baseline: str, start_cells: int) -> tuple[float, float]:
-    """The server's total over the start cells for psdp.py's policy, and the half-width of its 95% interval."""
+    """The server's total over the start cells for the psdp agent's policy, and the half-width of its 95% interval."""
     command = [
         sys.executable,
         "-m",
@@ -59,7 +49,8 @@ def server_total(maze: str, baseline: str, start_cells: int) -> tuple[float, flo
         "--json",
         "--",
         sys.executable,
-        str(HERE / "psdp.py"),
+        "-m",
+        "rlbench_agent_psdp",
         "--baseline",
         baseline,
     ]

@@ -5,19 +5,14 @@ import json
 import subprocess
 import sys
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 import rlbench
+from rlbench_agent_monte_carlo_search.monte_carlo_search import Settings, candidate_policies, race, rollouts, search
+from rlbench_agent_monte_carlo_search.search_table import exact_values
 from rlbench_server.testing import TEST_SECRET, serve_command
-
-ROOT = Path(__file__).resolve().parents[1]
-AGENT = ROOT / "agents/monte-carlo-search/monte_carlo_search.py"
-sys.path.insert(0, str(AGENT.parent))
-from monte_carlo_search import Settings, candidate_policies, race, rollouts, search  # noqa: E402
-from search_table import exact_values  # noqa: E402
 
 SETTINGS = Settings(seed=3)
 
@@ -53,7 +48,8 @@ def test_a_tiny_budget_run_returns_a_record(access):
             "--json",
             "--",
             sys.executable,
-            str(AGENT),
+            "-m",
+            "rlbench_agent_monte_carlo_search",
         ],
         capture_output=True,
         text=True,

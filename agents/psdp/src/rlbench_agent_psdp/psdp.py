@@ -14,7 +14,7 @@ Iterated PSDP (Algorithm 12) starts from a uniform mu, then replaces mu_t by the
 distribution at t that the last policy induces from the start, for as long as the value
 improves. The server then scores pi_t at step t of its evaluation episodes.
 
-    rlbench run --problem mccallum-maze-v1 --access explicit -- python agents/psdp/psdp.py
+    rlbench run --problem mccallum-maze-v1 --access explicit -- python -m rlbench_agent_psdp
 """
 
 from __future__ import annotations
@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 import rlbench
+from rlbench_agent_shared.explicit_pomdp import Model
 
 
 @dataclass
@@ -33,36 +34,6 @@ class Settings:
     """mu: "uniform" (the same over non-terminal states at every t) or "iterated" (Algorithm 12)."""
     max_iterations: int = 100
     """Iterated PSDP stops after this many PSDP passes even if the value still improves."""
-
-
-@dataclass
-class Model:
-    """Dense tables of an explicit POMDP."""
-
-    transition: np.ndarray  # P[s, a, s']
-    observation: np.ndarray  # p[s, o]
-    reward: np.ndarray  # R[s, a]
-    start: np.ndarray  # start distribution over s
-    continues: np.ndarray  # 1 where entering s' does not end the episode
-
-    @classmethod
-    def from_tables(cls, tables: rlbench.Tables) -> Model:
-        S, A, O = tables.num_states, tables.num_actions, tables.num_observations
-        transition = np.zeros((S, A, S))
-        t = tables.transition
-        np.add.at(transition, (t["state"], t["action"], t["next_state"]), t["probability"])
-        observation = np.zeros((S, O))
-        o = tables.observation
-        np.add.at(observation, (o["state"], o["observation"]), o["probability"])
-        start = np.zeros(S)
-        np.add.at(start, tables.start["state"], tables.start["probability"])
-        return cls(
-            transition,
-            observation,
-            np.asarray(tables.reward, dtype=np.float64),
-            start,
-            (~np.asarray(tables.terminal)).astype(np.float64),
-        )
 
 
 Ties = "str | np.random.Generator"
@@ -138,9 +109,9 @@ def main(settings: Settings) -> None:
     )
 
 
-if __name__ == "__main__":
+def parse(arguments: list[str] | None = None) -> Settings:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--baseline", choices=["uniform", "iterated"], default=Settings.baseline)
     parser.add_argument("--max-iterations", type=int, default=Settings.max_iterations)
-    arguments = parser.parse_args()
-    main(Settings(arguments.baseline, arguments.max_iterations))
+    a = parser.parse_args(arguments)
+    return Settings(a.baseline, a.max_iterations)

@@ -27,7 +27,7 @@ generative model the m rollouts from s_i share their seeds across actions (commo
 numbers), so Q_t(s_i, a) - Q_t(s_i, b) carries no noise from the simulator's own randomness.
 
     rlbench run --problem random-maze-v1 --access generative --budget 1000000 -- \\
-        python agents/psdp-generative/psdp_generative.py --learner tabular
+        python -m rlbench_agent_psdp_generative --learner tabular
 """
 
 from __future__ import annotations
@@ -39,7 +39,6 @@ import numpy as np
 from scipy.optimize import minimize
 
 import rlbench
-from rlbench.settings import parse_settings
 from rlbench.spaces import Box, Discrete
 
 
@@ -288,7 +287,3 @@ def main(settings: Settings) -> None:
         f"{passes} passes): Monte-Carlo value {best_value}, {simulator.samples} samples, "
         f"server score {record['score']:.4f} on {record['problem']}"
     )
-
-
-if __name__ == "__main__":
-    main(parse_settings(Settings, description=__doc__.splitlines()[0]))
