@@ -94,8 +94,8 @@ reproduce-psdp: $(STAMP)
 
 # Thesis 5.6 (Figs. 5.2, 5.5 and 5.6 on the two-state MDP), then the server's scores of both gradient agents.
 reproduce-npg: $(STAMP)
-	$(BIN)/python agents/natural-policy-gradient/reproduce_two_state.py --plateau 200000
-	$(BIN)/python agents/natural-policy-gradient/npg_scores.py
+	$(BIN)/python -m rlbench_agent_natural_policy_gradient.reproduce_two_state --plateau 200000
+	$(BIN)/python -m rlbench_agent_natural_policy_gradient.npg_scores
 
 # Thesis 4.5.2 (portfolio, modified Sharpe ratio) and Algorithm 4 on the two-state MDP.
 reproduce-portfolio: $(STAMP)
@@ -104,11 +104,11 @@ reproduce-portfolio: $(STAMP)
 
 # Kakade's Tetris: the natural against the standard gradient, with a metric and a Euclidean step.
 reproduce-tetris: $(STAMP)
-	$(BIN)/python agents/natural-policy-gradient/reproduce_tetris.py
-	$(BIN)/python agents/natural-policy-gradient/reproduce_tetris.py --step euclidean --name tetris-euclidean
+	$(BIN)/python -m rlbench_agent_natural_policy_gradient.reproduce_tetris
+	$(BIN)/python -m rlbench_agent_natural_policy_gradient.reproduce_tetris --step euclidean --name tetris-euclidean
 
 reproduce-reinforce: $(STAMP) c-agents
-	$(BIN)/python agents/reinforce/reinforce_scores.py
+	$(BIN)/python -m rlbench_agent_reinforce.reinforce_scores
 
 # Thesis 4.5.1: kernel REINFORCE against the naive variant on mountain car, and the Fig. 4.3 policy.
 reproduce-kernel: $(STAMP)

@@ -4,7 +4,7 @@ evaluation episodes from a fixed secret; and the exact natural gradient on the e
 The natural gradient takes no checkpoints; REINFORCE runs with --checkpoints 0 (its default 5
 would be paid from the budget), so every agent trains on the whole budget.
 
-    python agents/natural-policy-gradient/npg_scores.py [--part budgets|explicit|estimators]
+    python -m rlbench_agent_natural_policy_gradient.npg_scores [--part budgets|explicit|estimators]
                                                             (about 7 minutes in all on 2 busy cores)
 """
 
@@ -12,20 +12,17 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
-from reinforce_scores import NO_CHECKPOINTS, SEEDS, server_score, summary
+from rlbench_agent_shared.scores import NO_CHECKPOINTS, SEEDS, server_score, summary
 
-HERE = Path(__file__).resolve().parent
-AGENTS = HERE.parent
-NPG = [sys.executable, str(HERE / "natural_policy_gradient.py")]
+NPG = [sys.executable, "-m", "rlbench_agent_natural_policy_gradient"]
 
 AGENT_COMMANDS = {
     "natural gradient": NPG,
     "natural gradient --learning-rate 1": NPG + ["--learning-rate", "1"],
     "natural gradient --step euclidean": NPG + ["--step", "euclidean"],
-    "reinforce": [sys.executable, str(AGENTS / "reinforce/reinforce.py"), *NO_CHECKPOINTS],
-    "random": [sys.executable, str(AGENTS / "random/random_agent.py")],
+    "reinforce": [sys.executable, "-m", "rlbench_agent_reinforce", *NO_CHECKPOINTS],
+    "random": [sys.executable, "-m", "rlbench_agent_random"],
 }
 CASES = [
     ("kakade-two-state-v1", 5_000),

@@ -22,12 +22,12 @@ natural gradient directly (Kakade 2002, Theorem 1).
 
 The policy is log-linear, pi(a | o) = softmax_a(theta . basis[o, a]). On the explicit model
 the agent ascends with the exact J, grad J and G of a tabular softmax over observations; under
-the reset model with the softmax policy of agents/reinforce (its features, episode sampler and
-Algorithm 1 gradient) and G estimated from the same episodes. `reproduce_two_state.py` is the
-case study of 5.6 on Kakade's two-state MDP.
+the reset model with REINFORCE's softmax policy (its features, episode sampler and Algorithm 1
+gradient, rlbench_agent_shared.policy_gradient) and G estimated from the same episodes.
+`reproduce_two_state` is the case study of 5.6 on Kakade's two-state MDP.
 
     rlbench run --problem kakade-two-state-v1 --access reset --budget 20000 -- \\
-        python agents/natural-policy-gradient/natural_policy_gradient.py
+        python -m rlbench_agent_natural_policy_gradient
 """
 
 from __future__ import annotations
@@ -39,13 +39,15 @@ from typing import NamedTuple
 import numpy as np
 
 import rlbench
-from rlbench.settings import parse_settings
 from rlbench.spaces import Discrete
-
-try:
-    from reinforce import EpisodeSampler, Features, Policy, reinforce_delta, softmax, step_baseline
-except ImportError:  # pragma: no cover - an installation problem, not a run-time one
-    raise SystemExit("natural-policy-gradient builds on the reinforce agent: pip install -e agents/reinforce") from None
+from rlbench_agent_shared.policy_gradient import (
+    EpisodeSampler,
+    Features,
+    Policy,
+    reinforce_delta,
+    softmax,
+    step_baseline,
+)
 
 METRICS = ("finite-horizon", "start-state", "average")
 ESTIMATORS = ("expected", "compatible", "path")
@@ -388,7 +390,3 @@ def main(settings: Settings) -> None:
             lambda observations, episodes, step: policy.act(observations, rng, settings.greedy_evaluation) + start
         )
     print(f"{summary}: server score {record['score']:.4f} on {record['problem']}")
-
-
-if __name__ == "__main__":
-    main(parse_settings(Settings, description=__doc__.splitlines()[0]))

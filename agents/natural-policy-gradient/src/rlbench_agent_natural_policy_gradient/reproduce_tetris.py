@@ -13,8 +13,8 @@ Writes results/NAME.json (every checkpoint of every run) and results/NAME.png, N
 unless --name says otherwise, and prints a markdown table of the mean server score (lines per
 game) over the seeds, then the range.
 
-    python agents/natural-policy-gradient/reproduce_tetris.py        # 4-10 minutes on 2 busy cores
-    python agents/natural-policy-gradient/reproduce_tetris.py --step euclidean --name tetris-euclidean
+    python -m rlbench_agent_natural_policy_gradient.reproduce_tetris        # 4-10 minutes on 2 busy cores
+    python -m rlbench_agent_natural_policy_gradient.reproduce_tetris --step euclidean --name tetris-euclidean
 """
 
 from __future__ import annotations
@@ -29,12 +29,13 @@ from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
-from natural_policy_gradient import STEPS
-from tetris_gradient import GRADIENTS, Settings, learn
 
 import rlbench
+from rlbench_agent_natural_policy_gradient.natural_policy_gradient import STEPS
+from rlbench_agent_natural_policy_gradient.tetris_gradient import GRADIENTS, Settings, learn
 
-HERE = Path(__file__).resolve().parent
+FOLDER = Path(__file__).resolve().parents[2]
+"""agents/natural-policy-gradient, whose results/ the studies write."""
 EVAL_SECRET = "00" * 32
 """Fixed, so that the checkpoint games are the same in every run and on every machine."""
 
@@ -126,7 +127,7 @@ def main() -> None:
     parser.add_argument("--checkpoint-every", type=int, default=3, help="at most 20 checkpoints per run")
     parser.add_argument("--step", choices=STEPS, default=Settings.step, help="the step rule of both gradients")
     parser.add_argument("--learning-rate", type=float, default=Settings.learning_rate, help="eta of the step rule")
-    parser.add_argument("--out", type=Path, default=HERE / "results")
+    parser.add_argument("--out", type=Path, default=FOLDER / "results")
     parser.add_argument("--name", default="tetris", help="stem of the JSON and PNG files")
     parser.add_argument("--no-plot", action="store_true")
     options = parser.parse_args()

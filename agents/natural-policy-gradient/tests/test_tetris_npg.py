@@ -1,12 +1,12 @@
-"""agents/natural-policy-gradient/tetris_gradient.py: its afterstates against the server's tetris, the
+"""agents/natural-policy-gradient's tetris_gradient: its afterstates against the server's tetris, the
 Gibbs policy's score and Fisher metric, the natural and standard steps, and live runs."""
 
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
-from tetris_gradient import (
+
+from rlbench_agent_natural_policy_gradient.tetris_gradient import (
     ACTIONS,
     FEATURES,
     Game,
@@ -20,12 +20,9 @@ from tetris_gradient import (
     scores,
     state_fisher,
 )
-
 from rlbench_server.testing import run_record
 
-ROOT = Path(__file__).resolve().parents[1]
-
-AGENT = ROOT / "agents/natural-policy-gradient/tetris_gradient.py"
+AGENT = [sys.executable, "-m", "rlbench_agent_natural_policy_gradient.tetris_gradient"]
 HOLES = 20
 
 
@@ -151,7 +148,7 @@ def test_the_natural_gradient_learns_to_clear_lines_in_fifteen_iterations(spawn)
 
 
 def run(*options: str, budget: int = 3000) -> dict:
-    return run_record("tetris-v1", "reset", [sys.executable, str(AGENT), *options], budget=budget, episodes=3, seed=1)
+    return run_record("tetris-v1", "reset", [*AGENT, *options], budget=budget, episodes=3, seed=1)
 
 
 @pytest.mark.parametrize("gradient", ["natural", "standard"])

@@ -13,7 +13,7 @@ ln 4 and -ln 4), whatever lambda: theta_0 = -ln 4 / lambda, theta_1 = ln 4. The 
 stated with each result: "fixed" theta += eta d, "euclidean" theta += eta d / |d|, "metric"
 theta += eta d / sqrt(d^T G d); d is grad J ("grad") or G^-1 grad J ("nat").
 
-    python agents/natural-policy-gradient/reproduce_two_state.py           # table and PNGs
+    python -m rlbench_agent_natural_policy_gradient.reproduce_two_state           # table and PNGs
 """
 
 from __future__ import annotations
@@ -26,11 +26,18 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from natural_policy_gradient import Model, average_reward, log_linear, natural_direction, step_size
 
 import rlbench
+from rlbench_agent_natural_policy_gradient.natural_policy_gradient import (
+    Model,
+    average_reward,
+    log_linear,
+    natural_direction,
+    step_size,
+)
 
-HERE = Path(__file__).resolve().parent
+FOLDER = Path(__file__).resolve().parents[2]
+"""agents/natural-policy-gradient, whose results/ the studies write."""
 LAMBDAS = (1.0, 0.5, 2.0)
 START = (0.8, 0.2)  # P(stay | s=0), P(stay | s=1)
 ETA = 0.1  # the step of every rule below
@@ -199,7 +206,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--limit", type=int, default=20000, help="most iterations per run of the table")
     parser.add_argument("--iterations", type=int, default=5000, help="iterations drawn in the figures")
-    parser.add_argument("--out", type=Path, default=HERE / "results", help="folder of the PNGs")
+    parser.add_argument("--out", type=Path, default=FOLDER / "results", help="folder of the PNGs")
     parser.add_argument("--no-plots", action="store_true")
     parser.add_argument(
         "--plateau",

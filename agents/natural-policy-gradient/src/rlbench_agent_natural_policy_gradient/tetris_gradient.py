@@ -32,7 +32,7 @@ endless average-reward run. theta starts at 0, uniformly random placements among
 fit (about 0.1 lines a game), where Kakade started from a policy that cleared a few lines.
 
     rlbench run --problem tetris-v1 --access reset --budget 200000 -- \\
-        python agents/natural-policy-gradient/tetris_gradient.py --gradient natural
+        python -m rlbench_agent_natural_policy_gradient.tetris_gradient --gradient natural
 """
 
 from __future__ import annotations
@@ -41,11 +41,11 @@ import os
 from dataclasses import dataclass
 
 import numpy as np
-from natural_policy_gradient import STEPS, natural_direction, step_size
-from reinforce import draw, reinforce_delta, softmax, step_baseline
 
 import rlbench
 from rlbench.settings import parse_settings
+from rlbench_agent_natural_policy_gradient.natural_policy_gradient import STEPS, natural_direction, step_size
+from rlbench_agent_shared.policy_gradient import draw, reinforce_delta, softmax, step_baseline
 
 WIDTH, HEIGHT = 10, 20
 ACTIONS = 4 * WIDTH
@@ -184,7 +184,7 @@ class Game:
     rewards: np.ndarray
     fisher: np.ndarray
 
-    def scores(self) -> np.ndarray:  # the interface of reinforce.reinforce_delta
+    def scores(self) -> np.ndarray:  # the interface of policy_gradient.reinforce_delta
         return self.psi
 
 

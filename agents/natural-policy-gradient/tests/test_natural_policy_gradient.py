@@ -3,11 +3,11 @@ case study of 5.6 on Kakade's two-state MDP (exact, from the explicit tables).""
 
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
-from natural_policy_gradient import (
+
+from rlbench_agent_natural_policy_gradient.natural_policy_gradient import (
     METRICS,
     Model,
     compatible_weights,
@@ -19,21 +19,24 @@ from natural_policy_gradient import (
     sampled_metric,
     tabular_basis,
 )
-from reinforce import EpisodeSampler, Features, Policy, reinforce_delta, step_baseline
-from reproduce_two_state import LAMBDAS, ascend, lambda_basis, log_odds, start_theta
-
+from rlbench_agent_natural_policy_gradient.reproduce_two_state import (
+    LAMBDAS,
+    ascend,
+    lambda_basis,
+    log_odds,
+    start_theta,
+)
+from rlbench_agent_shared.policy_gradient import EpisodeSampler, Features, Policy, reinforce_delta, step_baseline
 from rlbench_server.testing import run_record
 
-ROOT = Path(__file__).resolve().parents[1]
-
-AGENT = ROOT / "agents/natural-policy-gradient/natural_policy_gradient.py"
+AGENT = [sys.executable, "-m", "rlbench_agent_natural_policy_gradient"]
 TWO_STATE = "kakade-two-state-v1"
 OPTIMUM = 2 * (0.9 - 0.9**100) / (1 - 0.9)
 WEIGHTS = np.array([[0.5, -0.5], [-0.4, 0.4]])  # P(stay | 0) = 0.73, P(stay | 1) = 0.31
 
 
 def run(problem: str, access: str, budget: int, *options: str, episodes: int = 100) -> dict:
-    return run_record(problem, access, [sys.executable, str(AGENT), *options], budget=budget, episodes=episodes, seed=1)
+    return run_record(problem, access, [*AGENT, *options], budget=budget, episodes=episodes, seed=1)
 
 
 @pytest.fixture
@@ -85,8 +88,7 @@ def test_bad_settings_stop_with_a_message(options, message):
         "--budget",
         "1000",
         "--",
-        sys.executable,
-        str(AGENT),
+        *AGENT,
         *options,
     ]
     result = subprocess.run(command, capture_output=True, text=True, timeout=60)
