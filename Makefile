@@ -99,8 +99,8 @@ reproduce-npg: $(STAMP)
 
 # Thesis 4.5.2 (portfolio, modified Sharpe ratio) and Algorithm 4 on the two-state MDP.
 reproduce-portfolio: $(STAMP)
-	$(BIN)/python agents/covariant-kernel-policy-search/reproduce_portfolio.py
-	$(BIN)/python agents/covariant-kernel-policy-search/reproduce_two_state.py
+	$(BIN)/python -m rlbench_agent_covariant_kernel_policy_search.reproduce_portfolio
+	$(BIN)/python -m rlbench_agent_covariant_kernel_policy_search.reproduce_two_state
 
 # Kakade's Tetris: the natural against the standard gradient, with a metric and a Euclidean step.
 reproduce-tetris: $(STAMP)
@@ -112,7 +112,7 @@ reproduce-reinforce: $(STAMP) c-agents
 
 # Thesis 4.5.1: kernel REINFORCE against the naive variant on mountain car, and the Fig. 4.3 policy.
 reproduce-kernel: $(STAMP)
-	$(BIN)/python agents/kernel-reinforce/reproduce_mountain_car.py
+	$(BIN)/python -m rlbench_agent_kernel_reinforce.reproduce_mountain_car
 
 # Thesis 6.4: Derivative Propagation on the SysAdmin ring (Figs. 6.3, 6.4 left and right).
 reproduce-dp: $(STAMP)

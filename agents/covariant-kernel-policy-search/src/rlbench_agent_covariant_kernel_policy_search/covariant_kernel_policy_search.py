@@ -2,8 +2,8 @@
 then step the exponential-family policy along the fit.
 
 The policy is the exponential family of (4.6), pi_f(a | o) = exp f(o, a) / Z, f in the RKHS of
-the kernel k(<o, a>, <o', b>) = k(o, o') [a = b], k Gaussian (the kernel-reinforce agent's
-KernelFunction, KD-tree and policy: the logistic when there are two actions, f then being
+the kernel k(<o, a>, <o', b>) = k(o, o') [a = b], k Gaussian (kernel REINFORCE's
+KernelFunction, KD-tree and policy, rlbench_agent_shared.kernel_reinforce: the logistic when there are two actions, f then being
 f(o, second) - f(o, first)). The natural gradient is the least-squares fit of Q on the policy's
 score functions in the policy's own norm (5.11); with a kernel dense in all functions the fit
 may range over the whole RKHS (5.12):
@@ -40,7 +40,7 @@ Departures from the thesis, and why:
     the visits the policy makes (one sample per visited (o_t, a_t)), on the reset model only.
 
     rlbench run --problem kakade-two-state-v1 --access reset --budget 20000 -- \\
-        python agents/covariant-kernel-policy-search/covariant_kernel_policy_search.py
+        python -m rlbench_agent_covariant_kernel_policy_search
 """
 
 from __future__ import annotations
@@ -52,15 +52,8 @@ from dataclasses import dataclass
 import numpy as np
 
 import rlbench
-from rlbench.settings import parse_settings
-
-try:
-    import kernel_reinforce
-    from kernel_reinforce import credits, kernel_matrix, probabilities
-except ImportError:  # pragma: no cover - an installation problem, not a run-time one
-    raise SystemExit(  # noqa: B904 - the ImportError says nothing the message does not
-        "covariant-kernel-policy-search builds on kernel-reinforce: pip install -e agents/kernel-reinforce"
-    )
+from rlbench_agent_shared import kernel_reinforce
+from rlbench_agent_shared.kernel_reinforce import credits, kernel_matrix, probabilities
 
 STEP_RULES = ("fixed", "metric")
 
@@ -184,7 +177,7 @@ def fisher_length(g: np.ndarray, pi: np.ndarray, weights: np.ndarray) -> float:
 
 
 class Agent(kernel_reinforce.Agent):
-    """kernel-reinforce's policy pi_f, episode runner and checkpoints, with Algorithm 4's step.
+    """Kernel REINFORCE's policy pi_f, episode runner and checkpoints, with Algorithm 4's step.
     Its episodes keep a per-step vector where REINFORCE keeps the score; here it is the one-hot
     action taken, which is what the fit needs."""
 
@@ -262,7 +255,3 @@ def main(settings: Settings) -> None:
         f"covariant-kernel-policy-search: {agent.steps} iterations, {len(agent.f)} centres, "
         f"server score {record['score']:.4f} on {record['problem']}"
     )
-
-
-if __name__ == "__main__":
-    main(parse_settings(Settings, description=__doc__.splitlines()[0]))

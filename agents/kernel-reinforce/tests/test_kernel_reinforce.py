@@ -2,23 +2,26 @@
 Tikhonov step (4.7), KD-tree evaluation (4.4.1) and sparse projection (4.4.2)."""
 
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
-from kernel_reinforce import KernelFunction, KernelTree, Settings, kernel_matrix, move, probabilities, score
 
+from rlbench_agent_shared.kernel_reinforce import (
+    KernelFunction,
+    KernelTree,
+    Settings,
+    kernel_matrix,
+    move,
+    probabilities,
+    score,
+)
 from rlbench_server.testing import run_process, run_record
 
-ROOT = Path(__file__).resolve().parents[1]
-
-AGENT = ROOT / "agents/kernel-reinforce/kernel_reinforce.py"
+AGENT = [sys.executable, "-m", "rlbench_agent_kernel_reinforce"]
 
 
 def run_agent(problem: str, budget: int, episodes: int, *options: str) -> dict:
-    return run_record(
-        problem, "reset", [sys.executable, str(AGENT), *options], budget=budget, episodes=episodes, seed=1
-    )
+    return run_record(problem, "reset", [*AGENT, *options], budget=budget, episodes=episodes, seed=1)
 
 
 def random_function(rng, n=60, dimension=2, outputs=1, width=0.2) -> KernelFunction:
@@ -78,11 +81,9 @@ def test_smoke_mountain_car_with_the_prior_and_the_sparse_projection():
 
 
 def test_bad_settings_name_their_cause():
-    result = run_process(
-        "kakade-two-state-v1", "reset", [sys.executable, str(AGENT), "--variant", "naive", "--basis-size", "10"]
-    )
+    result = run_process("kakade-two-state-v1", "reset", [*AGENT, "--variant", "naive", "--basis-size", "10"])
     assert result.returncode != 0 and "naive variant keeps every centre" in result.stderr
-    result = run_process("kakade-two-state-v1", "reset", [sys.executable, str(AGENT), "--actions", "0,7"])
+    result = run_process("kakade-two-state-v1", "reset", [*AGENT, "--actions", "0,7"])
     assert result.returncode != 0 and "--actions needs at least two distinct ids" in result.stderr
 
 

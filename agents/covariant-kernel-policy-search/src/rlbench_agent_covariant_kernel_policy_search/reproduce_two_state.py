@@ -10,7 +10,7 @@ server's budget is the track's 20,000 for training plus 10 checkpoints (before l
 each of the 9 iterations that 20,000 pays for, 2020 samples each): 30,100, so both agents train
 as long as on the track without checkpoints.
 
-    python agents/covariant-kernel-policy-search/reproduce_two_state.py      (about a minute)
+    python -m rlbench_agent_covariant_kernel_policy_search.reproduce_two_state      (about a minute)
 """
 
 from __future__ import annotations
@@ -18,13 +18,12 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-from pathlib import Path
 
-HERE = Path(__file__).resolve().parent
 AGENTS = {
-    "covariant kernel policy search": HERE / "covariant_kernel_policy_search.py",
-    "kernel REINFORCE": HERE.parent / "kernel-reinforce" / "kernel_reinforce.py",
+    "covariant kernel policy search": "rlbench_agent_covariant_kernel_policy_search",
+    "kernel REINFORCE": "rlbench_agent_kernel_reinforce",
 }
+"""The two agents' packages; the table runs each with `python -m`."""
 SECRET = "ab" * 32
 SEEDS = (0, 1, 2, 3, 4)
 OPTIMUM = 17.999468772022247
@@ -34,7 +33,7 @@ CHECKPOINTS, CHECKPOINT_COST = 10, 10 * (1 + 100)
 BUDGET = TRAINING + CHECKPOINTS * CHECKPOINT_COST
 
 
-def run(agent: Path, seed: int) -> dict:
+def run(agent: str, seed: int) -> dict:
     command = [
         sys.executable,
         "-m",
@@ -53,7 +52,8 @@ def run(agent: Path, seed: int) -> dict:
         "--json",
         "--",
         sys.executable,
-        str(agent),
+        "-m",
+        agent,
         "--checkpoint-every",
         "1",
     ]

@@ -1,29 +1,27 @@
 """agents/covariant-kernel-policy-search: the kernel least-squares fit of Q (5.12), its centring
 (the advantage), the Fisher step length, and Algorithm 4's step on Kakade's two-state MDP."""
 
-import importlib.util
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
-from covariant_kernel_policy_search import (
+
+from rlbench_agent_covariant_kernel_policy_search import reproduce_portfolio as study
+from rlbench_agent_covariant_kernel_policy_search.covariant_kernel_policy_search import (
     Agent,
     Settings,
     fisher_length,
     fit_advantage,
     kernel_least_squares,
+    learn,
     orthonormal_basis,
 )
-from kernel_reinforce import kernel_matrix, probabilities
-
+from rlbench_agent_shared import kernel_reinforce
+from rlbench_agent_shared.kernel_reinforce import kernel_matrix, probabilities
 from rlbench_server.testing import run_record
 
-ROOT = Path(__file__).resolve().parents[1]
-HERE = ROOT / "agents/covariant-kernel-policy-search"
-
-AGENT = HERE / "covariant_kernel_policy_search.py"
+AGENT = [sys.executable, "-m", "rlbench_agent_covariant_kernel_policy_search"]
 STAY, SWITCH = 0, 1
 
 
@@ -59,7 +57,7 @@ def logistic(log_odds):
 
 
 def run_agent(budget: int, *options: str) -> dict:
-    agent = [sys.executable, str(AGENT), *options]
+    agent = [*AGENT, *options]
     return run_record("kakade-two-state-v1", "reset", agent, budget=budget, episodes=20, seed=1)
 
 
@@ -210,14 +208,6 @@ def test_smoke_a_tiny_budget_run_is_scored():
 def test_smoke_the_portfolio_case_study_runs_on_a_tiny_budget(monkeypatch):
     """The case study's pieces: the (A, log v) view of portfolio-v1 with reward "sharpe", both
     learners through it, and the fixed policies, on a few windows."""
-    import kernel_reinforce
-    from covariant_kernel_policy_search import learn
-
-    # The study is a script beside the agent, not a module of its package: load it from its file.
-    spec = importlib.util.spec_from_file_location("reproduce_portfolio", HERE / "reproduce_portfolio.py")
-    study = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(study)
-
     monkeypatch.setattr(study, "EVALUATION_EPISODES", 4)
     monkeypatch.setattr(study, "EPISODES_PER_ITERATION", 3)
     monkeypatch.setattr(study, "BUDGET", 3 * (1 + 42) + 2 * study.CHECKPOINT_COST)  # an iteration, two checkpoints
@@ -246,8 +236,7 @@ def test_bad_settings_name_their_cause():
             "--access",
             "reset",
             "--",
-            sys.executable,
-            str(AGENT),
+            *AGENT,
             "--step-rule",
             "natural",
         ],

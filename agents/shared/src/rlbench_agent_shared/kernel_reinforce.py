@@ -45,8 +45,8 @@ With basis_size > 0 each step ends with the sparse projection of 4.4.2: f is rep
 RKHS least-squares projection onto basis_size centres drawn at random from its own, with
 coefficients (K^{basis,basis})^{-1} f(basis).
 
-    rlbench run --problem mountain-car-thesis-v1 --access reset --budget 1000000 -- \\
-        python agents/kernel-reinforce/kernel_reinforce.py --actions 0,2 --gradient-steps 10
+The kernel-reinforce agent (rlbench_agent_kernel_reinforce) runs `learn`; covariant kernel
+policy search builds on its Agent, and its portfolio study compares the two.
 """
 
 from __future__ import annotations
@@ -59,7 +59,6 @@ from dataclasses import dataclass
 import numpy as np
 
 import rlbench
-from rlbench.settings import parse_settings
 
 LEAF_SIZE = 32
 """Centres per KD-tree leaf (at most); leaves are summed exactly unless the whole leaf is within tolerance."""
@@ -106,30 +105,6 @@ class Settings:
 
 def fail(message: str):
     raise SystemExit(f"kernel-reinforce: {message}")
-
-
-def check(settings: Settings) -> None:
-    if settings.variant not in ("functional", "naive"):
-        fail(f"--variant is functional or naive, not {settings.variant!r}")
-    if settings.mode not in ("batch", "online"):
-        fail(f"--mode is batch or online, not {settings.mode!r}")
-    if not settings.width > 0:
-        fail(f"--width must be positive, not {settings.width}")
-    if not (
-        settings.step_size > 0 and settings.regularisation >= 0 and settings.step_size * settings.regularisation < 1
-    ):
-        fail(
-            "--step-size must be positive and --regularisation non-negative, with step_size * regularisation < 1 "
-            f"(the shrink factor 1 - alpha lambda must stay in (0, 1]); got {settings.step_size}, {settings.regularisation}"
-        )
-    if settings.episodes_per_step < 1 or settings.gradient_steps < 0 or settings.checkpoint_every < 0:
-        fail("--episodes-per-step must be at least 1, --gradient-steps and --checkpoint-every at least 0")
-    if not 0 <= settings.eligibility_decay <= 1:
-        fail(f"--eligibility-decay must lie in [0, 1], not {settings.eligibility_decay}")
-    if settings.tolerance < 0:
-        fail(f"--tolerance must be non-negative, not {settings.tolerance}")
-    if settings.basis_size < 0 or (settings.basis_size and settings.variant == "naive"):
-        fail("--basis-size must be non-negative, and the naive variant keeps every centre (use --basis-size 0)")
 
 
 # ---- the kernel and the observations ----------------------------------------------------------
@@ -542,22 +517,3 @@ def learn(session: rlbench.Session, settings: Settings) -> tuple[Agent, dict]:
         agent.checkpoint(steps)
     agent.steps = steps
     return agent, session.evaluate_batch(agent.policy)
-
-
-def instances(settings: Settings) -> int:
-    """Batch episodes run side by side; Algorithm 2 follows one stream."""
-    return settings.episodes_per_step if settings.mode == "batch" else 1
-
-
-def main(settings: Settings) -> None:
-    check(settings)
-    with rlbench.connect(instances=instances(settings)) as session:
-        agent, record = learn(session, settings)
-    print(
-        f"kernel-reinforce ({settings.variant}, {settings.mode}): {agent.steps} steps, {len(agent.f)} centres, "
-        f"server score {record['score']:.4f} on {record['problem']}"
-    )
-
-
-if __name__ == "__main__":
-    main(parse_settings(Settings, description=__doc__.splitlines()[0]))

@@ -11,7 +11,7 @@ checkpoint windows) and scores:
     metric divides gains by the window's own volatility but losses by a fixed one, so holding
     less can raise it) and "uniform" (each action with probability 1/3: f = 0, where both
     learners start);
-  * kernel REINFORCE (agents/kernel-reinforce, batch, functional, sparse projection) and
+  * kernel REINFORCE (rlbench_agent_shared.kernel_reinforce, batch, functional, sparse projection) and
     covariant kernel policy search (Algorithm 4), learning from episodes of the same server, a
     checkpoint after every iteration (10 windows of the checkpoint's own seeds, paid from the
     budget like the training windows).
@@ -25,7 +25,7 @@ price carries no information (the market is scale free) and the kernel needs a b
 thesis's policy is a function of the same two variables (Fig. 4.4). Each final policy is also
 scored on the default problem (the log wealth ratio), same secret.
 
-    python agents/covariant-kernel-policy-search/reproduce_portfolio.py      (4 to 7 minutes on one core)
+    python -m rlbench_agent_covariant_kernel_policy_search.reproduce_portfolio      (4 to 7 minutes on one core)
 
 writes results/portfolio.json, results/fig4_6_learning_curves.png and results/fig4_4_policy.png,
 and prints the tables of the README.
@@ -39,13 +39,14 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
-import covariant_kernel_policy_search as covariant
-import kernel_reinforce
 import numpy as np
 
 import rlbench
+from rlbench_agent_covariant_kernel_policy_search import covariant_kernel_policy_search as covariant
+from rlbench_agent_shared import kernel_reinforce
 
-HERE = Path(__file__).resolve().parent
+FOLDER = Path(__file__).resolve().parents[2]
+"""agents/covariant-kernel-policy-search, whose results/ the study writes."""
 
 PROBLEM = "portfolio-v1"
 SHARPE = {"reward": "sharpe"}
@@ -294,7 +295,7 @@ def table(results: dict) -> str:
 
 
 def main() -> None:
-    out = HERE / "results"
+    out = FOLDER / "results"
     out.mkdir(exist_ok=True)
     started = time.time()
     results: dict[str, list[dict]] = {
@@ -334,7 +335,7 @@ def main() -> None:
         )
     )
     for path in figures(results, agents, out):
-        print(f"wrote {path.relative_to(HERE)}", file=sys.stderr)
+        print(f"wrote {path.relative_to(FOLDER)}", file=sys.stderr)
     print(table(results))
     print(f"\n{time.time() - started:.0f} s", file=sys.stderr)
 

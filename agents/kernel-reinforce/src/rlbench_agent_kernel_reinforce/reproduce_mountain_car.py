@@ -16,8 +16,8 @@ grid over (x, v) with the problem's dynamics, discount 0.99 and terminal rewards
 V bilinearly at the successor; the grid's greedy policy (one-step look-ahead) is then scored by
 the server like any agent. Coarser grids show how close the grid value is to converged.
 
-    python agents/kernel-reinforce/reproduce_mountain_car.py        (about 26 minutes on 2 busy cores)
-    python agents/kernel-reinforce/reproduce_mountain_car.py --naive-seeds 1 2   (about 10 minutes a seed)
+    python -m rlbench_agent_kernel_reinforce.reproduce_mountain_car        (about 26 minutes on 2 busy cores)
+    python -m rlbench_agent_kernel_reinforce.reproduce_mountain_car --naive-seeds 1 2   (about 10 minutes a seed)
 
 writes results/case_study.json, results/learning_curves.png and results/fig4_3_policy.png, and
 prints the tables of the README. With --naive-seeds it runs only the naive variant at alpha 1 on
@@ -36,10 +36,11 @@ from pathlib import Path
 import numpy as np
 
 import rlbench
+from rlbench_agent_kernel_reinforce.kernel_reinforce import check, instances
+from rlbench_agent_shared.kernel_reinforce import Agent, Settings, learn
 
-HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE))
-from kernel_reinforce import Agent, Settings, check, instances, learn  # noqa: E402
+FOLDER = Path(__file__).resolve().parents[2]
+"""agents/kernel-reinforce, whose results/ the study writes."""
 
 PROBLEM = "mountain-car-thesis-v1"
 SECRET = "ab" * 32
@@ -328,7 +329,7 @@ def main() -> None:
         help="run only the naive variant at alpha 1, on these seeds",
     )
     options = parser.parse_args()
-    out = HERE / "results"
+    out = FOLDER / "results"
     out.mkdir(exist_ok=True)
     if options.naive_seeds:
         naive_seeds(options.naive_seeds, out)
