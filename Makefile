@@ -122,14 +122,14 @@ reproduce-dp: $(STAMP)
 
 # Thesis 9.5.1 (robust path planning), the cost of robustness against value iteration, 9.5.2 (mountain-car POMDP).
 reproduce-robust: $(STAMP)
-	$(BIN)/python agents/robust-value-iteration/path_planning.py
-	$(BIN)/python agents/robust-value-iteration/cost_of_robustness.py
-	$(BIN)/python agents/robust-value-iteration/mountain_car_pomdp.py
+	$(BIN)/python -m rlbench_agent_robust_value_iteration.path_planning
+	$(BIN)/python -m rlbench_agent_robust_value_iteration.cost_of_robustness
+	$(BIN)/python -m rlbench_agent_robust_value_iteration.mountain_car_pomdp
 
 # EnvPool is a baseline of the bench only, so it is installed here rather than with the packages.
 # Thesis 9.4.2: the guaranteed lower bound against samples, and MBIE's optimism (9.6.1).
 reproduce-guaranteed: $(STAMP)
-	$(BIN)/python agents/guaranteed-performance/bound_vs_samples.py
+	$(BIN)/python -m rlbench_agent_guaranteed_performance.bound_vs_samples
 
 # Thesis 10.5: Bayesian against certainty-equivalent policy search on the helicopter, scored on held-out models.
 reproduce-helicopter: $(STAMP)
@@ -137,7 +137,7 @@ reproduce-helicopter: $(STAMP)
 
 # Thesis 10.4.1: robust Monte-Carlo PSDP against certainty equivalence with few samples.
 reproduce-robust-psdp: $(STAMP)
-	$(BIN)/python agents/robust-psdp/posterior_study.py
+	$(BIN)/python -m rlbench_agent_robust_psdp.posterior_study
 
 bench: $(STAMP) c rust
 	$(BIN)/python -m pip install -q envpool

@@ -8,7 +8,9 @@ import pytest
 import rlbench
 from rlbench_agent_psdp.psdp import psdp
 from rlbench_agent_psdp_generative.psdp_generative import Features, Settings, Simulator, psdp_pass
+from rlbench_agent_shared import robust_planning
 from rlbench_agent_shared.explicit_pomdp import Model, policy_values
+from rlbench_agent_value_iteration import value_iteration
 from rlbench_server.testing import serve_command
 
 SMALL_MAZE = '{"rows": 4, "columns": 4, "sensor": "%s"}'
@@ -68,3 +70,20 @@ def test_classification_psdp_approaches_exact_psdp_as_the_samples_grow(problem, 
     # narrower at 400 or 1000 (-0.9 to +1.6): mu's noise stays. A negative gap is a sampled policy
     # better than exact PSDP, whose ties go to the lowest action, sampled ones to the noise's favourite.
     assert gaps[1] <= tolerance * abs(exact), f"exact PSDP: {exact}, gaps {gaps}"
+
+
+# ---- robust value iteration's planning against agents/value-iteration ---------------------------------
+
+
+def test_a_single_point_set_is_plain_value_iteration():
+    with rlbench.spawn(serve_command("robust-path-planning-v1"), access="explicit") as session:
+        tables, discount, horizon = session.tables(), session.discount, session.horizon
+    model = robust_planning.Model.from_tables(tables)
+    _, plain = value_iteration.backward_induction(tables, discount, horizon)
+    point = robust_planning.UncertaintySet(
+        "interval", model.nominal, model.listed, low=model.nominal, high=model.nominal
+    )
+    assert np.allclose(robust_planning.backward_induction(model, point, discount, horizon)[1], plain, atol=1e-9)
+    for direction in robust_planning.KL_DIRECTIONS:
+        ball = robust_planning.kl_set(model, np.zeros(len(model.nominal)), direction)
+        assert np.allclose(robust_planning.backward_induction(model, ball, discount, horizon)[1], plain, atol=1e-9)

@@ -6,3 +6,9 @@ third-party libraries alone: never on an agent, the server or the problems. Ther
 agent.toml, so the leaderboard runs nothing from here; inside a cell the agents import it from
 the installed, read-only copy (README.md).
 """
+
+from pathlib import Path
+
+SLIPPERY_CHAIN = Path(__file__).with_name("slippery-chain.pomdp")
+"""A small stochastic MDP in Cassandra's format (3 states, 2 actions, fully observed), written for
+guaranteed-performance's study and used by robust-psdp's too: serve it as `file:` + this path."""

@@ -5,13 +5,13 @@ import json
 import math
 import subprocess
 import sys
-from pathlib import Path
 
-import mbie
 import numpy as np
 import pytest
-from guaranteed_performance import (
-    Counts,
+
+import rlbench
+from rlbench_agent_guaranteed_performance import mbie
+from rlbench_agent_guaranteed_performance.guaranteed_performance import (
     Settings,
     confidence_model,
     events,
@@ -20,15 +20,12 @@ from guaranteed_performance import (
     plan_in_set,
     types_radius,
 )
-from robust_value_iteration import Model, backward_induction, kl_set, nominal_set
-
-import rlbench
+from rlbench_agent_shared import SLIPPERY_CHAIN
+from rlbench_agent_shared.counts import Counts
+from rlbench_agent_shared.robust_planning import Model, backward_induction, kl_set, nominal_set
 from rlbench_server.testing import TEST_SECRET, serve_command
 
-ROOT = Path(__file__).resolve().parents[1]
-FOLDER = ROOT / "agents/guaranteed-performance"
-
-CHAIN = f"file:{FOLDER / 'slippery-chain.pomdp'}"
+CHAIN = f"file:{SLIPPERY_CHAIN}"
 CHAIN_KWARGS = ("--kwargs", '{"horizon": 20}')
 CHAIN_OPTIMUM = 4.507616594752717
 """The chain's optimal expected return over its 20 steps, by backward induction on its tables."""
@@ -167,7 +164,7 @@ def test_optimism_and_pessimism_bracket_the_value_of_the_same_counts():
 # ---- against a live server --------------------------------------------------------------------------
 
 
-def run_agent(script: str, problem: str, access: str, budget: int, *options: str) -> subprocess.CompletedProcess:
+def run_agent(module: str, problem: str, access: str, budget: int, *options: str) -> subprocess.CompletedProcess:
     return subprocess.run(
         [
             sys.executable,
@@ -190,7 +187,8 @@ def run_agent(script: str, problem: str, access: str, budget: int, *options: str
             "--json",
             "--",
             sys.executable,
-            str(FOLDER / script),
+            "-m",
+            module,
         ],
         capture_output=True,
         text=True,
@@ -199,7 +197,7 @@ def run_agent(script: str, problem: str, access: str, budget: int, *options: str
 
 
 def test_guaranteed_performance_smoke_run():
-    result = run_agent("guaranteed_performance.py", CHAIN, "generative", 700, *CHAIN_KWARGS)
+    result = run_agent("rlbench_agent_guaranteed_performance", CHAIN, "generative", 700, *CHAIN_KWARGS)
     assert result.returncode == 0, result.stderr
     record = json.loads(result.stdout)
     assert record["status"] == "complete" and record["samples_used"] == 700
@@ -208,7 +206,7 @@ def test_guaranteed_performance_smoke_run():
 
 
 def test_mbie_smoke_run():
-    result = run_agent("mbie.py", "kakade-two-state-v1", "reset", 300)
+    result = run_agent("rlbench_agent_guaranteed_performance.mbie", "kakade-two-state-v1", "reset", 300)
     assert result.returncode == 0, result.stderr
     record = json.loads(result.stdout)
     assert record["status"] == "complete" and record["samples_used"] == 300
@@ -216,13 +214,13 @@ def test_mbie_smoke_run():
 
 
 @pytest.mark.parametrize(
-    "script, problem, access",
+    "module, problem, access",
     [
-        ("guaranteed_performance.py", "mccallum-maze-v1", "generative"),  # hidden states
-        ("mbie.py", "mountain-car-v1", "reset"),  # continuous observations
+        ("rlbench_agent_guaranteed_performance", "mccallum-maze-v1", "generative"),  # hidden states
+        ("rlbench_agent_guaranteed_performance.mbie", "mountain-car-v1", "reset"),  # continuous observations
     ],
 )
-def test_agents_refuse_problems_that_are_not_fully_observed_tables(script, problem, access):
-    result = run_agent(script, problem, access, 1000)
+def test_agents_refuse_problems_that_are_not_fully_observed_tables(module, problem, access):
+    result = run_agent(module, problem, access, 1000)
     assert result.returncode != 0
     assert "needs a tabular, fully observed problem" in result.stderr

@@ -22,7 +22,7 @@ performance, an upper bound on cost), while the certainty-equivalent value overe
 return (underestimates the cost) in places, along the policy's switching curves. The server
 also scores both policies from the problem's own start states (EPISODES episodes, fixed secret).
 
-    python agents/robust-value-iteration/mountain_car_pomdp.py        (a few minutes)
+    python -m rlbench_agent_robust_value_iteration.mountain_car_pomdp        (a few minutes)
 
 writes results/mountain_car_pomdp.json and results/fig9_4_mountain_car_pomdp.png and prints the
 tables of the README.
@@ -42,7 +42,8 @@ import matplotlib.pyplot as plt
 
 import rlbench
 
-HERE = Path(__file__).resolve().parent
+FOLDER = Path(__file__).resolve().parents[2]
+"""agents/robust-value-iteration, whose results/ the studies write."""
 PROBLEM = "mountain-car-pomdp-extended-v1"
 BINS = 20
 POSITION_EDGES = np.linspace(-1.2, 0.5, BINS + 1)
@@ -239,7 +240,7 @@ def main() -> None:
         f"\n{name(SHOWN)} flies better than {name(1)} in {int((better > 0.5).sum())} cells and worse in "
         f"{int((better < -0.5).sum())} (by more than half a step on the mean of {CHECKS} states)"
     )
-    out = HERE / "results"
+    out = FOLDER / "results"
     out.mkdir(exist_ok=True)
     (out / "mountain_car_pomdp.json").write_text(
         json.dumps({"problem": PROBLEM, "samples_per_cell_and_action": SAMPLES, "checks_per_cell": CHECKS, **results})

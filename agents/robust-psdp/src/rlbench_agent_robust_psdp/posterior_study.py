@@ -1,6 +1,6 @@
 """Robust Monte-Carlo PSDP against certainty equivalence when the data are few (thesis 10.4.1).
 
-On the slippery chain (agents/guaranteed-performance/slippery-chain.pomdp, horizon 20), for n
+On the slippery chain (rlbench_agent_shared's slippery-chain.pomdp, horizon 20), for n
 samples per (s, a) and each of SEEDS data sets drawn by a server with that seed, both planners
 see the same counts: robust PSDP over MODELS posterior draws, and PSDP on the posterior mean.
 Each policy is then judged three ways:
@@ -14,25 +14,22 @@ Which planner does better depends on the data sets, so a second table pairs the 
 set: in how many robust PSDP's true return is higher, equal or lower, and the mean difference
 with its range. `--data-sets K` uses seeds 0 .. K-1 instead of SEEDS.
 
-    python agents/robust-psdp/posterior_study.py                     (about a minute)
-    python agents/robust-psdp/posterior_study.py --data-sets 50      (about 6 minutes)
+    python -m rlbench_agent_robust_psdp.posterior_study                     (about a minute)
+    python -m rlbench_agent_robust_psdp.posterior_study --data-sets 50      (about 6 minutes)
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
 import numpy as np
 
 import rlbench
+from rlbench_agent_robust_psdp.robust_psdp import Settings, learn
+from rlbench_agent_shared import SLIPPERY_CHAIN
 
-HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE))
-from robust_psdp import Settings, learn  # noqa: E402
-
-PROBLEM = f"file:{HERE.parent / 'guaranteed-performance/slippery-chain.pomdp'}"
+PROBLEM = f"file:{SLIPPERY_CHAIN}"
 KWARGS = '{"horizon": 20}'
 SAMPLES = (1, 2, 5, 20)
 SEEDS = range(10)

@@ -1,36 +1,35 @@
 """agents/robust-value-iteration: robust value iteration (thesis Algorithm 13), its inner problems against
-generic convex solvers, and the agent against a live server on robust-path-planning-v1."""
+generic convex solvers, and the agent against a live server on robust-path-planning-v1. That a
+one-point set gives plain value iteration needs agents/value-iteration too: tests/test_agent_references.py."""
 
 import json
 import math
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
-from robust_value_iteration import (
+from scipy.optimize import linprog, minimize
+
+import rlbench
+from rlbench_agent_robust_value_iteration.robust_value_iteration import (
+    Settings,
+    robust_value_iteration,
+    uncertainty_set,
+)
+from rlbench_agent_shared.robust_planning import (
     KL_DIRECTIONS,
     Model,
-    Settings,
-    UncertaintySet,
     backward_induction,
     energy_worst_case,
     interval_worst_case,
     kl_set,
     kl_worst_case,
     nominal_set,
-    robust_value_iteration,
-    uncertainty_set,
 )
-from scipy.optimize import linprog, minimize
-
-import rlbench
-from rlbench_agent_value_iteration import value_iteration
 from rlbench_server.testing import TEST_SECRET, serve_command
 
-ROOT = Path(__file__).resolve().parents[1]
-AGENT = ROOT / "agents/robust-value-iteration/robust_value_iteration.py"
+AGENT = [sys.executable, "-m", "rlbench_agent_robust_value_iteration"]
 
 
 def explicit(problem: str):
@@ -210,16 +209,6 @@ def test_the_h_infinity_backup_pays_the_energy_of_each_transition():
 # ---- robust value iteration on robust-path-planning-v1 ------------------------------------------
 
 
-def test_a_single_point_set_is_plain_value_iteration(path_problem):
-    tables, model, discount, horizon = path_problem
-    _, plain = value_iteration.backward_induction(tables, discount, horizon)
-    point = UncertaintySet("interval", model.nominal, model.listed, low=model.nominal, high=model.nominal)
-    assert np.allclose(backward_induction(model, point, discount, horizon)[1], plain, atol=1e-9)
-    for direction in KL_DIRECTIONS:
-        ball = kl_set(model, np.zeros(len(model.nominal)), direction)
-        assert np.allclose(backward_induction(model, ball, discount, horizon)[1], plain, atol=1e-9)
-
-
 def test_the_robust_value_is_a_guarantee_and_never_above_the_nominal(path_problem):
     tables, model, discount, horizon = path_problem
     worst, nominal = uncertainty_set(model, tables, Settings()), nominal_set(model)
@@ -333,8 +322,7 @@ def test_the_server_scores_the_robust_policy_on_the_nominal_model():
             TEST_SECRET,
             "--json",
             "--",
-            sys.executable,
-            str(AGENT),
+            *AGENT,
             "--plan",
             "robust",
         ],

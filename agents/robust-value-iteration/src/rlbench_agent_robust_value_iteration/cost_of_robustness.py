@@ -13,7 +13,7 @@ Each time is the best of 3 runs. It also counts how many times the KL search eva
 dual's O(K) divergence per row and backup (the machine-independent constant), and times the
 generic convex solvers the tests check against (scipy's linprog and SLSQP, one row at a time).
 
-    python agents/robust-value-iteration/cost_of_robustness.py
+    python -m rlbench_agent_robust_value_iteration.cost_of_robustness
 """
 
 from __future__ import annotations
@@ -21,8 +21,9 @@ from __future__ import annotations
 import time
 
 import numpy as np
-import robust_value_iteration as rvi
 from scipy.optimize import linprog, minimize
+
+from rlbench_agent_shared import robust_planning as rvi
 
 SIZES = (50, 100, 200, 400, 800, 1600, 3200, 6400)
 ACTIONS, BRANCHING, HORIZON, DISCOUNT = 4, 10, 20, 0.95

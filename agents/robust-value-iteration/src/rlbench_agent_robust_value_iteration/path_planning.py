@@ -11,7 +11,7 @@ with `--plan nominal|robust` (and `--minimax`). Then draws
 - results/fig9_3_values.png: the nominal and the robust value V_0 of every robot cell, the
   obstacle at its start (lighter = costlier, as in the thesis).
 
-    python agents/robust-value-iteration/path_planning.py [--no-server]
+    python -m rlbench_agent_robust_value_iteration.path_planning [--no-server]
 """
 
 from __future__ import annotations
@@ -28,12 +28,17 @@ import numpy as np
 matplotlib.use("Agg")  # files only, no display
 import matplotlib.pyplot as plt
 from matplotlib.patches import Circle, Rectangle
-from robust_value_iteration import Model, Settings, backward_induction, nominal_set, uncertainty_set
 
 import rlbench
+from rlbench_agent_robust_value_iteration.robust_value_iteration import Settings, uncertainty_set
+from rlbench_agent_shared.robust_planning import Model, backward_induction, nominal_set
+
+# The figures draw the problem's grid, its ground truth, which the served tables do not give:
+# this study (never the agent) reads it from the problem package.
 from rlbench_problems.robust_path import LAYOUT, MOVES
 
-HERE = Path(__file__).resolve().parent
+FOLDER = Path(__file__).resolve().parents[2]
+"""agents/robust-value-iteration, whose results/ the studies write."""
 PROBLEM = "robust-path-planning-v1"
 PURSUER = '{"obstacle": "pursuer"}'
 EPISODES = 2000
@@ -131,7 +136,8 @@ def server_score(*agent_options: str, kwargs: str | None = None) -> tuple[float,
         *(["--kwargs", kwargs] if kwargs else []),
         "--",
         sys.executable,
-        str(HERE / "robust_value_iteration.py"),
+        "-m",
+        "rlbench_agent_robust_value_iteration",
         *agent_options,
     ]
     record = json.loads(subprocess.run(command, capture_output=True, text=True, check=True).stdout)
@@ -259,9 +265,9 @@ def main(with_server: bool) -> None:
         for name in ("nominal", "robust"):
             cells = still_path(model, grid, policies[name], grid.find("R"), obstacle)
             print(f"\nobstacle still at {obstacle}, {name} path: {cells}")
-    (HERE / "results").mkdir(exist_ok=True)
-    draw_paths(model, grid, policies, HERE / "results/fig9_2_paths.png")
-    draw_values(grid, planned, HERE / "results/fig9_3_values.png")
+    (FOLDER / "results").mkdir(exist_ok=True)
+    draw_paths(model, grid, policies, FOLDER / "results/fig9_2_paths.png")
+    draw_values(grid, planned, FOLDER / "results/fig9_3_values.png")
     print("\nwrote results/fig9_2_paths.png and results/fig9_3_values.png")
 
 

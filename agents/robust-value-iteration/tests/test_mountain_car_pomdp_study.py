@@ -1,12 +1,8 @@
-"""agents/robust-value-iteration/mountain_car_pomdp.py: the thesis 9.5.2 study's model and planners."""
-
-import sys
-from pathlib import Path
+"""agents/robust-value-iteration's mountain_car_pomdp: the thesis 9.5.2 study's model and planners."""
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "agents/robust-value-iteration"))
-import mountain_car_pomdp as study
+from rlbench_agent_robust_value_iteration import mountain_car_pomdp as study
 
 
 def test_states_are_stratified_over_the_sub_cells_of_their_cell():

@@ -5,7 +5,7 @@ empirical model and plans in the best model of the set; the thesis notes this is
 framework with the disturber's minimisation replaced by a maximisation. This agent acts in
 episodes under the reset model, counts transitions, rewards and start states, and at the end of
 each episode in which some pair's count has doubled since the last plan (UCRL2's epochs, so
-O(|S||A| log n) plans) replans with guaranteed_performance.py's machinery: each row's KL ball
+O(|S||A| log n) plans) replans with guaranteed_performance's machinery: each row's KL ball
 {P : KL(P̂_sa || P) <= eps_sa} of eq. 9.8 with a union bound over the rows, the rewards at the
 top of their Hoeffding interval, and backward induction over the server's horizon with
 
@@ -29,9 +29,9 @@ Where this departs from MBIE and the thesis, and why:
   with; `--final robust` scores the robust policy of the same counts (the disturber minimising)
   instead, exploiting what was learned.
 
-    rlbench run --problem file:agents/guaranteed-performance/slippery-chain.pomdp \\
+    rlbench run --problem file:agents/shared/src/rlbench_agent_shared/slippery-chain.pomdp \\
         --kwargs '{"horizon": 20}' --access reset --budget 5000 -- \\
-        python agents/guaranteed-performance/mbie.py
+        python -m rlbench_agent_guaranteed_performance.mbie
 """
 
 from __future__ import annotations
@@ -40,10 +40,11 @@ import argparse
 from dataclasses import dataclass
 
 import numpy as np
-from guaranteed_performance import Counts, fully_observed_discrete, plan_in_set
-from robust_value_iteration import act
 
 import rlbench
+from rlbench_agent_guaranteed_performance.guaranteed_performance import plan_in_set
+from rlbench_agent_shared.counts import Counts, fully_observed_discrete
+from rlbench_agent_shared.robust_planning import act
 
 
 @dataclass

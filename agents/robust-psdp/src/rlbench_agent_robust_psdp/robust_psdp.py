@@ -20,8 +20,8 @@ policy's state distribution with `exploration` of the uniform one so that every 
 weight and an action (an unreached state has no effect on the return either way). Rewards are
 the sample means (rlbench tables pay R(s, a)).
 
-    rlbench run --problem file:agents/guaranteed-performance/slippery-chain.pomdp --access generative \\
-        --budget 100 -- python agents/robust-psdp/robust_psdp.py --models 100
+    rlbench run --problem file:agents/shared/src/rlbench_agent_shared/slippery-chain.pomdp --access generative \\
+        --budget 100 -- python -m rlbench_agent_robust_psdp --models 100
 """
 
 from __future__ import annotations
@@ -30,10 +30,9 @@ import os
 from dataclasses import dataclass
 
 import numpy as np
-from guaranteed_performance import Counts, sample_every_pair
 
 import rlbench
-from rlbench.settings import parse_settings
+from rlbench_agent_shared.counts import Counts, sample_every_pair
 
 
 @dataclass
@@ -151,7 +150,3 @@ def main(settings: Settings) -> None:
         )
     kind = "posterior mean (certainty equivalence)" if settings.mean else f"{settings.models} posterior models"
     print(f"robust-psdp on {kind}: server score {record['score']:.4f} on {record['problem']}")
-
-
-if __name__ == "__main__":
-    main(parse_settings(Settings, description=__doc__.splitlines()[0]))

@@ -1,19 +1,17 @@
 """agents/robust-psdp: robust Monte-Carlo PSDP (thesis 10.4.1) over posterior model samples."""
 
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
-from guaranteed_performance import Counts
-from robust_psdp import Posterior, Settings, robust_psdp
 
+from rlbench_agent_robust_psdp.robust_psdp import Posterior, Settings, robust_psdp
+from rlbench_agent_shared import SLIPPERY_CHAIN
+from rlbench_agent_shared.counts import Counts
 from rlbench_server.testing import run_process, run_record
 
-ROOT = Path(__file__).resolve().parents[1]
-
-AGENT = ROOT / "agents/robust-psdp/robust_psdp.py"
-CHAIN = f"file:{ROOT / 'agents/guaranteed-performance/slippery-chain.pomdp'}"
+AGENT = [sys.executable, "-m", "rlbench_agent_robust_psdp"]
+CHAIN = f"file:{SLIPPERY_CHAIN}"
 
 
 def random_mdp(rng, S=5, A=3):
@@ -52,12 +50,12 @@ def test_the_posterior_rows_are_dirichlet_on_the_next_states_seen():
 
 @pytest.mark.parametrize("options", [["--models", "30"], ["--mean"]])
 def test_smoke_a_tiny_budget_run_is_scored(options):
-    agent = [sys.executable, str(AGENT), *options]
+    agent = [*AGENT, *options]
     record = run_record(CHAIN, "generative", agent, kwargs='{"horizon": 20}', budget=70, seed=1)
     assert record["status"] == "complete" and record["samples_used"] == 70 and record["budget_refusals"] == 0
     assert 0 < record["score"] <= 20
 
 
 def test_a_problem_that_is_not_tabular_is_refused_by_name():
-    result = run_process("mountain-car-v1", "generative", [sys.executable, str(AGENT)])
+    result = run_process("mountain-car-v1", "generative", AGENT)
     assert result.returncode != 0 and "robust-psdp: needs a tabular, fully observed problem" in result.stderr

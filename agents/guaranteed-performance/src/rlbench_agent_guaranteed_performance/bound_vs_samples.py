@@ -1,19 +1,19 @@
 """The guaranteed lower bound against the samples per (s, a), and MBIE's score against its budget.
 
-Each row is one `rlbench run` of an agent in this folder, scored by the server on 1000 episodes
-from a fixed evaluation secret. The first table runs guaranteed_performance.py under the
+Each row is one `rlbench run` of an agent of this package, scored by the server on 1000 episodes
+from a fixed evaluation secret. The first table runs guaranteed_performance under the
 generative model with n samples of every pair (budget n (|S||A| + 1)); the lower bound is the
-one the agent prints (delta = 0.05). The second runs mbie.py under the reset model, with the
+one the agent prints (delta = 0.05). The second runs mbie under the reset model, with the
 optimistic policy and the robust policy of the same counts scored, next to the random agent.
 The optimum is backward induction on each problem's tables.
 
-    python agents/guaranteed-performance/bound_vs_samples.py        (about 3 minutes on a busy 2-core machine)
+    python -m rlbench_agent_guaranteed_performance.bound_vs_samples        (about 3 minutes on a busy 2-core machine)
 
 Each row is one run at server seed 0; the server's training stream (SPEC.md 6) decides which
 transitions MBIE sees, and its scores move with it. `--spread K` reruns the MBIE rows at server
 seeds 0 .. K-1 (same secret) and prints the mean and range of each score over the K runs:
 
-    python agents/guaranteed-performance/bound_vs_samples.py --spread 10     (about 20 minutes)
+    python -m rlbench_agent_guaranteed_performance.bound_vs_samples --spread 10     (about 20 minutes)
 """
 
 from __future__ import annotations
@@ -22,15 +22,13 @@ import json
 import re
 import subprocess
 import sys
-from pathlib import Path
-
-from robust_value_iteration import Model, backward_induction, nominal_set
 
 import rlbench
+from rlbench_agent_shared import SLIPPERY_CHAIN
+from rlbench_agent_shared.robust_planning import Model, backward_induction, nominal_set
 
-HERE = Path(__file__).resolve().parent
 SECRET = "ab" * 32
-CHAIN = (f"file:{HERE / 'slippery-chain.pomdp'}", '{"horizon": 20}')
+CHAIN = (f"file:{SLIPPERY_CHAIN}", '{"horizon": 20}')
 MAZE = ("random-maze-v1", '{"rows": 3, "columns": 3, "sensor": "cell"}')
 SAMPLES_PER_PAIR = [10, 100, 1_000, 10_000, 100_000]
 BUDGETS = [500, 2_000, 5_000, 20_000]
@@ -91,7 +89,7 @@ def main() -> None:
                 problem,
                 "generative",
                 n * (pairs + 1),
-                [str(HERE / "guaranteed_performance.py"), "--samples-per-pair", str(n)],
+                ["-m", "rlbench_agent_guaranteed_performance", "--samples-per-pair", str(n)],
             )
             bound = float(re.search(r"expected return is >= (\S+)", output).group(1))
             print(f"| {n:,} | {record['samples_used']:,} | {bound:.4f} | {score(record)} | {best:.4f} |", flush=True)
@@ -106,10 +104,12 @@ def main() -> None:
         for budget in BUDGETS:
             cells = []
             for final in ("optimistic", "robust"):
-                record, output = run(problem, "reset", budget, [str(HERE / "mbie.py"), "--final", final])
+                record, output = run(
+                    problem, "reset", budget, ["-m", "rlbench_agent_guaranteed_performance.mbie", "--final", final]
+                )
                 cells.append(score(record))
             episodes, value = re.search(r"mbie: (\d+) episodes.*optimistic value (\S+)", output).groups()
-            random, _ = run(problem, "reset", budget, [str(HERE.parent / "random" / "random_agent.py")])
+            random, _ = run(problem, "reset", budget, ["-m", "rlbench_agent_random"])
             print(
                 f"| {budget:,} | {episodes} | {float(value):.4f} | {cells[0]} | {cells[1]} | {score(random)} "
                 f"| {best:.4f} |",
@@ -130,14 +130,19 @@ def spread(runs: int) -> None:
         for budget in BUDGETS:
             scores = {
                 final: [
-                    run(problem, "reset", budget, [str(HERE / "mbie.py"), "--final", final], seed)[0]["score"]
+                    run(
+                        problem,
+                        "reset",
+                        budget,
+                        ["-m", "rlbench_agent_guaranteed_performance.mbie", "--final", final],
+                        seed,
+                    )[0]["score"]
                     for seed in range(runs)
                 ]
                 for final in ("optimistic", "robust")
             }
             scores["random"] = [
-                run(problem, "reset", budget, [str(HERE.parent / "random" / "random_agent.py")], seed)[0]["score"]
-                for seed in range(runs)
+                run(problem, "reset", budget, ["-m", "rlbench_agent_random"], seed)[0]["score"] for seed in range(runs)
             ]
             cells = [f"{sum(v) / runs:.3f} [{min(v):.3f}, {max(v):.3f}]" for v in scores.values()]
             above = sum(o > r for o, r in zip(scores["optimistic"], scores["random"]))
