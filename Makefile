@@ -90,7 +90,7 @@ leaderboard-ci: $(STAMP) c rust
 # Thesis section 7.7.1's maze table, then PSDP on the generative model (score against samples).
 reproduce-psdp: $(STAMP)
 	$(BIN)/python -m rlbench_agent_psdp.maze_table
-	$(BIN)/python agents/psdp-generative/score_vs_samples.py
+	$(BIN)/python -m rlbench_agent_psdp_generative.score_vs_samples
 
 # Thesis 5.6 (Figs. 5.2, 5.5 and 5.6 on the two-state MDP), then the server's scores of both gradient agents.
 reproduce-npg: $(STAMP)
@@ -116,9 +116,9 @@ reproduce-kernel: $(STAMP)
 
 # Thesis 6.4: Derivative Propagation on the SysAdmin ring (Figs. 6.3, 6.4 left and right).
 reproduce-dp: $(STAMP)
-	$(BIN)/python agents/derivative-propagation/reproduce_learning.py
-	$(BIN)/python agents/derivative-propagation/reproduce_scaling.py
-	$(BIN)/python agents/derivative-propagation/reproduce_accuracy.py
+	$(BIN)/python -m rlbench_agent_derivative_propagation.reproduce_learning
+	$(BIN)/python -m rlbench_agent_derivative_propagation.reproduce_scaling
+	$(BIN)/python -m rlbench_agent_derivative_propagation.reproduce_accuracy
 
 # Thesis 9.5.1 (robust path planning), the cost of robustness against value iteration, 9.5.2 (mountain-car POMDP).
 reproduce-robust: $(STAMP)
@@ -133,7 +133,7 @@ reproduce-guaranteed: $(STAMP)
 
 # Thesis 10.5: Bayesian against certainty-equivalent policy search on the helicopter, scored on held-out models.
 reproduce-helicopter: $(STAMP)
-	$(BIN)/python agents/bayesian-robust-policy-search/helicopter_case_study.py
+	$(BIN)/python -m rlbench_agent_bayesian_robust_policy_search.helicopter_case_study
 
 # Thesis 10.4.1: robust Monte-Carlo PSDP against certainty equivalence with few samples.
 reproduce-robust-psdp: $(STAMP)

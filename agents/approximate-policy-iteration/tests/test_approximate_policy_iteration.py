@@ -1,25 +1,27 @@
 """agents/approximate-policy-iteration: rollout-based approximate policy iteration on the reset model."""
 
 import sys
-from pathlib import Path
 
 import numpy as np
-from approximate_policy_iteration import Samples, collect, fit_linear_q, improve_table, tabular_q
 
 import rlbench
+from rlbench_agent_approximate_policy_iteration.approximate_policy_iteration import (
+    Samples,
+    collect,
+    fit_linear_q,
+    improve_table,
+    tabular_q,
+)
 from rlbench_server.testing import run_record, serve_command
 
-ROOT = Path(__file__).resolve().parents[1]
-AGENT = ROOT / "agents/approximate-policy-iteration/approximate_policy_iteration.py"
+AGENT = [sys.executable, "-m", "rlbench_agent_approximate_policy_iteration"]
 
 RANDOM_TWO_STATE = 7.23596  # leaderboard/tracks.toml: the random agent over 1000 episodes
 RANDOM_MAZE = -79.586
 
 
 def run(problem: str, budget: int, *options: str, seed: int = 0, episodes: int = 100) -> dict:
-    return run_record(
-        problem, "reset", [sys.executable, str(AGENT), *options], budget=budget, episodes=episodes, seed=seed
-    )
+    return run_record(problem, "reset", [*AGENT, *options], budget=budget, episodes=episodes, seed=seed)
 
 
 def test_a_tiny_budget_run_returns_the_servers_record():

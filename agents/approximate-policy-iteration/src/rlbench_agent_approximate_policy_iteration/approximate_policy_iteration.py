@@ -22,7 +22,7 @@ Q~ (soft policy iteration); then all actions occur after tau too, and `--every-s
 every step after tau as a Q sample as well (from tau on, the episode follows pi_k).
 
     rlbench run --problem kakade-two-state-v1 --access reset --budget 20000 \\
-        -- python agents/approximate-policy-iteration/approximate_policy_iteration.py
+        -- python -m rlbench_agent_approximate_policy_iteration
 """
 
 from __future__ import annotations
@@ -34,7 +34,6 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 import rlbench
-from rlbench.settings import parse_settings
 
 Policy = Callable[[np.ndarray], np.ndarray]  # a batch of observations -> a batch of action indices
 
@@ -222,7 +221,3 @@ def main(settings: Settings) -> None:
         f"approximate policy iteration ({iteration} iterations, best on-policy score {best_score:.4f}): "
         f"server score {record['score']:.4f} on {record['problem']}"
     )
-
-
-if __name__ == "__main__":
-    main(parse_settings(Settings, description=__doc__.splitlines()[0]))

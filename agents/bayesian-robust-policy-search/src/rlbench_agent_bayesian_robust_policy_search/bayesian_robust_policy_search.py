@@ -41,7 +41,7 @@ Departures from the thesis, and why:
     prior over the model is the problem's (a log-normal 10% spread on 11 coefficients).
 
     rlbench run --problem helicopter-hover-v1 --access seeded-generative --budget 20000000 \\
-        -- python agents/bayesian-robust-policy-search/bayesian_robust_policy_search.py
+        -- python -m rlbench_agent_bayesian_robust_policy_search
 """
 
 from __future__ import annotations
@@ -232,7 +232,3 @@ def main() -> None:
     record = session.evaluate_batch(lambda observations, episodes, step: controller(theta, observations))
     print(f"score {record['score']:.4f}", file=sys.stderr)
     session.close()
-
-
-if __name__ == "__main__":
-    main()

@@ -7,14 +7,13 @@ import json
 import subprocess
 import sys
 from dataclasses import replace
-from pathlib import Path
 
-import derivative_propagation as dp
 import numpy as np
 import pytest
-from brute_force import exact_gradient, exact_value
 
 from rlbench.client import Factored
+from rlbench_agent_derivative_propagation import derivative_propagation as dp
+from rlbench_agent_derivative_propagation.brute_force import exact_gradient, exact_value
 from rlbench_problems.sysadmin import SysAdminRing
 from rlbench_server.testing import TEST_SECRET
 
@@ -193,7 +192,6 @@ def test_smoke_run_against_a_live_server():
     """The budget pays for two checkpoints and is one sample short of a third: the agent takes them at
     iterations 0 and 3 and skips the one at 6 instead of being refused it."""
     checkpoint_cost = 10 * (1 + 100)  # checkpoint_episodes x (a start and the horizon's steps); no state is terminal
-    agent = Path(dp.__file__)
     command = [
         sys.executable,
         "-m",
@@ -216,7 +214,8 @@ def test_smoke_run_against_a_live_server():
         "--json",
         "--",
         sys.executable,
-        str(agent),
+        "-m",
+        "rlbench_agent_derivative_propagation",
         "--policy",
         "local",
         "--horizon",

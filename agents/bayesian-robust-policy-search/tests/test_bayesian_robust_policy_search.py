@@ -4,11 +4,12 @@ import json
 import math
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
-from bayesian_robust_policy_search import (
+
+import rlbench
+from rlbench_agent_bayesian_robust_policy_search.bayesian_robust_policy_search import (
     HOVER_COLLECTIVE,
     HOVER_TRIM,
     Scenarios,
@@ -19,12 +20,7 @@ from bayesian_robust_policy_search import (
     pegasus_returns,
     robust_performance,
 )
-
-import rlbench
 from rlbench_server.testing import TEST_SECRET, serve_command
-
-ROOT = Path(__file__).resolve().parents[1]
-AGENT = ROOT / "agents/bayesian-robust-policy-search/bayesian_robust_policy_search.py"
 
 PROBLEM = "helicopter-hover-v1"
 
@@ -104,7 +100,8 @@ def test_a_tiny_budget_run_returns_a_record():
             "--json",
             "--",
             sys.executable,
-            str(AGENT),
+            "-m",
+            "rlbench_agent_bayesian_robust_policy_search",
             "--models",
             "2",
             "--noise-draws",

@@ -21,7 +21,7 @@ discounted return over T = 100 steps (gamma 0.95, the server's score).
 DP estimates the gradient of the LBP approximation of V; the Monte-Carlo estimate is unbiased for
 the gradient of V itself, so with enough episodes the gap between them is DP's bias.
 
-    python agents/derivative-propagation/reproduce_accuracy.py        (about 4 minutes on one core)
+    python -m rlbench_agent_derivative_propagation.reproduce_accuracy        (about 4 minutes on one core)
 
 writes results/accuracy.json and results/fig6_4_accuracy.png, and prints the README's table.
 """
@@ -36,11 +36,17 @@ from pathlib import Path
 import numpy as np
 
 import rlbench
+from rlbench_agent_derivative_propagation.brute_force import exact_gradient, exact_value
+from rlbench_agent_derivative_propagation.derivative_propagation import (
+    Model,
+    Settings,
+    act,
+    reward_weights,
+    value_and_gradient,
+)
 
-HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE))
-from brute_force import exact_gradient, exact_value  # noqa: E402
-from derivative_propagation import Model, Settings, act, reward_weights, value_and_gradient  # noqa: E402
+FOLDER = Path(__file__).resolve().parents[2]
+"""agents/derivative-propagation, whose results/ the studies write."""
 
 N = 20
 HORIZON = 100
@@ -169,8 +175,8 @@ def main() -> None:
             f"{np.round(row['no_baseline_mean'], 3).tolist()} (95% half-widths "
             f"{np.round(row['no_baseline_ci95_half_width'], 3).tolist()})"
         )
-    (HERE / "results").mkdir(exist_ok=True)
-    (HERE / "results" / "accuracy.json").write_text(
+    (FOLDER / "results").mkdir(exist_ok=True)
+    (FOLDER / "results" / "accuracy.json").write_text(
         json.dumps({"theta": THETA.tolist(), "dp": dp, "exact_per_machine": exact, "monte_carlo": rows}, indent=1)
     )
     plot(dp, N * np.array(exact[max(EXACT_SIZES)]["gradient"]), rows)
@@ -207,7 +213,7 @@ def plot(dp: dict, exact: np.ndarray, rows: list[dict]) -> None:
     axis.grid(alpha=0.3)
     axis.legend(fontsize=8)
     figure.tight_layout()
-    figure.savefig(HERE / "results" / "fig6_4_accuracy.png", dpi=120)
+    figure.savefig(FOLDER / "results" / "fig6_4_accuracy.png", dpi=120)
 
 
 if __name__ == "__main__":

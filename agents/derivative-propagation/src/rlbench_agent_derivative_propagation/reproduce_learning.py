@@ -8,7 +8,7 @@ so every point is scored on the same start seeds; the last iterate again on 1000
 a roll-out of about 20 steps; here V is the server's own criterion, the discounted return over
 100 steps with gamma = 0.95 (the agent's default), so the two curves are in the same units.
 
-    python agents/derivative-propagation/reproduce_learning.py        (about 5 minutes on one core)
+    python -m rlbench_agent_derivative_propagation.reproduce_learning        (about 5 minutes on one core)
 
 writes results/learning.json and results/fig6_3_learning.png, and prints the README's table.
 """
@@ -22,10 +22,10 @@ from pathlib import Path
 import numpy as np
 
 import rlbench
+from rlbench_agent_derivative_propagation.derivative_propagation import Settings, act, learn
 
-HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE))
-from derivative_propagation import Settings, act, learn  # noqa: E402
+FOLDER = Path(__file__).resolve().parents[2]
+"""agents/derivative-propagation, whose results/ the studies write."""
 
 N = 20
 SECRET = "ab" * 32
@@ -90,8 +90,8 @@ def main() -> None:
             f"({final['ci95'][0]:.2f}, {final['ci95'][1]:.2f}), V_LBP - server "
             f"{history[-1]['approximate_value'] - final['score']:+.2f}; theta {np.round(history[-1]['theta'], 2).tolist()}"
         )
-    (HERE / "results").mkdir(exist_ok=True)
-    (HERE / "results" / "learning.json").write_text(json.dumps(results, indent=1))
+    (FOLDER / "results").mkdir(exist_ok=True)
+    (FOLDER / "results" / "learning.json").write_text(json.dumps(results, indent=1))
     plot(results)
 
 
@@ -134,7 +134,7 @@ def plot(results: dict) -> None:
     for axis in axes[:, 0]:
         axis.set_ylabel("discounted return (gamma 0.95, 100 steps)")
     figure.tight_layout()
-    figure.savefig(HERE / "results" / "fig6_3_learning.png", dpi=120)
+    figure.savefig(FOLDER / "results" / "fig6_3_learning.png", dpi=120)
 
 
 if __name__ == "__main__":

@@ -14,7 +14,7 @@ episode. Writes results/case_study.json, results/return_distributions.png (the d
 the cost -return per controller) and results/trajectories.png (each controller on a few fresh
 models, 30 s of flight), and prints a markdown table.
 
-    python agents/bayesian-robust-policy-search/helicopter_case_study.py [--restarts 2 --evaluations 60 --out results]
+    python -m rlbench_agent_bayesian_robust_policy_search.helicopter_case_study [--restarts 2 --evaluations 60 --out results]
 """
 
 from __future__ import annotations
@@ -30,11 +30,12 @@ import numpy as np
 
 matplotlib.use("Agg")  # files only, no display
 import matplotlib.pyplot as plt
-from bayesian_robust_policy_search import Settings, controller, optimise
 
 import rlbench
+from rlbench_agent_bayesian_robust_policy_search.bayesian_robust_policy_search import Settings, controller, optimise
 
-HERE = Path(__file__).resolve().parent
+FOLDER = Path(__file__).resolve().parents[2]
+"""agents/bayesian-robust-policy-search: --out is a folder in it."""
 PROBLEM = "helicopter-hover-v1"
 NOMINAL = '{"model_std": 0}'
 SECRET = "a5" * 32
@@ -175,7 +176,7 @@ def main() -> None:
         result["evaluation"] = evaluate(theta)
         flights[name] = fly(theta)
         results[name] = result
-    out = HERE / arguments.out
+    out = FOLDER / arguments.out
     out.mkdir(parents=True, exist_ok=True)
     (out / "case_study.json").write_text(
         json.dumps({"problem": PROBLEM, "eval_secret": SECRET, "episodes": EPISODES, "controllers": results}, indent=2)

@@ -10,7 +10,7 @@ doubling (100 to 200) alone; a straight line time ~ c + e n is fitted too, c bei
 does not grow with n (numpy's per-call overhead, paid T times a sweep). The thesis compares
 against published LP timings we do not have; only the DP curve is reproduced.
 
-    python agents/derivative-propagation/reproduce_scaling.py        (about 3 minutes on one core)
+    python -m rlbench_agent_derivative_propagation.reproduce_scaling        (about 3 minutes on one core)
 
 writes results/scaling.json and results/fig6_4_scaling.png, and prints the README's table.
 """
@@ -25,10 +25,15 @@ from pathlib import Path
 import numpy as np
 
 import rlbench
+from rlbench_agent_derivative_propagation.derivative_propagation import (
+    Model,
+    Settings,
+    reward_weights,
+    value_and_gradient,
+)
 
-HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE))
-from derivative_propagation import Model, Settings, reward_weights, value_and_gradient  # noqa: E402
+FOLDER = Path(__file__).resolve().parents[2]
+"""agents/derivative-propagation, whose results/ the studies write."""
 
 SIZES = (10, 20, 50, 100, 200)
 REPEATS = 5
@@ -73,8 +78,8 @@ def main() -> None:
         print("|---|---|---|---|")
         for r in rows:
             print(f"| {r['n']} | {r['seconds']:.3f} | {r['sweeps']} | {r['value_per_machine']:.3f} |")
-    (HERE / "results").mkdir(exist_ok=True)
-    (HERE / "results" / "scaling.json").write_text(json.dumps(results, indent=1))
+    (FOLDER / "results").mkdir(exist_ok=True)
+    (FOLDER / "results" / "scaling.json").write_text(json.dumps(results, indent=1))
     plot(results)
 
 
@@ -97,7 +102,7 @@ def plot(results: dict) -> None:
     axis.grid(alpha=0.3, which="both")
     axis.legend()
     figure.tight_layout()
-    figure.savefig(HERE / "results" / "fig6_4_scaling.png", dpi=120)
+    figure.savefig(FOLDER / "results" / "fig6_4_scaling.png", dpi=120)
 
 
 if __name__ == "__main__":

@@ -51,7 +51,7 @@ Departures from the thesis, and why:
   * theta is tied across machines (the ring is symmetric); the thesis does not say.
 
     rlbench run --problem sysadmin-ring-v1 --access explicit --budget 0 -- \\
-        python agents/derivative-propagation/derivative_propagation.py --policy neighbour
+        python -m rlbench_agent_derivative_propagation --policy neighbour
 """
 
 from __future__ import annotations
@@ -66,7 +66,6 @@ import scipy.optimize
 import scipy.sparse.linalg
 
 import rlbench
-from rlbench.settings import parse_settings
 
 
 @dataclass
@@ -446,7 +445,3 @@ def main(settings: Settings) -> None:
         f"derivative propagation, {settings.policy} policy: V_LBP = {history[-1]['approximate_value']:.4f} "
         f"after {len(history) - 1} iterations; server score {record['score']:.4f} on {record['problem']}"
     )
-
-
-if __name__ == "__main__":
-    main(parse_settings(Settings, description=__doc__.splitlines()[0]))

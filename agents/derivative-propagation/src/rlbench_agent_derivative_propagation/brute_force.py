@@ -1,6 +1,6 @@
 """The exact value of a log-linear policy on a small SysAdmin ring, by brute force over the joint.
 
-A reference for the tests and for reproduce_accuracy.py, written from the factored description
+A reference for the tests and for reproduce_accuracy, written from the factored description
 and the policy's definition in the README (not from the agent's Model): forward propagation of
 the distribution over all 2^n joint states, with the actions summed out, and central
 differences of that value for the gradient.
