@@ -3,6 +3,7 @@
 import itertools
 import json
 import os
+import runpy
 import signal
 import subprocess
 import sys
@@ -196,6 +197,7 @@ def test_the_agent_environment_holds_no_secret(arena):
         "LC_CTYPE",
         "TMPDIR",
         "PWD",
+        "PYTHONPATH",
         "RLBENCH_ADDRESS",
         "RLBENCH_ACCESS",
         "RLBENCH_SEED",
@@ -204,6 +206,29 @@ def test_the_agent_environment_holds_no_secret(arena):
         "p", "reset", {}, SessionConfig(eval_secret=bytes.fromhex(row["eval_secret"])), 5, 6
     )
     assert row["eval_secret"] not in " ".join(command) and "--eval-secret-fd" in command
+
+
+def test_a_python_agent_runs_its_staged_package_not_its_folder_or_an_installed_copy(arena, tmp_path):
+    """The package is named as the installed random agent's, and its folder changes after staging:
+    the cell must run the staged copy of its own src/ all the same."""
+    agents, tracks, _ = arena()
+    package = agents / "shadow/src/rlbench_agent_random"
+    package.mkdir(parents=True)
+    (package / "__init__.py").write_text("")
+    main = package / "__main__.py"
+    main.write_text(f'print("FROM THE STAGE")\n{textwrap.dedent(STAY)}')
+    (agents / "shadow/agent.toml").write_text(
+        'name = "shadow"\nversion = "1"\nlanguage = "python"\nrun = "python -m rlbench_agent_random"\n'
+        'access = ["reset"]\ntracks = ["tiny"]\n'
+    )
+    (cell,) = board.grid(load_agents(agents), load_tracks(tracks), seeds=1)
+    arena = board.Arena(tmp_path / "out")
+    assert board.build_agents([cell.agent], arena) == {}
+    main.write_text('raise SystemExit("the original folder ran, not its staged copy")\n')
+    row = board.run_cell(cell, arena)
+    log = (arena.out / board.CELL_FOLDER / cell.label / "agent.log").read_text()
+    assert row["status"] == "ok" and row["score"] == pytest.approx(ALWAYS_STAY_TWO_STATE), log
+    assert "FROM THE STAGE" in log and "random agent" not in log
 
 
 def test_a_crashing_agent_is_a_crash_row(arena):
@@ -435,13 +460,11 @@ def test_checkpoints_become_learning_curves(arena):
 
 
 def test_headless_chromium_renders_the_page(arena):
-    sys.path.insert(0, str(ROOT / "leaderboard"))
-    import check_page
-
+    check_page = runpy.run_path(str(ROOT / "leaderboard/check_page.py"))  # a script, not a module on the path
     agents, tracks, out = arena()
     make_agent(agents, "stay", STAY)
     rows_of(agents, tracks, out, "--seeds", "2")
-    assert check_page.main(out / "index.html") == 0
-    assert check_page.png_size(out / "screenshot.png") == (1200, 1600)
+    assert check_page["main"](out / "index.html") == 0
+    assert check_page["png_size"](out / "screenshot.png") == (1200, 1600)
     gutted = (out / "index.html").read_text().replace("<table>", "<div>")
-    assert check_page.problems(gutted, (out / "index.html").read_text())  # a page without tables fails
+    assert check_page["problems"](gutted, (out / "index.html").read_text())  # a page without tables fails

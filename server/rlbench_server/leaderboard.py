@@ -164,6 +164,8 @@ def run_cell(cell: Cell, arena: Arena) -> dict:
             kwargs=track.kwargs,
             limits=limits,
             cwd=agent.folder,
+            # A Python agent's package is its staged copy's src/, ahead of any installed copy of it.
+            environment=runner.minimal_environment() | {"PYTHONPATH": str(agent.folder / "src")},
             agent_output=log.write_end,
             readable=arena.readable,
             hidden=[arena.out],
