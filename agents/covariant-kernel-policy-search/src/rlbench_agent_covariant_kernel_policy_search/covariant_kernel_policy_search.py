@@ -52,6 +52,7 @@ from dataclasses import dataclass
 import numpy as np
 
 import rlbench
+from rlbench.access import includes
 from rlbench_agent_shared import kernel_reinforce
 from rlbench_agent_shared.kernel_reinforce import credits, kernel_matrix, probabilities
 
@@ -231,7 +232,7 @@ class Agent(kernel_reinforce.Agent):
 
 def learn(session: rlbench.Session, settings: Settings) -> tuple[Agent, dict]:
     """Iterations until `iterations` or the budget runs out, then the server's evaluation."""
-    if session.access not in ("explicit", "seeded-generative", "generative", "reset"):
+    if not includes(session.access, "reset"):
         fail(f"needs episodes (the reset access model or a richer one), not {session.access}")
     agent = Agent(session, settings)
     agent.checkpoint(0)

@@ -39,6 +39,7 @@ import numpy as np
 from scipy.optimize import minimize
 
 import rlbench
+from rlbench.access import includes
 from rlbench.spaces import Box, Discrete
 
 
@@ -237,8 +238,8 @@ def main(settings: Settings) -> None:
             f"psdp-generative: the learner is one of {sorted(LEARNERS)}, the baseline random-walk or uniform"
         )
     with rlbench.connect() as session:
-        if session.access not in ("generative", "seeded-generative"):
-            raise SystemExit("psdp-generative needs the generative or seeded-generative access model")
+        if not includes(session.access, "generative"):
+            raise SystemExit("psdp-generative needs the generative access model or a richer one")
         if settings.learner == "tabular" and not isinstance(session.observation_space, Discrete):
             raise SystemExit("psdp-generative: the tabular learner needs Discrete observations")
         horizon = settings.horizon or session.horizon

@@ -59,6 +59,7 @@ from dataclasses import dataclass
 import numpy as np
 
 import rlbench
+from rlbench.access import includes
 
 LEAF_SIZE = 32
 """Centres per KD-tree leaf (at most); leaves are summed exactly unless the whole leaf is within tolerance."""
@@ -493,7 +494,7 @@ class Agent:
 
 def learn(session: rlbench.Session, settings: Settings) -> tuple[Agent, dict]:
     """Gradient steps until `gradient_steps` or the budget runs out, then the server's evaluation."""
-    if session.access not in ("explicit", "seeded-generative", "generative", "reset"):
+    if not includes(session.access, "reset"):
         fail(f"needs episodes (the reset access model or a richer one), not {session.access}")
     agent = Agent(session, settings)
     history: list[np.ndarray] = []
