@@ -1,6 +1,6 @@
 """REINFORCE's softmax policy linear in features of the observation, its episodes under the reset
 model, and Algorithm 1's estimate of the gradient from them (thesis ch. 3; the derivation is in
-rlbench_agent_reinforce.reinforce). agents/reinforce ascends the estimate; agents/natural-policy-
+rlbench_agent_reinforce.reinforce). The reinforce agent ascends the estimate; the natural policy
 gradient inverts its Fisher metric on it.
 """
 
