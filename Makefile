@@ -5,7 +5,11 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 LINTERS := ruff==0.17.8 mypy==2.5.0
-PACKAGES := clients/python server problems[gym] leaderboard[dask] agents/random agents/value-iteration agents/psdp agents/psdp-generative agents/approximate-policy-iteration agents/monte-carlo-search agents/robust-value-iteration agents/reinforce agents/natural-policy-gradient[plots] agents/kernel-reinforce[plots] agents/derivative-propagation[plots] agents/covariant-kernel-policy-search[plots] agents/guaranteed-performance agents/bayesian-robust-policy-search[plots] agents/robust-psdp
+# Every folder of agents/ with a pyproject.toml is a Python package (an agent, or agents/shared);
+# those whose studies draw figures declare the extra `plots`, installed with them.
+AGENT_PACKAGES := $(patsubst %/pyproject.toml,%,$(wildcard agents/*/pyproject.toml))
+PLOTTING := $(patsubst %/pyproject.toml,%,$(shell grep -l '^plots *=' $(addsuffix /pyproject.toml,$(AGENT_PACKAGES))))
+PACKAGES := clients/python server problems[gym] leaderboard[dask] $(foreach p,$(AGENT_PACKAGES),$(p)$(if $(filter $(p),$(PLOTTING)),[plots]))
 RUN := $(BIN)/rlbench run
 # The C and Rust clients link Debian's msgpack-c and libzmq; valgrind checks the C one;
 # headless Chromium checks the leaderboard page; bubblewrap sandboxes every agent; clang-format
@@ -46,13 +50,13 @@ $(STAMP): $(foreach p,$(PACKAGES),$(firstword $(subst [, ,$(p)))/pyproject.toml)
 
 demo: $(STAMP) c-agents rust
 	@echo "== value iteration (explicit) and the random agent (reset, trace) on Kakade's two-state MDP"
-	@$(RUN) --problem kakade-two-state-v1 --access explicit -- $(BIN)/python agents/value-iteration/value_iteration.py
-	@$(RUN) --problem kakade-two-state-v1 --access reset -- $(BIN)/python agents/random/random_agent.py
-	@$(RUN) --problem kakade-two-state-v1 --access trace --budget 10000 -- $(BIN)/python agents/random/random_agent.py
+	@$(RUN) --problem kakade-two-state-v1 --access explicit -- $(BIN)/python -m rlbench_agent_value_iteration
+	@$(RUN) --problem kakade-two-state-v1 --access reset -- $(BIN)/python -m rlbench_agent_random
+	@$(RUN) --problem kakade-two-state-v1 --access trace --budget 10000 -- $(BIN)/python -m rlbench_agent_random
 	@echo "== the random agent on mountain car (reset), SysAdmin on a ring of 20 (generative) and Gymnasium's CartPole (reset)"
-	@$(RUN) --problem mountain-car-v1 --access reset -- $(BIN)/python agents/random/random_agent.py
-	@$(RUN) --problem sysadmin-ring-v1 --access generative --episodes 20 -- $(BIN)/python agents/random/random_agent.py
-	@$(RUN) --problem gym:CartPole-v1 --access reset --episodes 20 -- $(BIN)/python agents/random/random_agent.py
+	@$(RUN) --problem mountain-car-v1 --access reset -- $(BIN)/python -m rlbench_agent_random
+	@$(RUN) --problem sysadmin-ring-v1 --access generative --episodes 20 -- $(BIN)/python -m rlbench_agent_random
+	@$(RUN) --problem gym:CartPole-v1 --access reset --episodes 20 -- $(BIN)/python -m rlbench_agent_random
 	@echo "== REINFORCE in C (reset) on the two-state MDP and McCallum's maze; sparse sampling in Rust (generative)"
 	@$(RUN) --problem kakade-two-state-v1 --access reset --budget 20000 -- agents/reinforce-c/build/reinforce
 	@$(RUN) --problem mccallum-maze-v1 --access reset --budget 50000 -- agents/reinforce-c/build/reinforce
@@ -74,7 +78,7 @@ test: $(STAMP) lint c c-agents rust
 	  $(CARGO) fmt --check $$manifest && $(CARGO) clippy --all-targets $$manifest -- -D warnings && \
 	  $(CARGO) test $$manifest || exit 1; \
 	done
-	$(BIN)/python -m pytest -q -n auto tests leaderboard/tests
+	$(BIN)/python -m pytest -q -n auto tests leaderboard/tests $(wildcard agents/*/tests)
 
 # The full leaderboard (every agent, every track, every seed); reruns resume where they stopped.
 # The clients and the Rust agents' crates are built here, outside the sandbox: a build inside
@@ -90,55 +94,55 @@ leaderboard-ci: $(STAMP) c rust
 
 # Thesis section 7.7.1's maze table, then PSDP on the generative model (score against samples).
 reproduce-psdp: $(STAMP)
-	$(BIN)/python agents/psdp/maze_table.py
-	$(BIN)/python agents/psdp-generative/score_vs_samples.py
+	$(BIN)/python -m rlbench_agent_psdp.maze_table
+	$(BIN)/python -m rlbench_agent_psdp_generative.score_vs_samples
 
 # Thesis 5.6 (Figs. 5.2, 5.5 and 5.6 on the two-state MDP), then the server's scores of both gradient agents.
 reproduce-npg: $(STAMP)
-	$(BIN)/python agents/natural-policy-gradient/reproduce_two_state.py --plateau 200000
-	$(BIN)/python agents/natural-policy-gradient/npg_scores.py
+	$(BIN)/python -m rlbench_agent_natural_policy_gradient.reproduce_two_state --plateau 200000
+	$(BIN)/python -m rlbench_agent_natural_policy_gradient.npg_scores
 
 # Thesis 4.5.2 (portfolio, modified Sharpe ratio) and Algorithm 4 on the two-state MDP.
 reproduce-portfolio: $(STAMP)
-	$(BIN)/python agents/covariant-kernel-policy-search/reproduce_portfolio.py
-	$(BIN)/python agents/covariant-kernel-policy-search/reproduce_two_state.py
+	$(BIN)/python -m rlbench_agent_covariant_kernel_policy_search.reproduce_portfolio
+	$(BIN)/python -m rlbench_agent_covariant_kernel_policy_search.reproduce_two_state
 
 # Kakade's Tetris: the natural against the standard gradient, with a metric and a Euclidean step.
 reproduce-tetris: $(STAMP)
-	$(BIN)/python agents/natural-policy-gradient/reproduce_tetris.py
-	$(BIN)/python agents/natural-policy-gradient/reproduce_tetris.py --step euclidean --name tetris-euclidean
+	$(BIN)/python -m rlbench_agent_natural_policy_gradient.reproduce_tetris
+	$(BIN)/python -m rlbench_agent_natural_policy_gradient.reproduce_tetris --step euclidean --name tetris-euclidean
 
 reproduce-reinforce: $(STAMP) c-agents
-	$(BIN)/python agents/reinforce/reinforce_scores.py
+	$(BIN)/python -m rlbench_agent_reinforce.reinforce_scores
 
 # Thesis 4.5.1: kernel REINFORCE against the naive variant on mountain car, and the Fig. 4.3 policy.
 reproduce-kernel: $(STAMP)
-	$(BIN)/python agents/kernel-reinforce/reproduce_mountain_car.py
+	$(BIN)/python -m rlbench_agent_kernel_reinforce.reproduce_mountain_car
 
 # Thesis 6.4: Derivative Propagation on the SysAdmin ring (Figs. 6.3, 6.4 left and right).
 reproduce-dp: $(STAMP)
-	$(BIN)/python agents/derivative-propagation/reproduce_learning.py
-	$(BIN)/python agents/derivative-propagation/reproduce_scaling.py
-	$(BIN)/python agents/derivative-propagation/reproduce_accuracy.py
+	$(BIN)/python -m rlbench_agent_derivative_propagation.reproduce_learning
+	$(BIN)/python -m rlbench_agent_derivative_propagation.reproduce_scaling
+	$(BIN)/python -m rlbench_agent_derivative_propagation.reproduce_accuracy
 
 # Thesis 9.5.1 (robust path planning), the cost of robustness against value iteration, 9.5.2 (mountain-car POMDP).
 reproduce-robust: $(STAMP)
-	$(BIN)/python agents/robust-value-iteration/path_planning.py
-	$(BIN)/python agents/robust-value-iteration/cost_of_robustness.py
-	$(BIN)/python agents/robust-value-iteration/mountain_car_pomdp.py
+	$(BIN)/python -m rlbench_agent_robust_value_iteration.path_planning
+	$(BIN)/python -m rlbench_agent_robust_value_iteration.cost_of_robustness
+	$(BIN)/python -m rlbench_agent_robust_value_iteration.mountain_car_pomdp
 
 # EnvPool is a baseline of the bench only, so it is installed here rather than with the packages.
 # Thesis 9.4.2: the guaranteed lower bound against samples, and MBIE's optimism (9.6.1).
 reproduce-guaranteed: $(STAMP)
-	$(BIN)/python agents/guaranteed-performance/bound_vs_samples.py
+	$(BIN)/python -m rlbench_agent_guaranteed_performance.bound_vs_samples
 
 # Thesis 10.5: Bayesian against certainty-equivalent policy search on the helicopter, scored on held-out models.
 reproduce-helicopter: $(STAMP)
-	$(BIN)/python agents/bayesian-robust-policy-search/helicopter_case_study.py
+	$(BIN)/python -m rlbench_agent_bayesian_robust_policy_search.helicopter_case_study
 
 # Thesis 10.4.1: robust Monte-Carlo PSDP against certainty equivalence with few samples.
 reproduce-robust-psdp: $(STAMP)
-	$(BIN)/python agents/robust-psdp/posterior_study.py
+	$(BIN)/python -m rlbench_agent_robust_psdp.posterior_study
 
 bench: $(STAMP) c rust
 	$(BIN)/python -m pip install -q envpool

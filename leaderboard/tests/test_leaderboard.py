@@ -238,6 +238,7 @@ def test_the_agent_environment_holds_no_secret(arena):
         "LC_CTYPE",
         "TMPDIR",
         "PWD",
+        "PYTHONPATH",
         "RLBENCH_ADDRESS",
         "RLBENCH_ACCESS",
         "RLBENCH_SEED",
@@ -246,6 +247,29 @@ def test_the_agent_environment_holds_no_secret(arena):
         "p", "reset", {}, SessionConfig(eval_secret=bytes.fromhex(row["eval_secret"])), 5, 6
     )
     assert row["eval_secret"] not in " ".join(command) and "--eval-secret-fd" in command
+
+
+def test_a_python_agent_runs_its_staged_package_not_its_folder_or_an_installed_copy(arena, tmp_path):
+    """The package is named as the installed random agent's, and its folder changes after staging:
+    the cell must run the staged copy of its own src/ all the same."""
+    agents, tracks, _ = arena()
+    package = agents / "shadow/src/rlbench_agent_random"
+    package.mkdir(parents=True)
+    (package / "__init__.py").write_text("")
+    main = package / "__main__.py"
+    main.write_text(f'print("FROM THE STAGE")\n{textwrap.dedent(STAY)}')
+    (agents / "shadow/agent.toml").write_text(
+        'name = "shadow"\nversion = "1"\nlanguage = "python"\nrun = "python -m rlbench_agent_random"\n'
+        'access = ["reset"]\ntracks = ["tiny"]\n'
+    )
+    (cell,) = board.grid(load_agents(agents), load_tracks(tracks), seeds=1)
+    arena = board.Arena(tmp_path / "out")
+    assert board.build_agents([cell.agent], arena) == {}
+    main.write_text('raise SystemExit("the original folder ran, not its staged copy")\n')
+    row = board.run_cell(cell, arena)
+    log = (arena.out / board.CELL_FOLDER / cell.label / "agent.log").read_text()
+    assert row["status"] == "ok" and row["score"] == pytest.approx(ALWAYS_STAY_TWO_STATE), log
+    assert "FROM THE STAGE" in log and "random agent" not in log
 
 
 def test_a_crashing_agent_is_a_crash_row(arena):
@@ -351,7 +375,7 @@ def test_a_killed_leaderboard_resumes_without_running_a_recorded_cell_twice(aren
 def test_dask_gives_the_records_local_workers_give(arena, tmp_path):
     distributed = pytest.importorskip("distributed")
     agents, tracks, out = arena()
-    make_agent(agents, "random", (ROOT / "agents/random/random_agent.py").read_text())
+    make_agent(agents, "random", (ROOT / "agents/random/src/rlbench_agent_random/__main__.py").read_text())
     cells = board.grid(load_agents(agents), load_tracks(tracks))
     local = board.run_grid(cells, board.Arena(tmp_path / "local"), workers=2)
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
