@@ -5,7 +5,7 @@ import pytest
 import scipy.stats
 
 import rlbench
-from rlbench.wire import encode
+from rlbench.protocol.wire import encode
 from rlbench_server.testing import in_process
 
 # ---- explicit ----------------------------------------------------------------------------

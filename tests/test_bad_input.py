@@ -27,9 +27,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from rlbench import wire
-from rlbench.access import ACCESS_MODELS
-from rlbench.errors import FATAL_CODES, ErrorCode, MalformedMessage
+from rlbench.protocol import wire
+from rlbench.protocol.access import ACCESS_MODELS
+from rlbench.protocol.errors import FATAL_CODES, ErrorCode, MalformedMessage
 from rlbench_server.testing import serve_command
 
 TWO_STATE = "kakade-two-state-v1"
@@ -1073,7 +1073,7 @@ def test_client_closes_stdout_before_a_fatal_error(raw):
 
 _CLIENT = r"""
 import os, sys
-from rlbench import wire
+from rlbench.protocol import wire
 to_server, from_server = int(sys.argv[1]), int(sys.argv[2])
 os.write(to_server, wire.frame(wire.encode({"type": "hello", "protocol": [1], "access": "reset"})))
 buffer = b""

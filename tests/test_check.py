@@ -6,7 +6,7 @@ import sys
 import numpy as np
 import pytest
 
-from rlbench.spaces import Discrete
+from rlbench.protocol.spaces import Discrete
 from rlbench_problems.two_state import KakadeTwoState
 from rlbench_server import registry
 from rlbench_server.check import (

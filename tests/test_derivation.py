@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from rlbench.spaces import Discrete
+from rlbench.protocol.spaces import Discrete
 from rlbench_server.config import SessionConfig
 from rlbench_server.ladder import Hosted
 from rlbench_server.problem import ExplicitProblem, Tables

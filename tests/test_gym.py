@@ -7,7 +7,7 @@ from gym_test_envs import DictTupleEnv
 from gymnasium import spaces as gym_spaces
 
 import rlbench
-from rlbench.wire import decode, encode
+from rlbench.protocol.wire import decode, encode
 from rlbench_problems.gym_env import GymProblem, space_from_gymnasium
 from rlbench_server import handshake, registry
 from rlbench_server.check import run_checks
@@ -31,7 +31,7 @@ def test_every_space_kind_crosses_the_wire_and_back():
     assert problem.observation_space == space_from_gymnasium(DictTupleEnv.observation_space)
     session = opened(problem)
     welcome_reply = handshake.welcome(session.hosted, session.config, session.id, session.offered, session.opening)
-    welcome = rlbench.spaces.space_from_wire(decode(encode(welcome_reply))["spaces"]["observation"])
+    welcome = rlbench.protocol.spaces.space_from_wire(decode(encode(welcome_reply))["spaces"]["observation"])
     assert welcome == problem.observation_space
     observations = over_the_wire(session, {"type": "reset"})["observations"]
     value = problem.observation_space.item(observations, 0)

@@ -15,7 +15,7 @@ from gymnasium.wrappers import FlattenObservation, RecordEpisodeStatistics, Time
 
 import rlbench
 import rlbench.gym as rlbench_gym
-from rlbench.access import rank
+from rlbench.protocol.access import rank
 from rlbench_server import registry
 from rlbench_server.config import SessionConfig
 from rlbench_server.ladder import Hosted

@@ -19,7 +19,7 @@ def test_welcome_announces_problem_spaces_and_limits(spawn):
     assert session.action_space == rlbench.Discrete(3)
     assert session.observation_space == rlbench.Box(np.array([-1.2, -0.07]), np.array([0.5, 0.07]))
     assert session.state_space == session.observation_space
-    assert session.welcome["limits"]["max_frame"] == rlbench.wire.MAX_FRAME_BYTES
+    assert session.welcome["limits"]["max_frame"] == rlbench.protocol.wire.MAX_FRAME_BYTES
 
 
 @pytest.mark.parametrize("access", ["reset", "trace"])

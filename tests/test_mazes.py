@@ -24,7 +24,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from rlbench.spaces import Discrete
+from rlbench.protocol.spaces import Discrete
 from rlbench_problems.mazes import GridMazeProblem, HallwayMaze, McCallumMaze, RandomMaze, SuttonMaze
 from rlbench_server import registry
 from rlbench_server.config import SessionConfig

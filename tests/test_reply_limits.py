@@ -15,7 +15,7 @@ import zmq
 from test_bad_input import RawServer, hello
 from test_zmq import start_listening, stop
 
-from rlbench.wire import decode, encode
+from rlbench.protocol.wire import decode, encode
 from rlbench_server.testing import in_process, serve_command
 
 

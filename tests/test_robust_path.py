@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from rlbench.wire import encode
+from rlbench.protocol.wire import encode
 from rlbench_problems.robust_path import LAYOUT, MIN_STAY, MOVES, RobustPathPlanning
 from rlbench_server.problem import Tables
 

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from rlbench.spaces import Box, Discrete
+from rlbench.protocol.spaces import Box, Discrete
 from rlbench_server.config import SessionConfig
 from rlbench_server.ladder import Hosted
 from rlbench_server.problem import GenerativeProblem, Transition

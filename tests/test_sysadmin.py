@@ -7,7 +7,7 @@ import pytest
 from scipy import stats
 
 import rlbench
-from rlbench.wire import encode
+from rlbench.protocol.wire import encode
 from rlbench_problems.sysadmin import SysAdminRing
 from rlbench_server.config import SessionConfig
 from rlbench_server.ladder import Hosted

@@ -23,8 +23,8 @@ import numpy as np
 import pytest
 
 import rlbench
-from rlbench import spaces, wire
-from rlbench.errors import FrameTooLarge, MalformedMessage, TruncatedFrame
+from rlbench.protocol import spaces, wire
+from rlbench.protocol.errors import FrameTooLarge, MalformedMessage, TruncatedFrame
 from rlbench_server import registry
 from rlbench_server.config import SessionConfig
 from rlbench_server.ladder import Hosted
@@ -53,7 +53,7 @@ def names(vectors: list[dict]) -> list[str]:
 
 
 def from_json(obj):
-    """A logical JSON value as the Python value rlbench.wire encodes (README.md, "JSON conventions")."""
+    """A logical JSON value as the Python value rlbench.protocol.wire encodes (README.md, "JSON conventions")."""
     if isinstance(obj, dict):
         if len(obj) == 1:
             ((key, inner),) = obj.items()
@@ -115,7 +115,7 @@ VALUE_PREFIX = bytes.fromhex("82") + msgpack.packb("type") + msgpack.packb("valu
 
 
 def decode_value(body: bytes):
-    """A bare value decoded exactly as rlbench.wire decodes a field: as `value` of a message."""
+    """A bare value decoded exactly as rlbench.protocol.wire decodes a field: as `value` of a message."""
     return wire.decode(VALUE_PREFIX + body)["value"]
 
 

@@ -6,7 +6,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from rlbench import wire
+from rlbench.protocol import wire
 
 DTYPES = st.sampled_from(sorted(wire.DTYPE_CODES)).map(np.dtype)
 ARRAYS = DTYPES.flatmap(

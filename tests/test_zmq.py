@@ -21,8 +21,8 @@ from hypothesis import strategies as st
 
 import rlbench
 import rlbench.zmq_transport
-from rlbench import wire
-from rlbench.wire import decode, encode
+from rlbench.protocol import wire
+from rlbench.protocol.wire import decode, encode
 from rlbench_server import registry
 from rlbench_server.config import SessionConfig
 from rlbench_server.ladder import Hosted
@@ -241,7 +241,7 @@ def test_a_reply_past_the_deadline_is_a_timeout(tmp_path):
     silent = context.socket(zmq.ROUTER)  # accepts the connection, never answers
     address = f"ipc://{tmp_path}/silent.sock"
     silent.bind(address)
-    with pytest.raises(rlbench.errors.TimedOut):
+    with pytest.raises(rlbench.protocol.errors.TimedOut):
         rlbench.connect(address, access="reset", timeout=0.3)
     silent.close(linger=0)
     context.term()
@@ -343,7 +343,7 @@ def test_a_client_killed_mid_call_leaves_no_session_behind(listen):
     # A seeded batch of 200,000 samples keeps the server busy for a while; the client dies meanwhile.
     script = (
         "import sys, numpy as np, rlbench\n"
-        "from rlbench.wire import encode\n"
+        "from rlbench.protocol.wire import encode\n"
         f"s = rlbench.connect({address!r}, access='seeded-generative')\n"
         "n = 200_000\n"
         "s._transport.send(encode({'type': 'sample', 'id': 9, 'states': np.zeros((n, 2)),\n"
@@ -473,7 +473,7 @@ def listen_once(tmp_path_factory):
 
 
 def test_an_ipc_address_without_a_server_fails_at_once_and_says_so(tmp_path):
-    with pytest.raises(rlbench.errors.ConnectionClosed, match="no server listens at .* does not exist"):
+    with pytest.raises(rlbench.protocol.errors.ConnectionClosed, match="no server listens at .* does not exist"):
         rlbench.connect(f"ipc://{tmp_path}/nobody.sock", access="reset")
 
 
@@ -484,7 +484,7 @@ def test_a_silent_socket_fails_the_handshake_within_the_connect_deadline(tmp_pat
     monkeypatch.setattr(rlbench.zmq_transport, "CONNECT_TIMEOUT", 0.5)
     transport = rlbench.zmq_transport.ZmqTransport(f"ipc://{tmp_path}/silent.sock", None, connect_timeout=0.5)
     transport.send(b"\x81\xa4type\xa4ping")
-    with pytest.raises(rlbench.errors.TimedOut, match="no server answered at .* within 0.5 s"):
+    with pytest.raises(rlbench.protocol.errors.TimedOut, match="no server answered at .* within 0.5 s"):
         transport.recv()
     silent.close(linger=0)
     context.term()
@@ -494,7 +494,7 @@ def test_a_tcp_client_without_keys_is_told_the_variables_are_unset(listen, keys,
     monkeypatch.delenv("RLBENCH_SERVER_KEY", raising=False)
     monkeypatch.delenv("RLBENCH_CLIENT_KEY", raising=False)
     address = listen("kakade-two-state-v1", *keys["options"], address="tcp://127.0.0.1:*")
-    with pytest.raises((rlbench.errors.Unauthorized, rlbench.errors.TimedOut), match="are unset"):
+    with pytest.raises((rlbench.protocol.errors.Unauthorized, rlbench.protocol.errors.TimedOut), match="are unset"):
         rlbench.connect(address, access="reset", timeout=5)
 
 

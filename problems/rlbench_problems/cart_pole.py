@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from rlbench.spaces import Box, Discrete
+from rlbench.protocol.spaces import Box, Discrete
 from rlbench_server.problem import GenerativeProblem, Transition, TransitionBatch, uniforms
 
 GRAVITY = 9.8

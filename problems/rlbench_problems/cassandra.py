@@ -22,7 +22,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from rlbench.spaces import Discrete
+from rlbench.protocol.spaces import Discrete
 from rlbench_server.problem import ExplicitProblem, Tables
 
 DEFAULT_HORIZON = 100

@@ -9,7 +9,7 @@ import re
 
 import numpy as np
 
-from rlbench import spaces
+from rlbench.protocol import spaces
 from rlbench_server.problem import Environment, EnvironmentProblem, GenerativeProblem, Transition
 
 

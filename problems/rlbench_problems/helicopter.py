@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from rlbench.spaces import Box
+from rlbench.protocol.spaces import Box
 from rlbench_server.problem import GenerativeProblem, Transition, TransitionBatch, standard_normals
 
 # ---- the public near-hover model of the XCell Tempest (Abbeel, Ganapathi & Ng 2006) -------

@@ -14,7 +14,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from rlbench.spaces import Discrete
+from rlbench.protocol.spaces import Discrete
 from rlbench_server.problem import ExplicitProblem, Tables
 
 NORTH, SOUTH, EAST, WEST = 0, 1, 2, 3

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from rlbench.spaces import Box, Discrete
+from rlbench.protocol.spaces import Box, Discrete
 from rlbench_server.problem import GenerativeProblem, Transition, TransitionBatch, uniforms
 
 MIN_POSITION, MAX_POSITION = -1.2, 0.5

@@ -7,7 +7,7 @@ import bisect
 
 import numpy as np
 
-from rlbench.spaces import Discrete
+from rlbench.protocol.spaces import Discrete
 from rlbench_problems.mountain_car import GOAL_POSITION, MAX_POSITION, MAX_SPEED, MIN_POSITION, MountainCar, pairs, step
 from rlbench_server.problem import GenerativeProblem, Transition, TransitionBatch
 

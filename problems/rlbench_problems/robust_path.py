@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from rlbench.spaces import Discrete
+from rlbench.protocol.spaces import Discrete
 from rlbench_server.problem import ExplicitProblem, Tables
 
 LAYOUT = ("..........", "..........", ".....##...", "RO...##..G", ".....##...", "..........")

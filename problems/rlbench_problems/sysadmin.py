@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from rlbench.spaces import MultiDiscrete
+from rlbench.protocol.spaces import MultiDiscrete
 from rlbench_server.problem import Factor, FactoredProblem, FactoredTables
 
 FAILED, WORKING = 0, 1

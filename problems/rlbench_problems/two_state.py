@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from rlbench.spaces import Discrete
+from rlbench.protocol.spaces import Discrete
 from rlbench_server.problem import ExplicitProblem, Tables
 
 STAY, SWITCH = 0, 1

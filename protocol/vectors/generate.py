@@ -2,7 +2,7 @@
 
 The JSON files beside this script are the contract every client (Python, C, Rust) checks its
 codec against; see README.md for their format. This script holds their logical definitions
-and computes the bytes with `rlbench.wire`, so it is run ONLY when the wire spec changes:
+and computes the bytes with `rlbench.protocol.wire`, so it is run ONLY when the wire spec changes:
 regenerate, then review the diff of the JSON files byte by byte before committing. A change
 in the bytes that nobody meant is a wire-format break, not a vector update.
 
@@ -10,7 +10,7 @@ in the bytes that nobody meant is a wire-format break, not a vector update.
     .venv/bin/python protocol/vectors/generate.py --check  # exit 1 if a file would change
 
 Every vector is checked before it is written: a valid vector must decode back to its logical
-value, and an invalid one must be refused by `rlbench.wire` with the error it names.
+value, and an invalid one must be refused by `rlbench.protocol.wire` with the error it names.
 """
 
 from __future__ import annotations
@@ -26,8 +26,8 @@ from pathlib import Path
 import msgpack
 import numpy as np
 
-from rlbench import wire
-from rlbench.errors import FrameTooLarge, MalformedMessage, TruncatedFrame
+from rlbench.protocol import wire
+from rlbench.protocol.errors import FrameTooLarge, MalformedMessage, TruncatedFrame
 
 HERE = Path(__file__).resolve().parent
 FORMAT = "rlbench-protocol-vectors/1"
@@ -112,7 +112,7 @@ VALUE_PREFIX = msgpack.packb({"type": "value"}, use_bin_type=True)[1:]
 
 
 def decode_value(body: bytes):
-    """Decode a bare msgpack value exactly as rlbench.wire decodes a field of a message."""
+    """Decode a bare msgpack value exactly as rlbench.protocol.wire decodes a field of a message."""
     return wire.decode(b"\x82" + VALUE_PREFIX + msgpack.packb("value") + body)["value"]
 
 

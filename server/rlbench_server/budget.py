@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from rlbench.errors import BudgetExhausted
+from rlbench.protocol.errors import BudgetExhausted
 
 
 class Budget:

@@ -15,9 +15,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import stats
 
-from rlbench.access import derivable_from
-from rlbench.spaces import Box, Dict, Discrete, MultiBinary, MultiDiscrete, Tuple
-from rlbench.wire import decode, encode
+from rlbench.protocol.access import derivable_from
+from rlbench.protocol.spaces import Box, Dict, Discrete, MultiBinary, MultiDiscrete, Tuple
+from rlbench.protocol.wire import decode, encode
 from rlbench_server.config import SessionConfig
 from rlbench_server.ladder import Hosted
 from rlbench_server.problem import EnvironmentProblem, ExplicitProblem, FactoredProblem, GenerativeProblem, Problem
@@ -85,7 +85,7 @@ def check_metadata(problem: Problem) -> None:
     )
     for name in names:
         if not isinstance(getattr(problem, name, None), SPACES):
-            raise CheckFailed(f"{name} is not one of the spaces of rlbench.spaces")
+            raise CheckFailed(f"{name} is not one of the spaces of rlbench.protocol.spaces")
 
 
 def check_spec_sheet(problem: Problem) -> None:

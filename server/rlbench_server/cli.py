@@ -17,9 +17,9 @@ from pathlib import Path
 
 import click
 
-from rlbench.access import ACCESS_MODELS, derivable_from, includes
-from rlbench.spaces import Box, Discrete
-from rlbench.wire import MAX_FRAME_BYTES, StreamTransport
+from rlbench.protocol.access import ACCESS_MODELS, derivable_from, includes
+from rlbench.protocol.spaces import Box, Discrete
+from rlbench.protocol.wire import MAX_FRAME_BYTES, StreamTransport
 from rlbench.zmq_transport import CLIENT_KEY_VARIABLE, SERVER_KEY_VARIABLE
 from rlbench_server import registry, runner, sandbox
 from rlbench_server.config import MIN_FRAME_BYTES, SessionConfig

@@ -5,7 +5,7 @@ from __future__ import annotations
 import secrets
 from dataclasses import dataclass, field
 
-from rlbench.wire import MAX_FRAME_BYTES
+from rlbench.protocol.wire import MAX_FRAME_BYTES
 
 MIN_FRAME_BYTES = 1024
 """Smallest max_frame and max_reply a server may announce: every error reply fits in it."""

@@ -17,9 +17,9 @@ from typing import Any
 import numpy as np
 from scipy.special import stdtrit  # Student-t quantile; far lighter to import than scipy.stats
 
-from rlbench.episodes import EpisodeClock
-from rlbench.errors import InvalidArgument, LimitExceeded, OutOfSequence
-from rlbench.wire import PROTOCOL_VERSIONS, encode
+from rlbench.protocol.episodes import EpisodeClock
+from rlbench.protocol.errors import InvalidArgument, LimitExceeded, OutOfSequence
+from rlbench.protocol.wire import PROTOCOL_VERSIONS, encode
 from rlbench_server.budget import Budget
 from rlbench_server.config import SessionConfig
 from rlbench_server.handshake import Opening

@@ -6,9 +6,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rlbench.access import includes
-from rlbench.errors import AccessUnavailable, InvalidArgument, LimitExceeded, ProtocolMismatch
-from rlbench.wire import PROTOCOL_VERSIONS, encode
+from rlbench.protocol.access import includes
+from rlbench.protocol.errors import AccessUnavailable, InvalidArgument, LimitExceeded, ProtocolMismatch
+from rlbench.protocol.wire import PROTOCOL_VERSIONS, encode
 from rlbench_server.config import SessionConfig
 from rlbench_server.ladder import Hosted
 from rlbench_server.replies import MAX_ID_BYTES

@@ -18,33 +18,16 @@ from __future__ import annotations
 import abc
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, ClassVar, NamedTuple
+from typing import Any, ClassVar
 
 import numpy as np
 
 import rlbench
-from rlbench.spaces import Space
+from rlbench.protocol.spaces import Space
+from rlbench.protocol.transitions import Transition, TransitionBatch
 
 PROBABILITY_TOLERANCE = 1e-9
 """How far a row of probabilities may be from summing to 1."""
-
-
-class Transition(NamedTuple):
-    """One draw from P(s'|s,a) and p(o|s'), with the reward and whether s' ends the episode."""
-
-    state: Any
-    observation: Any
-    reward: float
-    terminal: bool
-
-
-class TransitionBatch(NamedTuple):
-    """N transitions: each field a batch, stacked by its space (rewards float64, terminal bool)."""
-
-    states: Any
-    observations: Any
-    rewards: np.ndarray
-    terminal: np.ndarray
 
 
 def uniforms(generators: Sequence[np.random.Generator], size: int) -> np.ndarray:

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 from typing import Any
 
-from rlbench.errors import InvalidArgument, LimitExceeded, MalformedMessage, RlbenchError
-from rlbench.wire import decode, encode
+from rlbench.protocol.errors import InvalidArgument, LimitExceeded, MalformedMessage, RlbenchError
+from rlbench.protocol.wire import decode, encode
 
 MAX_ID_BYTES = 256
 """Largest encoded `{"id": id}` a request may carry, so that echoing it never swells a reply past max_reply."""

@@ -27,7 +27,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from rlbench.access import ACCESS_MODELS
+from rlbench.protocol.access import ACCESS_MODELS
 from rlbench_server.config import SessionConfig
 from rlbench_server.sandbox import Bind, Limits, Sandbox, check_available, memory_use_mb, uid_slot
 

@@ -14,8 +14,8 @@ import os
 import tempfile
 from collections.abc import Callable
 
-from rlbench.errors import ConnectionClosed, FrameTooLarge, TruncatedFrame
-from rlbench.wire import Transport, encode
+from rlbench.protocol.errors import ConnectionClosed, FrameTooLarge, TruncatedFrame
+from rlbench.protocol.wire import Transport, encode
 from rlbench_server.config import SessionConfig
 from rlbench_server.ladder import Hosted
 from rlbench_server.replies import error_reply

@@ -19,8 +19,8 @@ from typing import Any
 
 import numpy as np
 
-from rlbench.access import includes
-from rlbench.errors import (
+from rlbench.protocol.access import includes
+from rlbench.protocol.errors import (
     AccessDenied,
     InternalError,
     InvalidArgument,
@@ -30,8 +30,8 @@ from rlbench.errors import (
     RlbenchError,
     UnknownMessage,
 )
-from rlbench.spaces import batch_size
-from rlbench.wire import decode, encode
+from rlbench.protocol.spaces import batch_size
+from rlbench.protocol.wire import decode, encode
 from rlbench_server import evaluation, handshake
 from rlbench_server.budget import Budget
 from rlbench_server.config import SessionConfig

@@ -27,8 +27,8 @@ import zmq.auth
 from zmq.auth.thread import ThreadAuthenticator
 from zmq.utils.monitor import parse_monitor_message
 
-from rlbench.errors import InvalidArgument, LimitExceeded, MalformedMessage, ServerClosing
-from rlbench.wire import encode
+from rlbench.protocol.errors import InvalidArgument, LimitExceeded, MalformedMessage, ServerClosing
+from rlbench.protocol.wire import encode
 from rlbench_server.config import SessionConfig
 from rlbench_server.ladder import Hosted
 from rlbench_server.replies import error_reply, refuse

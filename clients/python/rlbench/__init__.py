@@ -6,7 +6,6 @@ It depends on msgpack and numpy only. Agents use `connect()` (inside `rlbench ru
 
 import importlib.metadata
 
-from rlbench.access import ACCESS_MODELS
 from rlbench.client import (
     Factored,
     Session,
@@ -19,7 +18,8 @@ from rlbench.client import (
     parse_address,
     spawn,
 )
-from rlbench.errors import (
+from rlbench.protocol.access import ACCESS_MODELS
+from rlbench.protocol.errors import (
     AccessDenied,
     AccessUnavailable,
     BudgetExhausted,
@@ -40,8 +40,8 @@ from rlbench.errors import (
     Unauthorized,
     UnknownMessage,
 )
-from rlbench.spaces import Box, Dict, Discrete, MultiBinary, MultiDiscrete, Tuple
-from rlbench.wire import PROTOCOL_VERSIONS
+from rlbench.protocol.spaces import Box, Dict, Discrete, MultiBinary, MultiDiscrete, Tuple
+from rlbench.protocol.wire import PROTOCOL_VERSIONS
 
 __version__ = importlib.metadata.version("rlbench")
 

@@ -13,7 +13,7 @@ or spawn a problem server yourself::
     with rlbench.spawn(["rlbench", "serve", "mountain-car-v1"], access="seeded-generative") as session:
         transition = session.sample(state, action, seed=7)
 
-Every method raises the `rlbench.errors` class matching the server's error code. Batches
+Every method raises the `rlbench.protocol.errors` class matching the server's error code. Batches
 are numpy arrays whose first axis is the batch; values of a Discrete space are ints. Arrays in
 replies are read-only views of the received bytes: copy one before changing it in place.
 """
@@ -28,27 +28,14 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from rlbench.errors import AccessDenied, BudgetExhausted, ConnectionClosed, RlbenchError, error_from_wire
-from rlbench.spaces import Space, space_from_wire
-from rlbench.wire import PROTOCOL_VERSIONS, StreamTransport, Transport, decode, encode
+from rlbench.protocol.errors import AccessDenied, BudgetExhausted, ConnectionClosed, RlbenchError, error_from_wire
+from rlbench.protocol.spaces import Space, space_from_wire
+from rlbench.protocol.transitions import Transition, TransitionBatch
+from rlbench.protocol.wire import PROTOCOL_VERSIONS, StreamTransport, Transport, decode, encode
 
 ADDRESS_VARIABLE = "RLBENCH_ADDRESS"
 ACCESS_VARIABLE = "RLBENCH_ACCESS"
 SEED_VARIABLE = "RLBENCH_SEED"
-
-
-class Transition(NamedTuple):
-    state: Any
-    observation: Any
-    reward: float
-    terminal: bool
-
-
-class TransitionBatch(NamedTuple):
-    states: np.ndarray
-    observations: np.ndarray
-    rewards: np.ndarray
-    terminal: np.ndarray
 
 
 class Step(NamedTuple):

@@ -49,10 +49,10 @@ except ImportError as error:  # the client itself needs only msgpack and numpy
     raise ImportError("rlbench.gym needs Gymnasium: pip install 'rlbench[gym]'") from error
 
 import rlbench
-from rlbench import spaces
-from rlbench.access import includes
-from rlbench.episodes import EpisodeClock
-from rlbench.errors import AccessDenied
+from rlbench.protocol import spaces
+from rlbench.protocol.access import includes
+from rlbench.protocol.episodes import EpisodeClock
+from rlbench.protocol.errors import AccessDenied
 
 NAMESPACE = "rlbench"
 LOCAL_BUDGET = 10**12

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import os
 
-from rlbench.errors import ConnectionClosed, TimedOut, Unauthorized
+from rlbench.protocol.errors import ConnectionClosed, TimedOut, Unauthorized
 
 SERVER_KEY_VARIABLE = "RLBENCH_SERVER_KEY"  # the server's CURVE public key, Z85 (40 characters)
 CLIENT_KEY_VARIABLE = "RLBENCH_CLIENT_KEY"  # this client's CURVE secret key, Z85 (40 characters)

@@ -20,7 +20,7 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
-from rlbench.access import ACCESS_MODELS
+from rlbench.protocol.access import ACCESS_MODELS
 from rlbench_server.config import SessionConfig
 from rlbench_server.sandbox import Limits
 

@@ -12,8 +12,8 @@ lower one. Read top to bottom, these modules are the rungs:
 | reset (problems written there)    | live environments as the hidden states            | `ladder.environment`          |
 
 `ladder.hosted.Hosted` picks a problem's rung and the simulator below it. Which calls each rung
-permits (SPEC.md 6, "Inclusion") is `rlbench.access`, shared with the clients; the episode rule
-is `rlbench.episodes`, shared with the Gymnasium adapter; the session enforces both.
+permits (SPEC.md 6, "Inclusion") is `rlbench.protocol.access`, shared with the clients; the episode rule
+is `rlbench.protocol.episodes`, shared with the Gymnasium adapter; the session enforces both.
 """
 
 from rlbench_server.ladder.hosted import Hosted

@@ -17,9 +17,9 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from rlbench.episodes import EpisodeClock
-from rlbench.errors import InvalidArgument, OutOfSequence
-from rlbench.spaces import Discrete
+from rlbench.protocol.episodes import EpisodeClock
+from rlbench.protocol.errors import InvalidArgument, OutOfSequence
+from rlbench.protocol.spaces import Discrete
 from rlbench_server.ladder.environment import EnvironmentsMoved
 from rlbench_server.ladder.hosted import Hosted
 from rlbench_server.problem import TransitionBatch

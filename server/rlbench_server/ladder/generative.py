@@ -10,7 +10,7 @@ import hashlib
 
 import numpy as np
 
-from rlbench.errors import InvalidArgument, LimitExceeded
+from rlbench.protocol.errors import InvalidArgument, LimitExceeded
 
 TRAINING_STREAM_LABEL = b"rlbench training"
 """Appended to secret and session id to key a session's own training stream."""

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from rlbench.access import derivable_from
-from rlbench.spaces import Space
+from rlbench.protocol.access import derivable_from
+from rlbench.protocol.spaces import Space
 from rlbench_server.ladder.environment import EnvironmentBatches, EnvironmentDynamics
 from rlbench_server.ladder.explicit import FactoredSimulator, TabularSimulator
 from rlbench_server.problem import (

@@ -52,7 +52,7 @@ from dataclasses import dataclass
 import numpy as np
 
 import rlbench
-from rlbench.access import includes
+from rlbench.protocol.access import includes
 from rlbench_agent_shared import kernel_reinforce
 from rlbench_agent_shared.kernel_reinforce import credits, kernel_matrix, probabilities
 

@@ -39,7 +39,7 @@ from typing import NamedTuple
 import numpy as np
 
 import rlbench
-from rlbench.spaces import Discrete
+from rlbench.protocol.spaces import Discrete
 from rlbench_agent_shared.policy_gradient import (
     EpisodeSampler,
     Features,

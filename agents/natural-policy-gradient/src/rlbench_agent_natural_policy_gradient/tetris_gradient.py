@@ -317,7 +317,7 @@ def main(settings: Settings) -> None:
     with rlbench.connect(instances=settings.instances) as session:
         if (
             session.access != "reset"
-            or session.action_space != rlbench.spaces.Discrete(ACTIONS)
+            or session.action_space != rlbench.protocol.spaces.Discrete(ACTIONS)
             or session.observation_space.shape != (WIDTH * HEIGHT + 1,)
         ):
             raise SystemExit("tetris-gradient: plays tetris-v1 under the reset model")

@@ -39,8 +39,8 @@ import numpy as np
 from scipy.optimize import minimize
 
 import rlbench
-from rlbench.access import includes
-from rlbench.spaces import Box, Discrete
+from rlbench.protocol.access import includes
+from rlbench.protocol.spaces import Box, Discrete
 
 
 @dataclass

@@ -42,7 +42,7 @@ from dataclasses import dataclass
 import numpy as np
 
 import rlbench
-from rlbench.spaces import Discrete
+from rlbench.protocol.spaces import Discrete
 from rlbench_agent_shared.policy_gradient import (
     EpisodeSampler,
     Features,

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 
 import rlbench
-from rlbench.spaces import Discrete
+from rlbench.protocol.spaces import Discrete
 
 
 @dataclass

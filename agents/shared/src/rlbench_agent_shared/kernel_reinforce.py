@@ -59,7 +59,7 @@ from dataclasses import dataclass
 import numpy as np
 
 import rlbench
-from rlbench.access import includes
+from rlbench.protocol.access import includes
 
 LEAF_SIZE = 32
 """Centres per KD-tree leaf (at most); leaves are summed exactly unless the whole leaf is within tolerance."""

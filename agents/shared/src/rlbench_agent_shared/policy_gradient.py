@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 import rlbench
-from rlbench.spaces import Box, Discrete
+from rlbench.protocol.spaces import Box, Discrete
 
 
 class Features:

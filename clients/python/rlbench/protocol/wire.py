@@ -27,7 +27,7 @@ from typing import Protocol
 import msgpack
 import numpy as np
 
-from rlbench.errors import ConnectionClosed, FrameTooLarge, MalformedMessage, TruncatedFrame
+from rlbench.protocol.errors import ConnectionClosed, FrameTooLarge, MalformedMessage, TruncatedFrame
 
 PROTOCOL_VERSIONS = (1,)
 """Protocol versions this library speaks, newest last."""

@@ -22,7 +22,7 @@ from typing import Any, TypeAlias
 
 import numpy as np
 
-from rlbench.errors import InvalidArgument, OutOfRange
+from rlbench.protocol.errors import InvalidArgument, OutOfRange
 
 Batch: TypeAlias = Any
 """A batch of a space's values: an ndarray, a dict of batches (Dict) or a list of batches (Tuple).
