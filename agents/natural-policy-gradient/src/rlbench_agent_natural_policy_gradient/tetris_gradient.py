@@ -125,7 +125,7 @@ def afterstates(boards: np.ndarray, pieces: np.ndarray) -> tuple[np.ndarray, np.
     after = np.repeat(boards[:, None], ACTIONS, axis=1)
     i, a = np.nonzero(fits)
     after[i[:, None], a[:, None], HEIGHT - 1 - (base[i, a][:, None] + raised[i, a]), columns[i, a]] = True
-    full = after.all(axis=-1)
+    full: np.ndarray = np.all(after, axis=-1)  # the method's stub allows a scalar
     lines = full.sum(axis=-1) * fits
     i, a = np.nonzero(lines)
     if len(i):  # full rows to the top (a stable sort keeps the others in order), then emptied
@@ -199,7 +199,7 @@ class Player:
         self.exhausted = False
         n = session.instances
         self.acting = np.zeros((n, FEATURES))
-        self.observations = None
+        self.observations: np.ndarray | None = None
         self.paths: list[list] = [[] for _ in range(n)]
 
     def _start(self, instances: np.ndarray, theta: np.ndarray) -> bool:
@@ -218,9 +218,11 @@ class Player:
 
     def play(self, count: int, theta: np.ndarray) -> list[Game]:
         """At least `count` finished games, fewer once the budget runs out (`exhausted`)."""
-        n, done = self.session.instances, []
+        n = self.session.instances
+        done: list[Game] = []
         if self.observations is None and not self._start(np.arange(n), theta):
             return done
+        assert self.observations is not None  # _start set it
         while len(done) < count:
             if n > self.session.remaining:
                 self.exhausted = True
@@ -234,7 +236,7 @@ class Player:
                 self.paths[i].append((psi[i], step.rewards[i], fisher[i]))
             self.observations = np.array(step.observations)
             ended = np.flatnonzero(step.terminated | step.truncated)
-            for i in ended:
+            for i in ended.tolist():
                 psis, rewards, fishers = zip(*self.paths[i])
                 done.append(Game(np.array(psis), np.array(rewards, dtype=float), np.sum(fishers, axis=0)))
             if len(ended) and not self._start(ended, theta):
@@ -247,7 +249,8 @@ class Player:
 
 def average_metric(games: list[Game]) -> np.ndarray:
     """Theorem 5.3.1's G = E_d[G_s], the mean of G_s over every state the games visited."""
-    return sum(game.fisher for game in games) / sum(len(game.rewards) for game in games)
+    total = sum((game.fisher for game in games), np.zeros((FEATURES, FEATURES)))
+    return total / sum(len(game.rewards) for game in games)
 
 
 def policy_step(games: list[Game], baseline: np.ndarray | None, theta: np.ndarray, settings: Settings) -> np.ndarray:
@@ -270,7 +273,9 @@ def learn(session: rlbench.Session, settings: Settings, rng: np.random.Generator
     """theta after the iterations the settings and the budget allow, and the checkpoint records
     (each with its iteration and the mean lines of the games it learned from)."""
     theta = np.zeros(FEATURES)  # uniform over the placements that fit
-    player, baseline, checkpoints = Player(session, rng), None, []
+    player = Player(session, rng)
+    baseline: np.ndarray | None = None
+    checkpoints: list[dict] = []
     iteration, lines = 0, None
     while True:
         if (
@@ -317,7 +322,8 @@ def main(settings: Settings) -> None:
     with rlbench.connect(instances=settings.instances) as session:
         if (
             session.access != "reset"
-            or session.action_space != rlbench.protocol.spaces.Discrete(ACTIONS)
+            or session.action_space != rlbench.Discrete(ACTIONS)
+            or not isinstance(session.observation_space, rlbench.Box)
             or session.observation_space.shape != (WIDTH * HEIGHT + 1,)
         ):
             raise SystemExit("tetris-gradient: plays tetris-v1 under the reset model")

@@ -6,7 +6,9 @@ gradient inverts its Fisher metric on it.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
@@ -98,6 +100,15 @@ class Episode:
         return scores(self.phi, self.actions, self.probabilities)
 
 
+class Scored(Protocol):
+    """What Algorithm 1 reads of an episode: an Episode, or tetris_gradient's Game."""
+
+    @property
+    def rewards(self) -> np.ndarray: ...
+
+    def scores(self) -> np.ndarray: ...
+
+
 class EpisodeSampler:
     """Episodes of a Policy on all the session's instances under the reset model.
 
@@ -121,7 +132,7 @@ class EpisodeSampler:
             self.exhausted = True  # no budget for the resets and one step more
             return False
         _, observations = self.session.reset_batch(instances)
-        if self.observations is None:
+        if self.observations is None or self.acting is None:  # both are set on the first start
             self.observations = np.array(observations)
             self.acting = np.repeat(self.policy.weights[None], len(instances), axis=0)
         else:
@@ -133,9 +144,13 @@ class EpisodeSampler:
 
     def collect(self, count: int) -> list[Episode]:
         """At least `count` finished episodes, or fewer once the budget runs out (`exhausted`)."""
-        n, done = self.session.instances, []
+        n = self.session.instances
+        done: list[Episode] = []
         if self.observations is None and not self._start(np.arange(n)):
             return done
+        assert self.observations is not None and self.acting is not None  # _start set them
+        space = self.session.action_space
+        assert isinstance(space, Discrete)  # a softmax over actions: the agents refuse other spaces
         while len(done) < count:
             if n > self.session.remaining:
                 self.exhausted = True
@@ -143,13 +158,13 @@ class EpisodeSampler:
             phi = self.policy.features(self.observations)
             p = softmax(np.einsum("nf,nfa->na", phi, self.acting))
             a = draw(p, self.rng)
-            step = self.session.step_batch(a + self.session.action_space.start)
+            step = self.session.step_batch(a + space.start)
             for i in range(n):
                 self.paths[i].append((phi[i], a[i], p[i], step.rewards[i]))
             self.observations = np.array(step.observations)
             cut = np.array([len(path) >= self.horizon for path in self.paths])
             ended = np.flatnonzero(step.terminated | step.truncated | cut)
-            for i in ended:
+            for i in ended.tolist():
                 phis, actions, probabilities, rewards = zip(*self.paths[i])
                 done.append(Episode(np.array(phis), np.array(actions), np.array(probabilities), np.array(rewards)))
             if len(ended) and not self._start(ended):
@@ -157,12 +172,14 @@ class EpisodeSampler:
         return done
 
 
-def weighted_rewards(episode: Episode, discount: float) -> np.ndarray:
+def weighted_rewards(episode: Scored, discount: float) -> np.ndarray:
     """gamma^t r_t: the terms of the discounted return the server scores."""
     return discount ** np.arange(len(episode.rewards)) * episode.rewards
 
 
-def reinforce_delta(episode: Episode, discount: float, trace_decay: float, baseline: np.ndarray | None = None):
+def reinforce_delta(
+    episode: Scored, discount: float, trace_decay: float, baseline: np.ndarray | None = None
+) -> np.ndarray:
     """Algorithm 1 on one episode: Delta = sum_t gamma^t r_t z_t with z_t = beta z_{t-1} + score_t,
     minus sum_t B_t score_t for a baseline B (indexed by t, at least as long as the episode)."""
     psi = episode.scores()
@@ -175,7 +192,7 @@ def reinforce_delta(episode: Episode, discount: float, trace_decay: float, basel
     return delta
 
 
-def step_baseline(episodes: list[Episode], discount: float, trace_decay: float, horizon: int) -> np.ndarray:
+def step_baseline(episodes: Sequence[Scored], discount: float, trace_decay: float, horizon: int) -> np.ndarray:
     """B_t = sum_{t' >= t} beta^(t'-t) b_t', b_t the mean of gamma^t r_t at step t over `episodes`
     (0 after an episode's end): the expected credit of a score term at step t."""
     b = np.zeros(horizon)
