@@ -2,7 +2,6 @@
 
 import json
 import math
-import subprocess
 import sys
 
 import numpy as np
@@ -20,7 +19,7 @@ from rlbench_agent_bayesian_robust_policy_search.bayesian_robust_policy_search i
     pegasus_returns,
     robust_performance,
 )
-from rlbench_server.testing import TEST_SECRET, serve_command
+from rlbench_server.testing import run_process, serve_command
 
 PROBLEM = "helicopter-hover-v1"
 
@@ -79,45 +78,12 @@ def test_a_budget_that_cannot_pay_for_the_simplex_is_refused():
 
 def test_a_tiny_budget_run_returns_a_record():
     budget = 40_000
-    result = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "rlbench_server",
-            "run",
-            "--problem",
-            PROBLEM,
-            "--access",
-            "seeded-generative",
-            "--budget",
-            str(budget),
-            "--episodes",
-            "2",
-            "--seed",
-            "1",
-            "--eval-secret",
-            TEST_SECRET,
-            "--json",
-            "--",
-            sys.executable,
-            "-m",
-            "rlbench_agent_bayesian_robust_policy_search",
-            "--models",
-            "2",
-            "--noise-draws",
-            "1",
-            "--horizon",
-            "10",
-            "--restarts",
-            "2",
-            "--criterion",
-            "robust",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        check=True,
+    agent = [sys.executable, "-m", "rlbench_agent_bayesian_robust_policy_search"]
+    options = ["--models", "2", "--noise-draws", "1", "--horizon", "10", "--restarts", "2", "--criterion", "robust"]
+    result = run_process(
+        PROBLEM, "seeded-generative", [*agent, *options], 120, budget=budget, episodes=2, seed=1, json=True
     )
+    assert result.returncode == 0, result.stderr
     record = json.loads(result.stdout)
     assert record["status"] == "complete" and record["episodes"] == 2 and len(record["returns"]) == 2
     assert 0 < record["samples_used"] <= budget and record["budget_refusals"] == 0

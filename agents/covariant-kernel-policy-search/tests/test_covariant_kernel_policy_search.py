@@ -1,7 +1,6 @@
 """agents/covariant-kernel-policy-search: the kernel least-squares fit of Q (5.12), its centring
 (the advantage), the Fisher step length, and Algorithm 4's step on Kakade's two-state MDP."""
 
-import subprocess
 import sys
 
 import numpy as np
@@ -19,7 +18,7 @@ from rlbench_agent_covariant_kernel_policy_search.covariant_kernel_policy_search
 )
 from rlbench_agent_shared import kernel_reinforce
 from rlbench_agent_shared.kernel_reinforce import kernel_matrix, probabilities
-from rlbench_server.testing import run_record
+from rlbench_server.testing import run_process, run_record
 
 AGENT = [sys.executable, "-m", "rlbench_agent_covariant_kernel_policy_search"]
 STAY, SWITCH = 0, 1
@@ -225,23 +224,5 @@ def test_smoke_the_portfolio_case_study_runs_on_a_tiny_budget(monkeypatch):
 
 
 def test_bad_settings_name_their_cause():
-    result = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "rlbench_server",
-            "run",
-            "--problem",
-            "kakade-two-state-v1",
-            "--access",
-            "reset",
-            "--",
-            *AGENT,
-            "--step-rule",
-            "natural",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
+    result = run_process("kakade-two-state-v1", "reset", [*AGENT, "--step-rule", "natural"])
     assert result.returncode != 0 and "--step-rule is one of" in result.stderr

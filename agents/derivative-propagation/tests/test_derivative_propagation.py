@@ -3,8 +3,6 @@ against brute force over the joint distribution, exactness on trees, and a live 
 
 from __future__ import annotations
 
-import json
-import subprocess
 import sys
 from dataclasses import replace
 
@@ -15,7 +13,7 @@ from rlbench.client import Factored
 from rlbench_agent_derivative_propagation import derivative_propagation as dp
 from rlbench_agent_derivative_propagation.brute_force import exact_gradient, exact_value
 from rlbench_problems.sysadmin import SysAdminRing
-from rlbench_server.testing import TEST_SECRET
+from rlbench_server.testing import run_record
 
 SETTINGS = dp.Settings(tolerance=1e-13)
 
@@ -192,44 +190,17 @@ def test_smoke_run_against_a_live_server():
     """The budget pays for two checkpoints and is one sample short of a third: the agent takes them at
     iterations 0 and 3 and skips the one at 6 instead of being refused it."""
     checkpoint_cost = 10 * (1 + 100)  # checkpoint_episodes x (a start and the horizon's steps); no state is terminal
-    command = [
-        sys.executable,
-        "-m",
-        "rlbench_server",
-        "run",
-        "--problem",
+    agent = [sys.executable, "-m", "rlbench_agent_derivative_propagation", "--policy", "local", "--horizon", "20"]
+    options = ["--iterations", "6", "--step-size", "0.5", "--checkpoint-every", "3"]
+    record = run_record(
         "sysadmin-ring-v1",
-        "--kwargs",
-        '{"n": 6}',
-        "--access",
         "explicit",
-        "--budget",
-        str(3 * checkpoint_cost - 1),
-        "--seed",
-        "1",
-        "--episodes",
-        "5",
-        "--eval-secret",
-        TEST_SECRET,
-        "--json",
-        "--",
-        sys.executable,
-        "-m",
-        "rlbench_agent_derivative_propagation",
-        "--policy",
-        "local",
-        "--horizon",
-        "20",
-        "--iterations",
-        "6",
-        "--step-size",
-        "0.5",
-        "--checkpoint-every",
-        "3",
-    ]
-    completed = subprocess.run(command, capture_output=True, text=True, timeout=120)
-    assert completed.returncode == 0, completed.stderr
-    record = json.loads(completed.stdout)
+        [*agent, *options],
+        kwargs='{"n": 6}',
+        budget=3 * checkpoint_cost - 1,
+        seed=1,
+        episodes=5,
+    )
     assert record["status"] == "complete" and record["episodes"] == 5
     assert 0 < record["score"] <= 6 / (1 - 0.95)
     assert [c["samples_used"] for c in record["checkpoints"]] == [checkpoint_cost, 2 * checkpoint_cost]

@@ -23,7 +23,7 @@ from rlbench_agent_guaranteed_performance.guaranteed_performance import (
 from rlbench_agent_shared import SLIPPERY_CHAIN
 from rlbench_agent_shared.counts import Counts
 from rlbench_agent_shared.robust_planning import Model, backward_induction, kl_set, nominal_set
-from rlbench_server.testing import TEST_SECRET, serve_command
+from rlbench_server.testing import run_process, serve_command
 
 CHAIN = f"file:{SLIPPERY_CHAIN}"
 CHAIN_KWARGS = ("--kwargs", '{"horizon": 20}')
@@ -164,40 +164,13 @@ def test_optimism_and_pessimism_bracket_the_value_of_the_same_counts():
 # ---- against a live server --------------------------------------------------------------------------
 
 
-def run_agent(module: str, problem: str, access: str, budget: int, *options: str) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "rlbench_server",
-            "run",
-            "--problem",
-            problem,
-            *options,
-            "--access",
-            access,
-            "--budget",
-            str(budget),
-            "--episodes",
-            "20",
-            "--seed",
-            "0",
-            "--eval-secret",
-            TEST_SECRET,
-            "--json",
-            "--",
-            sys.executable,
-            "-m",
-            module,
-        ],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+def run_agent(module: str, problem: str, access: str, budget: int, **flags) -> subprocess.CompletedProcess:
+    agent = [sys.executable, "-m", module]
+    return run_process(problem, access, agent, 120, budget=budget, episodes=20, seed=0, json=True, **flags)
 
 
 def test_guaranteed_performance_smoke_run():
-    result = run_agent("rlbench_agent_guaranteed_performance", CHAIN, "generative", 700, *CHAIN_KWARGS)
+    result = run_agent("rlbench_agent_guaranteed_performance", CHAIN, "generative", 700, kwargs=CHAIN_KWARGS[1])
     assert result.returncode == 0, result.stderr
     record = json.loads(result.stdout)
     assert record["status"] == "complete" and record["samples_used"] == 700

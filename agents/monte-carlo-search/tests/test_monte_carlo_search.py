@@ -2,7 +2,6 @@
 
 import itertools
 import json
-import subprocess
 import sys
 from dataclasses import replace
 
@@ -12,7 +11,7 @@ import pytest
 import rlbench
 from rlbench_agent_monte_carlo_search.monte_carlo_search import Settings, candidate_policies, race, rollouts, search
 from rlbench_agent_monte_carlo_search.search_table import exact_values
-from rlbench_server.testing import TEST_SECRET, serve_command
+from rlbench_server.testing import run_process, serve_command
 
 SETTINGS = Settings(seed=3)
 
@@ -27,35 +26,9 @@ def session(problem: str, access: str, budget: int = 1_000_000):
 
 @pytest.mark.parametrize("access", ["seeded-generative", "generative", "reset"])
 def test_a_tiny_budget_run_returns_a_record(access):
-    result = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "rlbench_server",
-            "run",
-            "--problem",
-            "kakade-two-state-v1",
-            "--access",
-            access,
-            "--budget",
-            "3000",
-            "--episodes",
-            "5",
-            "--seed",
-            "1",
-            "--eval-secret",
-            TEST_SECRET,
-            "--json",
-            "--",
-            sys.executable,
-            "-m",
-            "rlbench_agent_monte_carlo_search",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=60,
-        check=True,
-    )
+    agent = [sys.executable, "-m", "rlbench_agent_monte_carlo_search"]
+    result = run_process("kakade-two-state-v1", access, agent, 60, budget=3000, episodes=5, seed=1, json=True)
+    assert result.returncode == 0, result.stderr
     record = json.loads(result.stdout)
     assert record["status"] == "complete" and record["access"] == access and record["episodes"] == 5
     assert 0 < record["samples_used"] <= 3000 and record["budget_refusals"] == 0

@@ -1,7 +1,6 @@
 """agents/natural-policy-gradient: the Fisher metric of thesis ch. 5, the natural step, and the
 case study of 5.6 on Kakade's two-state MDP (exact, from the explicit tables)."""
 
-import subprocess
 import sys
 
 import numpy as np
@@ -27,7 +26,7 @@ from rlbench_agent_natural_policy_gradient.reproduce_two_state import (
     start_theta,
 )
 from rlbench_agent_shared.policy_gradient import EpisodeSampler, Features, Policy, reinforce_delta, step_baseline
-from rlbench_server.testing import run_record
+from rlbench_server.testing import run_process, run_record
 
 AGENT = [sys.executable, "-m", "rlbench_agent_natural_policy_gradient"]
 TWO_STATE = "kakade-two-state-v1"
@@ -76,22 +75,7 @@ def test_the_sampled_natural_gradient_learns_the_two_state_mdp_within_the_track_
     ],
 )
 def test_bad_settings_stop_with_a_message(options, message):
-    command = [
-        sys.executable,
-        "-m",
-        "rlbench_server",
-        "run",
-        "--problem",
-        TWO_STATE,
-        "--access",
-        "reset",
-        "--budget",
-        "1000",
-        "--",
-        *AGENT,
-        *options,
-    ]
-    result = subprocess.run(command, capture_output=True, text=True, timeout=60)
+    result = run_process(TWO_STATE, "reset", [*AGENT, *options], budget=1000)
     assert result.returncode != 0 and message in result.stderr
 
 

@@ -2,7 +2,6 @@
 generative model (thesis 7.5.2). Its convergence to exact PSDP on the same baseline needs the
 psdp agent too: tests/test_agent_references.py."""
 
-import subprocess
 import sys
 
 import numpy as np
@@ -10,7 +9,7 @@ import pytest
 from scipy.optimize import check_grad
 
 from rlbench_agent_psdp_generative.psdp_generative import LEARNERS, weighted_logistic_loss
-from rlbench_server.testing import run_record
+from rlbench_server.testing import run_process, run_record
 
 AGENT = [sys.executable, "-m", "rlbench_agent_psdp_generative"]
 SMALL_MAZE = '{"rows": 4, "columns": 4, "sensor": "%s"}'
@@ -55,21 +54,7 @@ def test_mountain_car_runs_with_the_uniform_baseline_and_linear_features():
 
 
 def test_the_uniform_baseline_refuses_a_partially_observed_problem():
-    command = [
-        sys.executable,
-        "-m",
-        "rlbench_server",
-        "run",
-        "--problem",
-        "mccallum-maze-v1",
-        "--access",
-        "generative",
-        "--",
-        *AGENT,
-        "--baseline",
-        "uniform",
-    ]
-    result = subprocess.run(command, capture_output=True, text=True, timeout=60)
+    result = run_process("mccallum-maze-v1", "generative", [*AGENT, "--baseline", "uniform"])
     assert result.returncode != 0 and "observations that are the states" in result.stderr
 
 

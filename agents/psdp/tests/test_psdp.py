@@ -1,7 +1,5 @@
 """agents/psdp: exact PSDP and Iterated PSDP (thesis ch. 7) on the maze POMDPs of section 7.7.1."""
 
-import json
-import subprocess
 import sys
 
 import numpy as np
@@ -11,7 +9,7 @@ import rlbench
 from rlbench_agent_psdp.maze_table import random_tie_totals
 from rlbench_agent_psdp.psdp import induced_distribution, iterated_psdp, psdp, uniform_baseline
 from rlbench_agent_shared.explicit_pomdp import Model, policy_values
-from rlbench_server.testing import TEST_SECRET, serve_command
+from rlbench_server.testing import run_record, serve_command
 
 
 def maze(name: str):
@@ -68,32 +66,7 @@ def test_with_its_own_induced_mu_psdp_never_gets_worse():
 
 def test_the_server_scores_the_planned_policy():
     """21 steps over Hallway's 6 start cells: the server's episodes, from random start cells, average 3.5."""
-    result = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "rlbench_server",
-            "run",
-            "--problem",
-            "hallway-maze-v1",
-            "--access",
-            "explicit",
-            "--episodes",
-            "1000",
-            "--eval-secret",
-            TEST_SECRET,
-            "--json",
-            "--",
-            sys.executable,
-            "-m",
-            "rlbench_agent_psdp",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        check=True,
-    )
-    record = json.loads(result.stdout)
+    record = run_record("hallway-maze-v1", "explicit", [sys.executable, "-m", "rlbench_agent_psdp"], episodes=1000)
     assert record["ci95"][0] < -3.5 < record["ci95"][1] and abs(record["score"] + 3.5) < 0.2
 
 

@@ -4,7 +4,6 @@ one-point set gives plain value iteration needs agents/value-iteration too: test
 
 import json
 import math
-import subprocess
 import sys
 
 import numpy as np
@@ -27,7 +26,7 @@ from rlbench_agent_shared.robust_planning import (
     kl_worst_case,
     nominal_set,
 )
-from rlbench_server.testing import TEST_SECRET, serve_command
+from rlbench_server.testing import run_process, serve_command
 
 AGENT = [sys.executable, "-m", "rlbench_agent_robust_value_iteration"]
 
@@ -304,33 +303,10 @@ def test_bad_settings_and_unfit_problems_exit_naming_the_cause(path_problem):
 def test_the_server_scores_the_robust_policy_on_the_nominal_model():
     """The robust policy's exact value under the nominal lazy walk is -12.0487 (its worst case -21.0276):
     the server's 1000 episodes must agree."""
-    result = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "rlbench_server",
-            "run",
-            "--problem",
-            "robust-path-planning-v1",
-            "--access",
-            "explicit",
-            "--episodes",
-            "1000",
-            "--seed",
-            "0",
-            "--eval-secret",
-            TEST_SECRET,
-            "--json",
-            "--",
-            *AGENT,
-            "--plan",
-            "robust",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        check=True,
+    result = run_process(
+        "robust-path-planning-v1", "explicit", [*AGENT, "--plan", "robust"], 120, episodes=1000, seed=0, json=True
     )
+    assert result.returncode == 0, result.stderr
     record = json.loads(result.stdout)
     assert record["status"] == "complete" and record["episodes"] == 1000
     assert record["ci95"][0] < -12.048678 < record["ci95"][1]
