@@ -7,7 +7,7 @@ import pytest
 
 import rlbench
 from rlbench_agent_psdp.maze_table import random_tie_totals
-from rlbench_agent_psdp.psdp import induced_distribution, iterated_psdp, psdp, uniform_baseline
+from rlbench_agent_psdp.psdp import induced_distribution, iterated_psdp, parse, psdp, uniform_baseline
 from rlbench_agent_shared.explicit_pomdp import Model, policy_values
 from rlbench_server.testing import run_record, serve_command
 
@@ -148,3 +148,9 @@ def test_with_random_ties_the_thesis_figures_are_the_best_outcomes():
     model, discount, horizon = maze("hallway-maze-v1")
     uniform, iterated = random_tie_totals(model, discount, horizon)
     assert set(uniform) == set(iterated) == {21, 23}
+
+
+def test_iterated_psdp_needs_at_least_one_pass(capsys):
+    with pytest.raises(SystemExit):
+        parse(["--max-iterations", "0"])
+    assert "--max-iterations must be at least 1" in capsys.readouterr().err

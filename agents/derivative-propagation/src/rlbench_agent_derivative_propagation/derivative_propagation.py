@@ -60,6 +60,7 @@ import os
 import sys
 import time
 from dataclasses import dataclass
+from typing import NoReturn
 
 import numpy as np
 import scipy.optimize
@@ -99,7 +100,7 @@ class Settings:
     """Seed of the generator the stochastic policy samples its actions from."""
 
 
-def fail(message: str):
+def fail(message: str) -> NoReturn:
     raise SystemExit(f"derivative-propagation: {message}")
 
 
@@ -266,8 +267,8 @@ def slice_update(model: Model, messages: Messages, tables, t: int):
     prior = messages.down[:, t - 2] if t > 1 else model.start[None]
     # Cavities of the parents x[t-1, v] (6.11): the prior message and the other factors' up messages.
     into = messages.up[:, t - 1].reshape(len(messages.up), -1, model.d)[:, model.incoming]  # (., n, c, d)
-    others = leave_one_out([into[:, :, r] for r in range(into.shape[2])])
-    others = np.stack(others, axis=2)[:, model.parents, model.slot_rank]  # (., n, m, d)
+    left_out = leave_one_out([into[:, :, r] for r in range(into.shape[2])])
+    others = np.stack(left_out, axis=2)[:, model.parents, model.slot_rank]  # (., n, m, d)
     parents = normalised(times(prior[:, model.parents], others))
     if t < horizon:
         later = messages.up[:, t].reshape(len(messages.up), -1, model.d)[:, model.incoming]

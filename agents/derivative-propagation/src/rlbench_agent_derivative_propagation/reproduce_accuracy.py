@@ -77,7 +77,7 @@ def serve(access: str) -> list[str]:
     ]
 
 
-def dp_estimate() -> dict:
+def dp_estimate() -> tuple[dict, Model]:
     with rlbench.spawn(serve("explicit"), access="explicit") as session:
         model = Model(session.factored(), "local")
     started = time.perf_counter()

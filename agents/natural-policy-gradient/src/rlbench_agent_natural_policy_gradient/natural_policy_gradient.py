@@ -273,7 +273,7 @@ def sampled_metric(episodes, metric: str, discount: float, form: str) -> np.ndar
     Algorithm 3's path form ("path"), sum_t w_t psi_t psi_t^T ("steps"), or sum_t w_t G_{o_t}
     ("expected"); the last two are the forms the proofs of Theorems 5.3.1 and 5.3.2 reach once
     the cross terms' zero mean is used, and the last also averages over the action exactly."""
-    total = 0.0
+    total: np.ndarray | float = 0.0
     for episode in episodes:
         psi = episode.scores().reshape(len(episode.rewards), -1)
         w = time_weights(len(psi), metric, discount)
@@ -283,22 +283,24 @@ def sampled_metric(episodes, metric: str, discount: float, form: str) -> np.ndar
             total = total + np.einsum("t,tn,tm->nm", w, psi, psi)
         else:
             total = total + np.tensordot(w, observation_fisher(episode.phi, episode.probabilities), axes=1)
-    return total / len(episodes)
+    return np.asarray(total / len(episodes))  # an array once an episode was added (there always is one)
 
 
 def compatible_weights(episodes, metric: str, discount: float, baseline: np.ndarray | None, ridge: float) -> np.ndarray:
     """5.5.1 from samples: least squares of the return on psi_t = grad log pi(a_t | o_t), each step
     weighted by w_t, the target being (sum_{t'>=t} gamma^t' r_t' - B_t) / w_t. Its normal equations are
     (sum w_t psi psi^T) w = the REINFORCE gradient: the per-step estimate of G inverted on it."""
-    rows, targets, weights = [], [], []
+    psis, credits, step_weights = [], [], []
     for episode in episodes:
         psi = episode.scores().reshape(len(episode.rewards), -1)
         credit = np.cumsum((discount ** np.arange(len(psi)) * episode.rewards)[::-1])[::-1]
         if baseline is not None:
             credit = credit - baseline[: len(psi)]
         w = time_weights(len(psi), metric, discount)
-        rows.append(psi), targets.append(credit / w), weights.append(w)
-    rows, targets, weights = np.vstack(rows), np.concatenate(targets), np.concatenate(weights) / len(episodes)
+        psis.append(psi)
+        credits.append(credit / w)
+        step_weights.append(w)
+    rows, targets, weights = np.vstack(psis), np.concatenate(credits), np.concatenate(step_weights) / len(episodes)
     root = np.sqrt(weights)
     gram_scale = max(float(np.mean((rows**2 * weights[:, None]).sum(axis=0))), 1e-300)
     damping = np.sqrt(ridge * gram_scale) * np.eye(rows.shape[1])

@@ -139,7 +139,8 @@ def main() -> None:
         step=options.step,
         learning_rate=options.learning_rate,
     )
-    results, started = {gradient: {} for gradient in GRADIENTS}, time.time()
+    results: dict[str, dict[str, list[dict]]] = {gradient: {} for gradient in GRADIENTS}  # gradient -> seed -> run
+    started = time.time()
     for seed in options.seeds:
         for gradient in GRADIENTS:
             results[gradient][str(seed)] = run(replace(base, gradient=gradient, seed=seed))

@@ -97,7 +97,8 @@ def ascend(
     values, odds = [], []
     for _ in range(iterations + 1):
         found = average_reward(model, *log_linear(basis, theta))
-        values.append(found.value), odds.append(log_odds(basis, theta))
+        values.append(found.value)
+        odds.append(log_odds(basis, theta))
         if stop_at is not None and found.value >= stop_at:
             break
         d = found.gradient if method == "grad" else natural_direction(found.gradient, found.fisher, ridge=0.0)

@@ -77,10 +77,13 @@ def sweep(maze: str) -> None:
         print(f"{horizon:>4} {row[0]:>14} {row[1]:>14}")
 
 
-def random_tie_totals(model: Model, discount: float, horizon: int, runs: int = 200) -> tuple[Counter, Counter]:
+def random_tie_totals(
+    model: Model, discount: float, horizon: int, runs: int = 200
+) -> tuple[Counter[int], Counter[int]]:
     """How often each total comes up, for PSDP (uniform mu) and Iterated PSDP, over `runs` tie-breaking seeds."""
     cells = np.flatnonzero(model.start)
-    uniform, iterated = Counter(), Counter()
+    uniform: Counter[int] = Counter()
+    iterated: Counter[int] = Counter()
     for seed in range(runs):
         policy, _ = psdp(model, uniform_baseline(model, horizon), discount, np.random.default_rng(seed))
         uniform[round(-policy_values(model, policy, discount)[cells].sum())] += 1

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 from dataclasses import dataclass
+from typing import TypeAlias
 
 import numpy as np
 
@@ -36,7 +37,7 @@ class Settings:
     """Iterated PSDP stops after this many PSDP passes even if the value still improves."""
 
 
-Ties = "str | np.random.Generator"
+Ties: TypeAlias = str | np.random.Generator
 
 
 def psdp(model: Model, mu: np.ndarray, discount: float, ties: Ties = "lowest") -> tuple[np.ndarray, np.ndarray]:
@@ -83,15 +84,18 @@ def iterated_psdp(
     model: Model, discount: float, horizon: int, max_iterations: int, ties: Ties = "lowest"
 ) -> tuple[np.ndarray, float, int]:
     """Algorithm 12 from a uniform mu: the best policy, its start value, and the PSDP passes made."""
-    mu, best_policy, best_value = uniform_baseline(model, horizon), None, -np.inf
+    mu, best_value, passes = uniform_baseline(model, horizon), -np.inf, max_iterations
+    best_policy: np.ndarray | None = None
     for iteration in range(1, max_iterations + 1):
         policy, value = psdp(model, mu, discount, ties)
         start_value = float(model.start @ value)
         if start_value <= best_value:
-            return best_policy, best_value, iteration
+            passes = iteration
+            break
         best_policy, best_value = policy, start_value
         mu = induced_distribution(model, policy)
-    return best_policy, best_value, max_iterations
+    assert best_policy is not None, "iterated PSDP needs max_iterations >= 1"
+    return best_policy, best_value, passes
 
 
 def main(settings: Settings) -> None:
@@ -114,4 +118,6 @@ def parse(arguments: list[str] | None = None) -> Settings:
     parser.add_argument("--baseline", choices=["uniform", "iterated"], default=Settings.baseline)
     parser.add_argument("--max-iterations", type=int, default=Settings.max_iterations)
     a = parser.parse_args(arguments)
+    if a.max_iterations < 1:
+        parser.error("--max-iterations must be at least 1: iterated PSDP makes one pass or more")
     return Settings(a.baseline, a.max_iterations)

@@ -42,14 +42,24 @@ class Counts:
 
 def fully_observed_discrete(session: rlbench.Session, who: str) -> tuple[int, int]:
     """|S| and |A|, refusing problems whose states and actions are not Discrete or not the observations."""
-    spaces = (session.state_space or session.observation_space, session.observation_space, session.action_space)
-    if not all(isinstance(space, Discrete) and space.start == 0 for space in spaces) or spaces[0].n != spaces[1].n:
+    states, observations, actions = (
+        session.state_space or session.observation_space,
+        session.observation_space,
+        session.action_space,
+    )
+    if not (
+        isinstance(states, Discrete)
+        and isinstance(observations, Discrete)
+        and isinstance(actions, Discrete)
+        and states.start == observations.start == actions.start == 0
+        and states.n == observations.n
+    ):
         raise SystemExit(
             f"{who}: needs a tabular, fully observed problem (Discrete states from 0 equal to the "
-            f"Discrete observations, Discrete actions); {session.problem} has states {spaces[0]}, "
-            f"observations {spaces[1]}, actions {spaces[2]}"
+            f"Discrete observations, Discrete actions); {session.problem} has states {states}, "
+            f"observations {observations}, actions {actions}"
         )
-    return spaces[0].n, spaces[2].n
+    return states.n, actions.n
 
 
 def draw(session: rlbench.Session, states: np.ndarray, actions: np.ndarray, counts: Counts) -> None:

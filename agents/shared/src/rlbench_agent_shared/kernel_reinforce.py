@@ -55,6 +55,7 @@ import math
 import os
 import sys
 from dataclasses import dataclass
+from typing import NoReturn
 
 import numpy as np
 
@@ -104,7 +105,7 @@ class Settings:
     """Seed of the agent's own generator (the runner passes its --seed as RLBENCH_SEED)."""
 
 
-def fail(message: str):
+def fail(message: str) -> NoReturn:
     raise SystemExit(f"kernel-reinforce: {message}")
 
 
@@ -220,16 +221,16 @@ class KernelFunction:
     def __init__(self, dimension: int, outputs: int, width: float, tolerance: float):
         self.centres, self.coefficients = np.zeros((0, dimension)), np.zeros((0, outputs))
         self.width, self.tolerance, self.scale = width, tolerance, 1.0
-        self.frozen, self.tree = 0, None
+        self.frozen = 0
+        self.tree: KernelTree | None = None  # None until the next call rebuilds it
 
     def __len__(self) -> int:
         return len(self.centres)
 
     def __call__(self, points: np.ndarray, tolerance: float | None = None) -> np.ndarray:
         """f at the points, within (tolerance, default the function's) * sum |c| of the exact value."""
-        if self.tree is None:
-            self.freeze()
-        values, _ = self.tree(points, self.tolerance if tolerance is None else tolerance)
+        tree = self.freeze() if self.tree is None else self.tree
+        values, _ = tree(points, self.tolerance if tolerance is None else tolerance)
         pending = slice(self.frozen, None)
         if len(self.centres) > self.frozen:
             values += kernel_matrix(points, self.centres[pending], self.width) @ self.coefficients[pending]
@@ -250,10 +251,11 @@ class KernelFunction:
     def shrink(self, factor: float) -> None:
         self.scale *= factor
 
-    def freeze(self) -> None:
-        """Fold the scale into the coefficients and put every centre in the tree."""
+    def freeze(self) -> KernelTree:
+        """Fold the scale into the coefficients and put every centre in the tree (returned)."""
         self.coefficients, self.scale = self.coefficients * self.scale, 1.0
         self.tree, self.frozen = KernelTree(self.centres, self.coefficients, self.width), len(self.centres)
+        return self.tree
 
     def project(self, basis_size: int, rng: np.random.Generator) -> None:
         """4.4.2 with the thesis's simplest basis selection: basis_size of f's centres at random."""

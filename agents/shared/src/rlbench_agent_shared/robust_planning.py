@@ -230,13 +230,16 @@ class UncertaintySet:
             if self.kind == "nominal":
                 return (self.nominal[rows] * shifted).sum(axis=1), self.nominal[rows]
             if self.kind == "kl":
+                assert self.radius is not None  # the fields a kind uses are set with it
                 return kl_worst_case(shifted, self.nominal[rows], self.radius[rows], self.direction, self.allowed[rows])
             if self.kind == "simplex":
                 return interval_worst_case(shifted, np.zeros_like(shifted), self.allowed[rows].astype(float))
+            assert self.low is not None and self.high is not None
             return interval_worst_case(shifted, self.low[rows], self.high[rows])
 
         if self.coefficient == 0:
             return plain(values)
+        assert self.energy is not None  # given with a nonzero coefficient
         return energy_worst_case(values, self.energy[rows], self.coefficient, plain)
 
 
