@@ -166,7 +166,7 @@ static double now_s(void)
 static void ipc_sessions(void)
 {
     rlb_session *session;
-    rlb_options options = {.timeout_ms = 300};
+    rlb_options options = {.timeout_ms = 2000}; /* generous: valgrind on a loaded machine is slow */
     expect("welcome_discrete", 1);
     CHECK(rlb_connect(&session, ipc_address, "explicit", &options) == RLB_OK);
     expect("pong", 1);
