@@ -312,10 +312,11 @@ def test_an_agent_past_its_budget_is_refused_and_recorded_so(arena):
 
 def test_an_agent_past_its_time_limit_is_a_timeout_row(arena):
     agents, tracks, out = arena(time_limit=1)
-    make_agent(agents, "sleeper", "import time\ntime.sleep(60)\n")
+    make_agent(agents, "sleeper", "import time\ntime.sleep(600)\n")
     started = time.monotonic()
     row = rows_of(agents, tracks, out, "--seeds", "1")[0]
-    assert row["status"] == "timeout" and time.monotonic() - started < 30
+    # Killed at its 1 s limit, not after its 600 s sleep; the slack is for staging on a loaded machine.
+    assert row["status"] == "timeout" and time.monotonic() - started < 120
 
 
 def test_a_forged_score_changes_nothing(arena):
