@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from scipy.optimize import check_grad
 
+from rlbench_agent_psdp_generative import psdp_generative
 from rlbench_agent_psdp_generative.psdp_generative import LEARNERS, weighted_logistic_loss
 from rlbench_server.testing import run_process, run_record
 
@@ -87,3 +88,8 @@ def test_the_linear_learners_recover_a_linear_rule(learner):
     q = np.c_[-x, x]  # action 1 is better exactly when x > 0
     weights = LEARNERS[learner](phi, q, 1e-4, np.zeros((2, 2)))
     assert np.mean((phi @ weights).argmax(axis=1) == (x > 0)) > 0.97
+
+
+def test_it_needs_at_least_one_pass():
+    with pytest.raises(SystemExit, match="--iterations must be at least 1"):
+        psdp_generative.main(psdp_generative.Settings(iterations=0))

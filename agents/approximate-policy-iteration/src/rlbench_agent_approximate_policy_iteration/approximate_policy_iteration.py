@@ -88,6 +88,9 @@ def collect(
     BudgetExhausted before it is sent (`Session.afford`; resets cost one sample per instance, steps one each).
     """
     n, discount = session.instances, session.discount
+    action_space = session.action_space
+    if not isinstance(action_space, rlbench.Discrete):
+        raise ValueError(f"approximate policy iteration needs Discrete actions, not {action_space}")
     samples, scores = [], []
     session.afford(n)
     _, o = session.reset_batch()
@@ -98,9 +101,9 @@ def collect(
     while counted.any():
         a = policy(o)
         explore = t == tau
-        a[explore] = rng.integers(session.action_space.n, size=int(explore.sum()))
+        a[explore] = rng.integers(action_space.n, size=int(explore.sum()))
         session.afford(n)
-        step = session.step_batch(a + session.action_space.start)
+        step = session.step_batch(a + action_space.start)
         from_start += discount**t * step.rewards
         for i in np.flatnonzero(t >= tau):
             paths[i].append((o[i], a[i], step.rewards[i]))
@@ -127,6 +130,11 @@ def tabular_q(samples: Samples, observations_n: int, actions_n: int) -> tuple[np
     np.add.at(sums, (samples.observations, samples.actions), samples.returns)
     np.add.at(counts, (samples.observations, samples.actions), 1)
     return sums / np.maximum(counts, 1), counts
+
+
+def table_policy(table: np.ndarray, start: int) -> Policy:
+    """The policy that looks up the action of observation o at table[o - start]."""
+    return lambda observations: table[observations - start]
 
 
 def improve_table(table: np.ndarray, samples: Samples, actions_n: int) -> np.ndarray:
@@ -183,12 +191,13 @@ def main(settings: Settings) -> None:
     rng = np.random.default_rng(settings.seed)
     with rlbench.connect(instances=settings.instances) as session:
         space = session.observation_space
-        if not isinstance(session.action_space, rlbench.Discrete):
-            raise ValueError(f"approximate policy iteration needs Discrete actions, not {session.action_space}")
-        actions_n = session.action_space.n
+        action_space = session.action_space
+        if not isinstance(action_space, rlbench.Discrete):
+            raise ValueError(f"approximate policy iteration needs Discrete actions, not {action_space}")
+        actions_n, actions_start = action_space.n, action_space.start
         if isinstance(space, rlbench.Discrete):
             table = np.zeros(space.n, dtype=np.int64)  # pi_0: the first action everywhere
-            policy: Policy = lambda observations, table=table: table[observations - space.start]
+            policy: Policy = table_policy(table, space.start)
         elif isinstance(space, rlbench.Box):
             policy = lambda observations: np.zeros(len(observations), dtype=np.int64)
         else:
@@ -207,16 +216,14 @@ def main(settings: Settings) -> None:
             if isinstance(space, rlbench.Discrete):
                 indexed = replace(samples, observations=samples.observations - space.start)
                 table = improve_table(table, indexed, actions_n)
-                improved = lambda observations, table=table: table[observations - space.start]
+                improved = table_policy(table, space.start)
             else:
                 improved = fit_linear_q(samples, space, actions_n, settings.features, settings.ridge)
             if np.array_equal(improved(samples.observations), policy(samples.observations)):
                 break  # the policy stopped changing
             policy = improved
         final = epsilon_greedy(best, settings.epsilon, actions_n, rng)
-        record = session.evaluate_batch(
-            lambda observations, episodes, step: final(observations) + session.action_space.start
-        )
+        record = session.evaluate_batch(lambda observations, episodes, step: final(observations) + actions_start)
     print(
         f"approximate policy iteration ({iteration} iterations, best on-policy score {best_score:.4f}): "
         f"server score {record['score']:.4f} on {record['problem']}"

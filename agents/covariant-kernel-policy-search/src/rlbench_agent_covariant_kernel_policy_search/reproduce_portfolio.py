@@ -305,7 +305,7 @@ def main() -> None:
         "kernel REINFORCE": [],
         "covariant kernel policy search": [],
     }
-    agents = {}
+    agents: dict[str, object] = {}
     for seed in SEEDS:
         for name, learn, settings in (
             ("kernel REINFORCE", kernel_reinforce.learn, REINFORCE),

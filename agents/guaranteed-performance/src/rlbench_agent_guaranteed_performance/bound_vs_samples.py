@@ -73,6 +73,14 @@ def optimum(problem: tuple[str, str]) -> tuple[float, int]:
     return float(model.start @ value), model.reward.size
 
 
+def found(pattern: str, output: str) -> re.Match[str]:
+    """The first match of `pattern` in an agent's output, which must have one."""
+    match = re.search(pattern, output)
+    if match is None:
+        raise RuntimeError(f"no {pattern!r} in the agent's output:\n{output}")
+    return match
+
+
 def score(record: dict) -> str:
     return f"{record['score']:.3f} ± {(record['ci95'][1] - record['ci95'][0]) / 2:.3f}"
 
@@ -91,7 +99,7 @@ def main() -> None:
                 n * (pairs + 1),
                 ["-m", "rlbench_agent_guaranteed_performance", "--samples-per-pair", str(n)],
             )
-            bound = float(re.search(r"expected return is >= (\S+)", output).group(1))
+            bound = float(found(r"expected return is >= (\S+)", output).group(1))
             print(f"| {n:,} | {record['samples_used']:,} | {bound:.4f} | {score(record)} | {best:.4f} |", flush=True)
     for name, problem in problems:
         best, _ = optimum(problem)
@@ -108,7 +116,7 @@ def main() -> None:
                     problem, "reset", budget, ["-m", "rlbench_agent_guaranteed_performance.mbie", "--final", final]
                 )
                 cells.append(score(record))
-            episodes, value = re.search(r"mbie: (\d+) episodes.*optimistic value (\S+)", output).groups()
+            episodes, value = found(r"mbie: (\d+) episodes.*optimistic value (\S+)", output).groups()
             random, _ = run(problem, "reset", budget, ["-m", "rlbench_agent_random"])
             print(
                 f"| {budget:,} | {episodes} | {float(value):.4f} | {cells[0]} | {cells[1]} | {score(random)} "

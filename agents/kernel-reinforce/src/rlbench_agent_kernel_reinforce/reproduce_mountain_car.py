@@ -344,7 +344,8 @@ def main() -> None:
             f"value iteration on {size} x {size}: {g['sweeps']} sweeps, mean V over the start states "
             f"{g['value_at_start']:.4f}"
         )
-    results, agents = {}, {}
+    results: dict[str, list[dict]] = {}
+    agents: dict[str, Agent] = {}
     for name, settings in RUNS.items():
         results[name] = []
         for seed in NAIVE_SEEDS if settings.variant == "naive" else SEEDS:

@@ -86,14 +86,18 @@ def simulate(session, act, who, episodes, seed):
     on, and the samples spent."""
     seeded = session.access == "seeded-generative"
     seeds = episode_seeds(seed, episodes, session.horizon) if seeded else None
-    states, observations = session.start_batch(seeds=seeds[:, 0]) if seeded else session.start_batch(len(who))
+    states, observations = (
+        session.start_batch(seeds=seeds[:, 0]) if seeds is not None else session.start_batch(len(who))
+    )
     returns, acted, spent = np.zeros(len(who)), np.zeros(session.observation_space.n, bool), len(who)
     running = np.arange(len(who))
     for t in range(session.horizon):
         if len(running) == 0:
             break
         acted[observations] = True
-        batch = session.sample_batch(states, act(who[running], observations), seeds[running, t + 1] if seeded else None)
+        batch = session.sample_batch(
+            states, act(who[running], observations), seeds[running, t + 1] if seeds is not None else None
+        )
         spent += len(running)
         returns[running] += session.discount**t * batch.rewards
         going = ~batch.terminal

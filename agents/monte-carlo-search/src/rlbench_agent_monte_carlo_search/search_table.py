@@ -23,6 +23,7 @@ import json
 import re
 import subprocess
 import sys
+from dataclasses import replace
 
 import numpy as np
 
@@ -82,6 +83,8 @@ def measure(problem: str, access: str, budget: int, options: list[str], seed: in
     )
     record = json.loads(result.stdout)
     line = re.search(r"(\d+) candidates, (\d+) survivors.*policy (\[.*\])", result.stderr)
+    if line is None:
+        raise RuntimeError(f"the agent printed no search summary:\n{result.stderr}")
     return record, exact_values(problem, np.array([json.loads(line[3])]))[0], int(line[1]), int(line[2])
 
 
@@ -159,14 +162,15 @@ def best_candidates(runs: int) -> None:
     mcs.race = no_race
     problem, (maze_budget, _) = "mccallum-maze-v1", MAZES["mccallum-maze-v1"]
     cases = [
-        (access, maze_budget, {"max_policies": 128, "max_rounds": 40}) for access in ("seeded-generative", "generative")
+        (access, maze_budget, mcs.Settings(max_policies=128, max_rounds=40))
+        for access in ("seeded-generative", "generative")
     ]
-    cases += [(access, budget, {}) for track, access, budget in TRACKS if track == problem]
+    cases += [(access, budget, mcs.Settings()) for track, access, budget in TRACKS if track == problem]
     print(f"{problem}: the best candidate's exact value (and how many candidates are optimal), --seed 0 .. {runs - 1}")
-    for access, budget, options in cases:
+    for access, budget, base in cases:
         cells = []
         for seed in range(runs):
-            settings = mcs.Settings(seed=seed, **options)
+            settings = replace(base, seed=seed)
             with rlbench.spawn(
                 [*SERVER, "serve", problem, "--budget", str(budget), "--seed", str(seed), "--eval-secret", SECRET],
                 access=access,

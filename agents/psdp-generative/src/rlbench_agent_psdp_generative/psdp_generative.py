@@ -158,7 +158,9 @@ class Simulator:
     """Batched rollouts through `start` and `sample`, counting the samples they cost."""
 
     def __init__(self, session: rlbench.Session, rng: np.random.Generator):
-        self.session, self.rng = session, rng
+        if not isinstance(session.action_space, Discrete):
+            raise SystemExit(f"psdp-generative needs Discrete actions, not {session.action_space}")
+        self.session, self.rng, self.actions = session, rng, session.action_space
         self.seeded = session.access == "seeded-generative"
         self.samples = 0
 
@@ -188,7 +190,7 @@ class Simulator:
 
     def action_values(self, policy: Policy, t: int, states, observations, rollouts: int, horizon: int) -> np.ndarray:
         """Q_t(s_i, a) for every drawn state and action: take a at t, then pi_{t+1}, ..., pi_{T-1}."""
-        n, actions = len(states), self.session.action_space.n
+        n, actions = len(states), self.actions.n
         pairs = n * rollouts  # each (state, rollout) is tried with every action, on shared seeds
         index = np.tile(np.repeat(np.arange(n), rollouts), actions)
         first = np.repeat(np.arange(actions), pairs)
@@ -215,7 +217,7 @@ def psdp_pass(
     """One backward sweep, t = T-1, ..., 0, on the baseline states mu[t], spending at most
     `allowance` samples when n is spread over the budget."""
     learner = LEARNERS[settings.learner]
-    actions = simulator.session.action_space.n
+    actions = simulator.actions.n
     new = Policy(features, horizon, actions)
     allowance += simulator.samples
     for t in reversed(range(horizon)):
@@ -237,6 +239,8 @@ def main(settings: Settings) -> None:
         raise SystemExit(
             f"psdp-generative: the learner is one of {sorted(LEARNERS)}, the baseline random-walk or uniform"
         )
+    if settings.iterations < 1:
+        raise SystemExit("psdp-generative: --iterations must be at least 1")
     with rlbench.connect() as session:
         if not includes(session.access, "generative"):
             raise SystemExit("psdp-generative needs the generative access model or a richer one")
@@ -282,6 +286,7 @@ def main(settings: Settings) -> None:
             if best_value is not None and value <= best_value:  # Algorithm 12: stop once a pass does not improve
                 break
             best, best_value = policy, value
+        assert best is not None  # the first pass always sets it, and there is one
         record = session.evaluate_batch(lambda observations, episodes, step: best.act(step, observations))
     print(
         f"psdp-generative ({settings.learner}, n={settings.states_per_step or 'spread'}, m={settings.rollouts_per_action}, "

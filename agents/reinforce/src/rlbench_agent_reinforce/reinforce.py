@@ -135,7 +135,9 @@ def take_checkpoint(session, policy: Policy, settings: Settings, rng, taken: int
 
 def gpomdp(session: rlbench.Session, policy: Policy, settings: Settings, rng: np.random.Generator) -> str:
     """GPOMDP / OLPOMDP along each instance's single life, for the life's whole length."""
-    n = session.instances
+    n, actions = session.instances, session.action_space
+    if not isinstance(actions, Discrete):
+        raise SystemExit(f"reinforce: needs Discrete actions, not {actions}")
     beta = session.discount if settings.trace_decay < 0 else settings.trace_decay
     observations = np.array(session.initial_observations)
     z = np.zeros((n, *policy.weights.shape))
@@ -146,7 +148,7 @@ def gpomdp(session: rlbench.Session, policy: Policy, settings: Settings, rng: np
         phi = policy.features(observations)
         p = softmax(phi @ policy.weights)
         a = draw(p, rng)
-        step = session.step_batch(a + session.action_space.start)
+        step = session.step_batch(a + actions.start)
         z = beta * z + scores(phi, a, p)
         b = average if settings.baseline else 0.0
         delta += np.tensordot(step.rewards - b, z, axes=1) / n

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Callable
 
 import numpy as np
 
@@ -72,6 +73,11 @@ def returns(
     return total
 
 
+def non_stationary(policy: np.ndarray, horizon: int) -> Callable[[np.ndarray, np.ndarray, int], np.ndarray]:
+    """`evaluate_batch`'s callback for policy[t][observation], pi_{T-1} past the horizon T."""
+    return lambda observations, episodes, step: policy[min(step, horizon - 1)][observations]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data-sets", type=int, default=len(SEEDS), help="data sets: server seeds 0 .. K-1")
@@ -80,7 +86,7 @@ def main() -> None:
         tables, discount, horizon = session.tables(), session.discount, session.horizon
     true_model = np.zeros((1, tables.num_states, tables.num_actions, tables.num_states))
     t = tables.transition
-    np.add.at(true_model, (0, t["state"], t["action"], t["next_state"]), t["probability"])
+    np.add.at(true_model[0], (t["state"], t["action"], t["next_state"]), t["probability"])
     true_reward, true_continues = np.asarray(tables.reward, float), (~np.asarray(tables.terminal)).astype(float)
     true_start = np.zeros(tables.num_states)
     np.add.at(true_start, tables.start["state"], tables.start["probability"])
@@ -91,7 +97,7 @@ def main() -> None:
     )
     paired = []
     for n in SAMPLES:
-        rows = {"robust PSDP": [], "certainty equivalence": []}
+        rows: dict[str, list[tuple[float, float, float, float]]] = {"robust PSDP": [], "certainty equivalence": []}
         for seed in seeds:
             for name, settings in (
                 ("robust PSDP", Settings(models=MODELS, samples_per_pair=n, seed=seed)),
@@ -103,9 +109,7 @@ def main() -> None:
                     access="generative",
                 ) as session:
                     policy, posterior = learn(session, settings)
-                    record = session.evaluate_batch(
-                        lambda observations, episodes, step, policy=policy: policy[min(step, horizon - 1)][observations]
-                    )
+                    record = session.evaluate_batch(non_stationary(policy, horizon))
                 held_out = posterior.draw(HELD_OUT, np.random.default_rng(10_000 + seed))
                 continues = (~posterior.counts.terminal).astype(float)
                 judged = returns(held_out, posterior.reward(), continues, posterior.start(), policy, discount)

@@ -89,7 +89,7 @@ def divergence_evaluations(model: rvi.Model, chosen: rvi.UncertaintySet) -> floa
 
 def generic_seconds_per_row(model: rvi.Model, sets: dict) -> dict[str, float]:
     """One backup's inner problems solved row by row with linprog (interval) and SLSQP (KL(N||P))."""
-    values = np.random.default_rng(1).random(model.reward.shape[0])[model.next_state[:GENERIC_ROWS]]
+    values = np.random.default_rng(1).random(len(model.reward))[model.next_state[:GENERIC_ROWS]]
     interval = sets["interval"]
     start = time.perf_counter()
     for row in range(GENERIC_ROWS):
@@ -128,7 +128,6 @@ def main() -> None:
         "| divergence evaluations per row, KL(N||P) / KL(P||N) |"
     )
     print("|---" * 9 + "|")
-    generic = None
     for seed, states in enumerate(SIZES):
         model = random_mdp(states, seed)
         sets = the_sets(model)
@@ -142,9 +141,8 @@ def main() -> None:
             + " | ".join(f"{seconds[name] / seconds['plain']:.1f}" for name in names[1:])
             + f" | {evaluations[0]:.1f} / {evaluations[1]:.1f} |"
         )
-        if states == SIZES[-1]:
-            generic = generic_seconds_per_row(model, sets)
-            plain_per_row = seconds["plain"] / HORIZON / len(model.nominal)
+    generic = generic_seconds_per_row(model, sets)  # on the largest MDP, the loop's last
+    plain_per_row = seconds["plain"] / HORIZON / len(model.nominal)
     print(
         f"\nGeneric solvers, one row at a time ({GENERIC_ROWS} rows of the {SIZES[-1]}-state MDP): linprog "
         f"{generic['linprog'] * 1e3:.2f} ms per row, SLSQP {generic['SLSQP'] * 1e3:.2f} ms per row; plain value "

@@ -100,10 +100,13 @@ def sample_in_chunks(session: rlbench.Session, states: np.ndarray, actions: np.n
     )
 
 
-def learn_model(session: rlbench.Session, rng: np.random.Generator):
+def learn_model(session: rlbench.Session, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Rewards, next cells and top-reached flags of shape (cells, actions, SAMPLES), the samples
     stratified over the finest sub-cells (so every coarser split groups them evenly too)."""
-    actions = session.action_space.n
+    space = session.action_space
+    if not isinstance(space, rlbench.Discrete) or space.start:  # the action indices are sent as they are
+        raise ValueError(f"{PROBLEM}: the model needs Discrete actions from 0, not {space}")
+    actions = space.n
     states, _ = states_in_cells(rng, SAMPLES, max(SUBDIVISIONS))
     states = np.repeat(states, actions, axis=0)
     chosen = np.tile(np.arange(actions), len(states) // actions)
@@ -215,7 +218,7 @@ def main() -> None:
     for r in results.values():
         r["server"] = server_score(np.array(r["policy"]))
     print(f"| {PROBLEM} | " + " | ".join(results) + " |\n|---|" + "---|" * len(results))
-    rows = {
+    rows: dict[str, list[str]] = {
         "server score from the start states": [],
         "mean planned value over the cells": [],
         "mean simulated return over the cells": [],

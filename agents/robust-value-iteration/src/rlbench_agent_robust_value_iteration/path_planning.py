@@ -99,7 +99,7 @@ def walks_into_obstacle(model: Model, grid: Grid, policy: np.ndarray) -> tuple[i
 def berth(model: Model, grid: Grid, policies: dict) -> str:
     """With the obstacle standing still on each free cell in turn: how close each plan's path from R comes to it."""
     robot, goal = grid.find("R"), grid.find("G")
-    gaps = {name: [] for name in policies}
+    gaps: dict[str, list[int]] = {name: [] for name in policies}
     for obstacle in grid.cells:
         if obstacle in (robot, goal):
             continue

@@ -54,13 +54,15 @@ from __future__ import annotations
 import math
 import os
 import sys
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import NoReturn
+from typing import Any, NoReturn, Protocol
 
 import numpy as np
 
 import rlbench
 from rlbench.protocol.access import includes
+from rlbench.protocol.spaces import Space
 
 LEAF_SIZE = 32
 """Centres per KD-tree leaf (at most); leaves are summed exactly unless the whole leaf is within tolerance."""
@@ -340,10 +342,40 @@ class Episode:
     rewards: np.ndarray  # r_t, (T,)
 
 
+class LearnerSession(Protocol):
+    """What the learner uses of a session: an rlbench.Session, or a wrapper that budgets one (the
+    mountain-car case study's TrainingBudget)."""
+
+    @property
+    def access(self) -> str: ...
+    @property
+    def action_space(self) -> Space: ...
+    @property
+    def observation_space(self) -> Space: ...
+    @property
+    def welcome(self) -> dict: ...
+    @property
+    def instances(self) -> int: ...
+    @property
+    def discount(self) -> float: ...
+    @property
+    def horizon(self) -> int: ...
+    @property
+    def remaining(self) -> int: ...
+    @property
+    def checkpoint_cost(self) -> int: ...
+    def afford(self, samples: int) -> None: ...
+    def reset_batch(self, instances=None) -> tuple[np.ndarray, np.ndarray]: ...
+    def step_batch(self, actions) -> rlbench.StepBatch: ...
+    def evaluate_batch(
+        self, policy: Callable[[np.ndarray, np.ndarray, int], Any], *, checkpoint: bool = False
+    ) -> dict: ...
+
+
 class Agent:
     """The session, the policy pi_f and the bookkeeping shared by both schedules."""
 
-    def __init__(self, session: rlbench.Session, settings: Settings):
+    def __init__(self, session: LearnerSession, settings: Settings):
         self.session, self.settings = session, settings
         self.rng = np.random.default_rng(settings.seed)
         space = session.action_space
@@ -494,7 +526,7 @@ class Agent:
         return episode
 
 
-def learn(session: rlbench.Session, settings: Settings) -> tuple[Agent, dict]:
+def learn(session: LearnerSession, settings: Settings) -> tuple[Agent, dict]:
     """Gradient steps until `gradient_steps` or the budget runs out, then the server's evaluation."""
     if not includes(session.access, "reset"):
         fail(f"needs episodes (the reset access model or a richer one), not {session.access}")
