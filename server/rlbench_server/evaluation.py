@@ -132,6 +132,8 @@ class Provenance:
     opening: Opening
     session: bytes
     started: float
+    commitment: str
+    """SHA-256 of the evaluation secret and session: revealing the secret later proves the seeds."""
 
 
 def result_record(origin: Provenance, budget: Budget, checkpoints: list[dict], outcome: dict[str, Any]) -> dict:
@@ -158,7 +160,7 @@ def result_record(origin: Provenance, budget: Budget, checkpoints: list[dict], o
         "checkpoints": [{key: c[key] for key in ("samples_used", "score", "ci95", "episodes")} for c in checkpoints],
         "instances": origin.opening.instances,
         "training_seed": origin.config.seed,
-        "eval_seed_commitment": EvaluationSeeds(origin.config.eval_secret, origin.session).commitment,
+        "eval_seed_commitment": origin.commitment,
         "session": origin.session.hex(),
         "wall_time_s": time.monotonic() - origin.started,
         **provenance(),
@@ -254,6 +256,7 @@ def check_reply_limits(hosted: Hosted, config: SessionConfig) -> None:
         Opening(PROTOCOL_VERSIONS[-1], "seeded-generative", config.max_instances),
         bytes(8),
         time.monotonic(),
+        "sha256:" + "0" * 64,
     )
     checkpoints = [{"samples_used": largest, "score": 0.5, "ci95": [0.5, 0.5], "episodes": episodes}]
     outcome = {"criterion": "discounted_return", "returns": [0.5] * episodes}

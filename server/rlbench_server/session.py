@@ -56,6 +56,8 @@ class Session:
     """The protocol, access model and instances the hello opened (set at hello)."""
     episodes: Episodes
     """The instances' hidden states under reset and trace (set at hello)."""
+    origin: evaluation.Provenance
+    """What the result record says of this session besides its score (set at hello)."""
 
     def __init__(self, hosted: Hosted, config: SessionConfig, number: int = 0):
         """`number` counts the sessions of one server; with the secret it fixes the session id."""
@@ -67,7 +69,6 @@ class Session:
         self.budget = Budget(config.budget)
         self.scoring = evaluation.Scoring(hosted, config, self.id)
         self.generator = training_generator(config.eval_secret, self.id, config.seed)
-        self._started = time.monotonic()
         self._id: Any = NO_ID
         """The `id` of the request being answered, copied into its reply."""
         self._encoded: tuple[dict, bytes] | None = None
@@ -179,7 +180,9 @@ class Session:
             )
         else:
             self.episodes = Episodes(self.hosted, self.generator, opening.instances)
-        self._started = time.monotonic()
+        self.origin = evaluation.Provenance(
+            self.hosted, self.config, opening, self.id, time.monotonic(), self.scoring.seeds.commitment
+        )
         self._step_refusable = handshake.step_reply_bound(self.hosted, opening.instances) > self.config.max_reply
         self._rewind_point()
         welcome = handshake.welcome(self.hosted, self.config, self.id, self.offered, opening)
@@ -281,17 +284,14 @@ class Session:
     def _evaluate(self, message: dict) -> dict:
         if self.phase == "evaluating":
             raise OutOfSequence("evaluation is already running: answer its 'observe' with 'act'")
-        reply = self.scoring.evaluate(message, self.budget, self.episodes, self._provenance())
+        reply = self.scoring.evaluate(message, self.budget, self.episodes, self.origin)
         self.phase = "evaluating" if self.scoring.running is not None else "finished"
         return reply
 
     def _act(self, message: dict) -> dict:
         if self.phase != "evaluating":
             raise OutOfSequence("'act' answers an 'observe' and is only valid during evaluation")
-        reply = self.scoring.act(message, self.budget, self._provenance())
+        reply = self.scoring.act(message, self.budget, self.origin)
         if self.scoring.running is None:
             self.phase = "finished" if self.scoring.record is not None else "open"
         return reply
-
-    def _provenance(self) -> evaluation.Provenance:
-        return evaluation.Provenance(self.hosted, self.config, self.opening, self.id, self._started)

@@ -24,6 +24,10 @@ from rlbench_server.ladder.environment import EnvironmentsMoved
 from rlbench_server.ladder.hosted import Hosted
 from rlbench_server.problem import TransitionBatch
 
+NO_INSTANCES = np.zeros(0, dtype=np.int64)
+NO_INSTANCES.flags.writeable = False
+"""No instance restarted: the reset model's every step, without an array allocated per step."""
+
 
 class Step(NamedTuple):
     """One drawn step of every instance, not yet committed."""
@@ -94,7 +98,7 @@ class Episodes:
             self.environments_moved()
             raise
         truncated = self.clock.truncated(batch.terminal)
-        restarted = (batch.terminal | truncated).nonzero()[0] if self.restarts else np.zeros(0, dtype=np.int64)
+        restarted = (batch.terminal | truncated).nonzero()[0] if self.restarts else NO_INSTANCES
         observations, restart_states = batch.observations, None
         if len(restarted):  # drawn before committing, like the step itself
             restart_states, first_observations = self.draw_starts(len(restarted))
