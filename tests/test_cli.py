@@ -179,3 +179,22 @@ def test_an_installed_package_adds_a_subcommand_and_without_it_there_is_none(mon
     monkeypatch.setattr(cli, "entry_points", lambda group: [])
     missing = runner.invoke(cli.main, ["hello"])
     assert missing.exit_code == 2 and "No such command 'hello'" in missing.output
+
+
+def test_an_installed_command_that_fails_to_import_says_so_in_one_line_and_help_still_works(monkeypatch):
+    class Broken:  # an entry point whose module raises on import
+        name = "broken"
+        value = "broken_package.cli:command"
+
+        def load(self):
+            raise ImportError("cannot import name 'tie_groups'")
+
+    monkeypatch.setattr(cli, "entry_points", lambda group: [Broken()] if group == cli.COMMAND_GROUP else [])
+    runner = CliRunner()
+    listed = runner.invoke(cli.main, ["--help"])
+    assert listed.exit_code == 0 and "broken" in listed.output and "run" in listed.output
+    used = runner.invoke(cli.main, ["broken", "--some-option", "x"])
+    assert used.exit_code == 1
+    assert used.output.strip() == (
+        "Error: the command 'broken' (broken_package.cli:command) does not load: ImportError: cannot import name 'tie_groups'"
+    )

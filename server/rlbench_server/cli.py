@@ -193,8 +193,27 @@ class _Commands(click.Group):
     def get_command(self, ctx: click.Context, cmd_name: str) -> click.Command | None:
         command = super().get_command(ctx, cmd_name)
         if command is None and (entry := _installed_commands().get(cmd_name)) is not None:
-            command = entry.load()
+            try:
+                command = entry.load()
+            except Exception as error:  # a broken plugin must not take `rlbench --help` down with it
+                command = _unloadable(cmd_name, entry, error)
         return command
+
+
+def _unloadable(name: str, entry: EntryPoint, error: Exception) -> click.Command:
+    """A stand-in for an installed command that fails to import: using it says why, in one line."""
+    why = f"the command {name!r} ({entry.value}) does not load: {type(error).__name__}: {error}"
+
+    def fail(args: tuple[str, ...]) -> None:
+        raise click.ClickException(why)
+
+    return click.Command(
+        name,
+        callback=fail,
+        help=why,
+        params=[click.Argument(["args"], nargs=-1, type=click.UNPROCESSED)],
+        context_settings={"ignore_unknown_options": True},
+    )
 
 
 def _installed_commands() -> dict[str, EntryPoint]:
