@@ -70,7 +70,8 @@ class CartPole(GenerativeProblem):
 
     ## Start, termination, truncation
     Each state variable starts Uniform[-0.05, 0.05]. The episode terminates when |x'| > 2.4 or
-    |theta'| > 12 degrees, and is truncated after `horizon` = 500 steps. Discount 1.
+    |theta'| > 12 degrees, and is truncated after `horizon` = 500 steps. Discount 1. Every
+    termination (the pole fell or the cart left the track) is a failure (`terminal_is_failure`).
 
     ## Source
     Barto, Sutton & Anderson (1983); the equations, constants, start and termination of
@@ -79,11 +80,13 @@ class CartPole(GenerativeProblem):
     and returns float32 observations; here the state is float64 and observations are float32.
 
     ## Version history
-    - v1: first version.
+    - v1: first version. Its failures (every termination) were declared later without a version bump:
+      it is metadata for the result record and changes no dynamics.
     """
 
     id = "cart-pole"
     version = 1
+    terminal_is_failure = True
     state_space = Box(-BOUNDS, BOUNDS)
     observation_space = Box(-BOUNDS.astype(np.float32), BOUNDS.astype(np.float32))
     action_space = Discrete(2)

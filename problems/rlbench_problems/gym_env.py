@@ -132,12 +132,16 @@ class GymClassicControl(GenerativeProblem):
     ## Episodes
     As for every `gym:` problem: Gymnasium's time limit is removed and the server truncates
     at `horizon` (the registered `max_episode_steps` unless given); `discount` defaults to 1.
+    CartPole's every termination (the pole fell) is a failure in the result record; the others
+    terminate at a goal (MountainCar, Acrobot) or never (Pendulum) and declare no failures.
 
     ## Source
     Gymnasium (Farama Foundation), classic_control environments of the installed version.
 
     ## Version history
     - v1: first version. The problem's version is the environment's registered version.
+      CartPole's failures were declared later without a version bump: metadata for the result
+      record, no change of dynamics.
     """
 
     def __init__(self, env_id: str, horizon: int | None = None, discount: float = 1.0, **make_kwargs):
@@ -153,6 +157,7 @@ class GymClassicControl(GenerativeProblem):
             "summary",
         ):
             setattr(self, name, getattr(gym, name))
+        self.terminal_is_failure = gym._spec.name == "CartPole"  # the pole fell; the others terminate at a goal
         low, high = CLASSIC_STATE_BOUNDS[gym._spec.name]
         self.state_space = spaces.Box(np.array(low), np.array(high))
         self._env = gym._make().unwrapped

@@ -199,6 +199,7 @@ class HelicopterHover(GenerativeProblem):
     body-frame position error beyond 20 m, of the body velocity beyond 10 m/s, of the rates
     beyond 4 pi rad/s, or |q_w| < cos(15 deg) (attitude more than 30 degrees from level-
     facing-north, yaw included). It is truncated after `horizon` = 6000 steps (10 minutes).
+    Every termination is a crash: a failure in the result record (`terminal_is_failure`).
     Discount gamma = 0.95.
 
     ## Randomness
@@ -221,11 +222,13 @@ class HelicopterHover(GenerativeProblem):
     public). A client-supplied quaternion is normalised first (zero norm: identity).
 
     ## Version history
-    - v1: first version.
+    - v1: first version. Its failures (every termination) were declared later without a version bump:
+      it is metadata for the result record and changes no dynamics.
     """
 
     id = "helicopter-hover"
     version = 1
+    terminal_is_failure = True
     state_space = Box(
         np.concatenate(
             [

@@ -66,7 +66,7 @@ class MountainCarThesis(GenerativeProblem):
     - x' >= 0.5 (the top): reward +1, terminal.
     - otherwise reward 0.
     The two cannot happen on the same step. The terminal next state is returned as computed
-    ([-1.2, 0] or [0.5, v']).
+    ([-1.2, 0] or [0.5, v']). Ending at the wall is a failure (`failed`), the top is not.
 
     ## Start, discount, truncation
     x0 ~ Uniform[-0.6, -0.4], v0 = 0 (mountain-car-v1's start). Discount gamma = 0.99:
@@ -81,7 +81,8 @@ class MountainCarThesis(GenerativeProblem):
     dynamics' wall contact x' == -1.2 (which the standard problem treats as an inelastic stop).
 
     ## Version history
-    - v1: first version.
+    - v1: first version. Its failures (the wall) were declared later without a version bump: it is
+      metadata for the result record and changes no dynamics.
     """
 
     id = "mountain-car-thesis"
@@ -95,6 +96,9 @@ class MountainCarThesis(GenerativeProblem):
 
     def start(self, rng):
         return _STANDARD.start(rng)
+
+    def failed(self, states):
+        return states[:, 0] == MIN_POSITION
 
     def sample(self, state, action, rng):
         position, velocity = step(float(state[0]), float(state[1]), action)

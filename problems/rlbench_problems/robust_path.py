@@ -68,6 +68,7 @@ class RobustPathPlanning(ExplicitProblem):
     ## Start, termination, truncation
     Robot at R, obstacle at O. Reaching the goal (unless the obstacle is there too: that is a
     collision), or the after-collision state, ends the episode; episodes are truncated after `horizon` = 100 steps. Discount gamma = 1.
+    Ending in the after-collision state is a failure (`failed`), at the goal is not.
 
     ## Source
     Thesis section 9.5.1 (Bagnell, after the CARMEN planner of Montemerlo et al.): the 8-connected
@@ -75,7 +76,8 @@ class RobustPathPlanning(ExplicitProblem):
     collision penalty and both nominal models are our reconstruction; the thesis gives none.
 
     ## Version history
-    - v1: first version.
+    - v1: first version. Its failures (collisions) were declared later without a version bump: it is
+      metadata for the result record and changes no dynamics.
     """
 
     id = "robust-path-planning"
@@ -95,6 +97,9 @@ class RobustPathPlanning(ExplicitProblem):
         self.after_collision = count * count
         self.state_space = self.observation_space = Discrete(count * count + 1)
         self.reward_range = (COLLISION_REWARD, 0.0)
+
+    def failed(self, states):
+        return states == self.after_collision
 
     def _find(self, mark: str) -> int:
         return next(self.index[(r, c)] for r, row in enumerate(LAYOUT) for c, m in enumerate(row) if m == mark)

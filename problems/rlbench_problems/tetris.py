@@ -167,7 +167,8 @@ class Tetris(GenerativeProblem):
     ## Start, discount, truncation
     The board starts empty with a uniformly drawn piece. Discount gamma = 1, so the score is
     the number of lines cleared; episodes are truncated after `horizon` = 1000 pieces (which
-    caps the score at 400 lines).
+    caps the score at 400 lines). The game over is the only termination, and a failure
+    (`terminal_is_failure`).
 
     ## Source
     Bertsekas & Tsitsiklis (1996), Neuro-Dynamic Programming, section 8.3; Kakade (2002), "A
@@ -177,11 +178,13 @@ class Tetris(GenerativeProblem):
     fixed by the version.
 
     ## Version history
-    - v1: first version.
+    - v1: first version. Its failures (the game over) were declared later without a version bump: it
+      is metadata for the result record and changes no dynamics.
     """
 
     id = "tetris"
     version = 1
+    terminal_is_failure = True
     state_space = STATE_SPACE
     observation_space = STATE_SPACE
     action_space = Discrete(ROTATIONS * WIDTH)

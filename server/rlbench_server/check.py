@@ -63,7 +63,7 @@ def _simulator(problem: Problem) -> GenerativeProblem:
 
 
 def check_metadata(problem: Problem) -> None:
-    """The id, version, discount, horizon and reward range are well formed."""
+    """The id, version, discount, horizon, reward range and failure declaration are well formed."""
     if not ID_PATTERN.match(getattr(problem, "id", "")):
         raise CheckFailed(
             f"id {getattr(problem, 'id', None)!r} is not lowercase words joined by '-' "
@@ -80,6 +80,8 @@ def check_metadata(problem: Problem) -> None:
     low, high = problem.reward_range
     if not low <= high:
         raise CheckFailed(f"reward_range {problem.reward_range} has low > high")
+    if problem.terminal_is_failure and problem.failed is not None:
+        raise CheckFailed("failures are declared twice: set terminal_is_failure or define failed(states), not both")
     names = ("observation_space", "action_space") + (
         () if isinstance(problem, EnvironmentProblem) else ("state_space",)
     )

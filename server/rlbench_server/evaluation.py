@@ -33,6 +33,12 @@ CHECKPOINT_SEED_OFFSET = 2**63
 CHECKPOINT_SEED_STRIDE = 2**32
 
 
+ENDINGS = ("episode_lengths", "mean_episode_length", "terminated", "truncated", "failures")
+"""How the scored episodes ended (SPEC.md 10): in every record, checkpoint records included."""
+CHECKPOINT_ENTRY = ("samples_used", "score", "ci95", "episodes", "terminated", "truncated", "failures")
+"""What the final record keeps of each checkpoint record: its summary, without per-episode lists."""
+
+
 class EvaluationSeeds:
     """Per-session evaluation seeds derived from a server-side secret.
 
@@ -85,6 +91,10 @@ class Evaluation:
         """gamma ** steps, the discount of each episode's next reward."""
         self.returns = np.zeros(count)
         self.done = np.zeros(count, dtype=bool)
+        self.terminated = np.zeros(count, dtype=bool)
+        """Which episodes ended in a terminal state (the others that are done reached H)."""
+        self.failed = np.zeros(count, dtype=bool)
+        """Which episodes ended in a state the problem declares a failure."""
 
     def most_samples(self) -> int:
         """The starts and steps these episodes can take at most (held for a checkpoint)."""
@@ -117,7 +127,23 @@ class Evaluation:
         batches.put(self.states, running, batch.states)
         problem.observation_space.put(self.observations, running, batch.observations)
         self.done[running] = batch.terminal | truncated
+        ended = np.flatnonzero(batch.terminal)
+        if len(ended):
+            self.terminated[running[ended]] = True
+            if self.hosted.declares_failures:
+                self.failed[running[ended]] = self.hosted.failed(batch.states, ended)
         return bool(self.done.all())
+
+    def endings(self) -> dict[str, Any]:
+        """How the finished episodes ended, for the record (SPEC.md 10): a done episode's clock has stopped."""
+        terminated = int(self.terminated.sum())
+        return {
+            "episode_lengths": self.clock.steps.tolist(),
+            "mean_episode_length": float(self.clock.steps.mean()),
+            "terminated": terminated,
+            "truncated": len(self.generators) - terminated,
+            "failures": int(self.failed.sum()) if self.hosted.declares_failures else None,
+        }
 
     def running_count(self) -> int:
         return int((~self.done).sum())
@@ -153,11 +179,12 @@ def result_record(origin: Provenance, budget: Budget, checkpoints: list[dict], o
         "ci95": ci95,
         "returns": outcome["returns"],
         "episodes": len(outcome["returns"]),
+        **{key: outcome[key] for key in ENDINGS},
         "samples_used": budget.used,
         "budget": budget.total,
         "counts": dict(budget.counts),
         "budget_refusals": budget.refusals,
-        "checkpoints": [{key: c[key] for key in ("samples_used", "score", "ci95", "episodes")} for c in checkpoints],
+        "checkpoints": [{key: c[key] for key in CHECKPOINT_ENTRY} for c in checkpoints],
         "instances": origin.opening.instances,
         "training_seed": origin.config.seed,
         "eval_seed_commitment": origin.commitment,
@@ -215,7 +242,8 @@ class Scoring:
         evaluation, self.running = self.running, None
         returns = evaluation.returns.tolist()
         if not evaluation.checkpoint:
-            return self.finish(origin, budget, {"criterion": "discounted_return", "returns": returns})
+            outcome = {"criterion": "discounted_return", "returns": returns, **evaluation.endings()}
+            return self.finish(origin, budget, outcome)
         budget.reserved = 0
         budget.spend("checkpoint", evaluation.samples())
         score, ci95 = mean_with_ci95(returns)
@@ -228,6 +256,7 @@ class Scoring:
             "ci95": ci95,
             "returns": returns,
             "episodes": len(returns),
+            **evaluation.endings(),
         }
         self.checkpoints.append(record)
         return {"type": "result", "record": record}
@@ -258,8 +287,15 @@ def check_reply_limits(hosted: Hosted, config: SessionConfig) -> None:
         time.monotonic(),
         "sha256:" + "0" * 64,
     )
-    checkpoints = [{"samples_used": largest, "score": 0.5, "ci95": [0.5, 0.5], "episodes": episodes}]
-    outcome = {"criterion": "discounted_return", "returns": [0.5] * episodes}
+    counts = {"terminated": episodes, "truncated": episodes, "failures": episodes}
+    checkpoints = [{"samples_used": largest, "score": 0.5, "ci95": [0.5, 0.5], "episodes": episodes, **counts}]
+    outcome = {
+        "criterion": "discounted_return",
+        "returns": [0.5] * episodes,
+        "episode_lengths": [hosted.problem.horizon] * episodes,
+        "mean_episode_length": 0.5,
+        **counts,
+    }
     replies: dict[str, dict] = {
         "observe": {
             "type": "observe",

@@ -16,7 +16,7 @@ sessions, budgets, seeds or evaluation.
 from __future__ import annotations
 
 import abc
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -64,6 +64,16 @@ class Problem(abc.ABC):
       discount: gamma in [0, 1]; evaluation scores the discounted return sum_t gamma^t r_t.
       horizon: episodes are truncated after this many steps (>= 1).
       reward_range: (low, high) bounds on one step's reward.
+
+    Failures (optional): which terminal states are failures (a crash, a fall, a game over), for
+    the result record's `failures` (SPEC.md 10). Declare at most one of these two; with neither
+    the problem declares no failures and the record says nil. They describe the states and change
+    no dynamics, so declaring them later needs no new version.
+      terminal_is_failure: True when every terminal state is a failure.
+      failed(states): for a batch of next states in which episodes terminated (a batch of
+        state_space, as `sample_batch` returns it: state indices for an explicit problem, the live
+        environments for an EnvironmentProblem), a bool array saying which are failures; for
+        problems that can also terminate in success (a goal).
     """
 
     id: str  # a class attribute, except for problems that take it from what they wrap (gym:)
@@ -79,6 +89,10 @@ class Problem(abc.ABC):
 
     kwargs: dict = {}
     """The keyword arguments the problem was made with (set by the registry; part of its identity)."""
+
+    terminal_is_failure: bool = False
+    failed: Callable[[Any], np.ndarray] | None = None
+    """See "Failures" above; a subclass overrides it with a method."""
 
     def name(self) -> str:
         """The versioned id, e.g. "mountain-car-v1"."""

@@ -319,6 +319,20 @@ pub struct Record {
     /// Per episode (per block under trace).
     pub returns: Vec<f64>,
     pub episodes: u64,
+    /// Each episode's length (`None` under trace, and from older servers), their mean (under
+    /// trace, of the episodes that ended; `None` if none did), and how the episodes ended.
+    #[serde(default)]
+    pub episode_lengths: Option<Vec<u64>>,
+    #[serde(default)]
+    pub mean_episode_length: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub terminated: Option<u64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub truncated: Option<u64>,
+    /// Terminated episodes whose terminal state the problem declares a failure; `None` when it
+    /// declares none (or the server is older).
+    #[serde(default)]
+    pub failures: Option<u64>,
     pub samples_used: u64,
     pub budget: u64,
     pub counts: Counts,

@@ -4,7 +4,9 @@
 the start distribution on `reset` and steps it with the session's own stream; an ended episode
 waits for its instance's next reset. `Life` is the trace model: the same, except that every
 instance starts at `hello` and an ended episode restarts at once (the world goes on), over one
-life of exactly L steps whose average reward is the score (SPEC.md 10).
+life of exactly L steps whose average reward is the score (SPEC.md 10); the record also says how
+the life's episodes ended. Episodes a failing live environment cut short ended neither way and
+are not counted.
 
 A step is drawn first (`advance`) and committed after (`commit`), so a refused reply changes
 nothing. A live environment that fails mid-step cannot be rewound: its episodes end, and under
@@ -134,8 +136,20 @@ class Life(Episodes):
         self.taken = 0
         self.block_rewards = np.zeros(min(blocks, length))
         """The rewards summed over each of the life's blocks, consecutive runs of about L / blocks steps."""
+        self.ended = self.ended_steps = 0
+        """How many episodes ended during the life, and their steps: a summary, so the record stays
+        small however long the life."""
+        self.terminated = self.failures = 0
+        """Of those episodes: how many entered a terminal state, and how many of these a failure."""
 
     def commit(self, step: Step) -> None:
+        if len(step.restarted):  # counted before the clocks restart
+            self.ended += len(step.restarted)
+            self.ended_steps += int(self.clock.steps[step.restarted].sum()) + len(step.restarted)
+            terminal = np.flatnonzero(step.batch.terminal)
+            self.terminated += len(terminal)
+            if len(terminal) and self.hosted.declares_failures:
+                self.failures += int(self.hosted.failed(step.batch.states, terminal).sum())
         super().commit(step)
         rewards = step.batch.rewards
         index = (self.taken + np.arange(len(rewards))) * len(self.block_rewards) // self.length
@@ -154,4 +168,9 @@ class Life(Episodes):
             "criterion": "average_reward",
             "returns": (self.block_rewards / np.diff(edges)).tolist(),
             "score": float(self.block_rewards.sum()) / self.length,
+            "episode_lengths": None,
+            "mean_episode_length": self.ended_steps / self.ended if self.ended else None,
+            "terminated": self.terminated,
+            "truncated": self.ended - self.terminated,
+            "failures": self.failures if self.hosted.declares_failures else None,
         }

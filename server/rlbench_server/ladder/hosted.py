@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import numpy as np
+
 from rlbench.protocol.access import derivable_from
 from rlbench.protocol.spaces import Space
 from rlbench_server.ladder.environment import EnvironmentBatches, EnvironmentDynamics
@@ -23,7 +25,8 @@ class Hosted:
     `problem` answers for identity and metadata (spaces, discount, horizon, rewards); `simulator`
     is the seeded generative model all dynamics come from, the problem itself or one derived from
     its richer description; `state_batches` takes and puts hidden states in a batch (the state
-    space's, or live environments'); `models` is every access model the server can offer.
+    space's, or live environments'); `models` is every access model the server can offer;
+    `declares_failures` whether the problem says which terminal states are failures (`failed`).
     """
 
     simulator: GenerativeProblem
@@ -56,3 +59,13 @@ class Hosted:
             if isinstance(self.simulator, EnvironmentDynamics)
             else self.simulator.state_space
         )
+        self.declares_failures = problem.terminal_is_failure or problem.failed is not None
+
+    def failed(self, states, terminated: np.ndarray) -> np.ndarray:
+        """Which of the `terminated` rows (indices) of a batch of next states are failures, one bool each.
+
+        Asked of the problem itself: a derived simulator carries its metadata, not its hooks.
+        """
+        if self.problem.failed is None:
+            return np.full(len(terminated), self.problem.terminal_is_failure)
+        return np.asarray(self.problem.failed(self.state_batches.take(states, terminated)), dtype=bool)
