@@ -4,7 +4,7 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
-LINTERS := ruff==0.17.8 mypy==2.5.0
+LINTERS := ruff==0.17.8 mypy==2.5.0 types-tqdm==4.70.0.20261217
 # Every folder of agents/ with a pyproject.toml is a Python package (an agent, or agents/shared);
 # those whose studies draw figures declare the extra `plots`, installed with them.
 AGENT_PACKAGES := $(patsubst %/pyproject.toml,%,$(wildcard agents/*/pyproject.toml))

@@ -1,6 +1,7 @@
-"""`rlbench leaderboard`: manifests, tracks, isolation, failure rows, resumption, Dask, statistics, output."""
+"""`rlbench leaderboard`: manifests, tracks, isolation, failure rows, resumption, Dask, output.
 
-import itertools
+The statistics, the rank rule, the figures and the page from synthetic rows: test_report.py."""
+
 import json
 import os
 import signal
@@ -10,19 +11,11 @@ import textwrap
 import time
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from rlbench_leaderboard import check_page, report
 from rlbench_leaderboard import engine as board
 from rlbench_leaderboard.manifest import load_agent, load_agents, load_tracks
-from rlbench_leaderboard.statistics import (
-    iqm,
-    optimality_gap,
-    probability_of_improvement,
-    stratified_bootstrap_ci,
-    tie_groups,
-)
 from rlbench_server import runner
 from rlbench_server.config import SessionConfig
 
@@ -142,9 +135,11 @@ CARGO = '[package]\nname = "agent"\nversion = "0.3.0"\nedition = "2021"\n'
 MANIFEST = 'name = "agent"\nlanguage = "any"\nrun = "./agent"\naccess = ["reset"]\n'
 
 
-def agent_folder(folder: Path, manifest: str, files: dict[str, str] | None = None) -> Path:
-    """A folder holding `agent.toml` and `files` ({name: text}); returns the manifest's path."""
-    folder.mkdir()
+def agent_folder(parent: Path, manifest: str, files: dict[str, str] | None = None) -> Path:
+    """`parent/agent/`, named as its manifest says, holding `agent.toml` and `files` ({name: text});
+    returns the manifest's path."""
+    folder = parent / "agent"
+    folder.mkdir(parents=True)
     for name, text in {"agent.toml": manifest, **(files or {})}.items():
         (folder / name).write_text(text)
     return folder / "agent.toml"
@@ -163,7 +158,7 @@ def test_a_version_in_the_manifest_beside_a_package_file_is_refused_naming_both(
     manifest = agent_folder(tmp_path / "agent", MANIFEST + 'version = "2.1"\n', {package_file: text})
     with pytest.raises(ValueError) as refused:
         load_agent(manifest)
-    assert str(manifest) in str(refused.value) and str(tmp_path / "agent" / package_file) in str(refused.value)
+    assert str(manifest) in str(refused.value) and str(manifest.parent / package_file) in str(refused.value)
 
 
 def test_an_agent_without_a_version_is_refused_naming_where_it_belongs(tmp_path):
@@ -389,40 +384,6 @@ def test_dask_gives_the_records_local_workers_give(arena, tmp_path):
     assert len({r["score"] for r in local}) > 1  # the seeds really did differ
 
 
-# ---- statistics, by hand ----------------------------------------------------------------------
-
-
-def test_iqm_is_the_mean_of_the_middle_half():
-    assert iqm([1, 2, 3, 4, 5, 6, 7, 8]) == 4.5  # mean of 3, 4, 5, 6
-    assert iqm([0, 0, 1, 100]) == 0.5  # mean of 0, 1
-    assert iqm([2.0, 4.0]) == 3.0  # nothing to trim from two
-
-
-def test_optimality_gap_and_probability_of_improvement_by_hand():
-    assert optimality_gap([0.5, 1.2, 0.0]) == pytest.approx((0.5 + 0.0 + 1.0) / 3)
-    # Track 1: 0.5 beats 0.4 and ties 0.5 -> (1 + 0.5) / 2; track 2: 0 beats nothing -> 0.
-    assert probability_of_improvement([[0.5], [0.0]], [[0.4, 0.5], [1.0]]) == pytest.approx((0.75 + 0.0) / 2)
-
-
-def test_the_stratified_bootstrap_interval_matches_the_exact_bootstrap_distribution():
-    strata = [[0.0, 1.0, 3.0], [10.0, 20.0]]
-    # Every resample: 3^3 choices in the first stratum times 2^2 in the second, all equally likely.
-    exact = np.array(
-        [np.mean(a + b) for a in itertools.product(strata[0], repeat=3) for b in itertools.product(strata[1], repeat=2)]
-    )
-    low, high = stratified_bootstrap_ci(strata, np.mean, repetitions=20000)
-    assert low == pytest.approx(np.percentile(exact, 2.5), abs=0.3)
-    assert high == pytest.approx(np.percentile(exact, 97.5), abs=0.3)
-    assert stratified_bootstrap_ci([[2.0, 2.0], [5.0]], iqm) == (3.0, 3.0)  # no spread, no width
-
-
-def test_overlapping_intervals_share_a_rank():
-    ranks = tie_groups(
-        [("a", 0.9, (0.8, 1.0)), ("b", 0.85, (0.7, 0.95)), ("c", 0.2, (0.1, 0.3)), ("d", 0.15, (0.05, 0.25))]
-    )
-    assert ranks == [(1, "a"), (1, "b"), (3, "c"), (3, "d")]
-
-
 # ---- output ---------------------------------------------------------------------------------------
 
 
@@ -434,48 +395,10 @@ def test_the_markdown_and_the_page_hold_a_table_per_track(arena):
     text = (out / "leaderboard.md").read_text()
     assert "## tiny-v3" in text and "| 1 | stay 1.2 (python) |" in text and "crash" in text
     page = (out / "index.html").read_text()
-    assert page.count("<table>") == 3 and "<svg" in page and "http" not in page  # no network dependencies
+    assert page.count("<table>") == 4  # across tracks, the track, the agents, the failures
+    assert '<img src="figures/track-tiny-v3.svg"' in page and (out / "figures/track-tiny-v3.svg").is_file()
+    assert "://" not in page  # no network dependencies
     assert report.per_track(rows, load_tracks(tracks)[0])[0].runs_ok == 2
-
-
-def test_a_detail_with_a_pipe_or_a_newline_cannot_break_the_markdown(arena):
-    track = load_tracks(arena()[1])[0]
-    row = {
-        "agent": "a",
-        "agent_version": "1",
-        "language": "c",
-        "track": "tiny",
-        "track_version": 3,
-        "seed": 0,
-        "status": "crash",
-        "detail": "exit | 3\n| injected | row |",
-        "normalised_score": None,
-        "score": None,
-        "samples_used": None,
-        "wall_time_s": None,
-        "eval_seed_commitment": None,
-        "checkpoints": [],
-    }
-    lines = [line for line in report.markdown([row], [track]).splitlines() if "exit" in line]
-    assert lines == ["| a | tiny | 0 | crash | -0.636 (floor) | exit \\| 3 \\| injected \\| row \\| |"]
-
-
-def test_a_row_run_without_the_sandbox_never_counts(arena):
-    track = load_tracks(arena()[1])[0]
-    row = {
-        "agent": "a",
-        "agent_version": "1",
-        "language": "c",
-        "track": "tiny",
-        "track_version": 3,
-        "seed": 0,
-        "status": "ok",
-        "detail": "",
-        "normalised_score": 1.0,
-        "score": 18.0,
-        "sandbox": False,
-    }
-    assert report.per_track([row], track) == [] and report.across_tracks([row], [track]) == []
 
 
 def test_checkpoints_become_learning_curves(arena):
@@ -494,11 +417,12 @@ def test_checkpoints_become_learning_curves(arena):
     assert [c["samples_used"] for c in row["checkpoints"]] == [10 * 101]
     assert row["checkpoints"][0]["normalised_score"] == pytest.approx((ALWAYS_STAY_TWO_STATE - 7) / 11, rel=1e-12)
     curve = report.learning_curves([row], load_tracks(tracks)[0])["learner"]
-    assert curve == [
-        (1010.0, pytest.approx((ALWAYS_STAY_TWO_STATE - 7) / 11)),
-        (1010.0, pytest.approx(row["normalised_score"])),
+    at_checkpoint, final = (ALWAYS_STAY_TWO_STATE - 7) / 11, row["normalised_score"]
+    assert curve == [  # one seed: its band is the point
+        pytest.approx((1010.0, at_checkpoint, at_checkpoint, at_checkpoint)),
+        pytest.approx((1010.0, final, final, final)),
     ]
-    assert "Learning curves" in (out / "index.html").read_text()
+    assert "Learning curves" in (out / "index.html").read_text() and (out / "figures/curves-tiny-v3.svg").is_file()
 
 
 def test_headless_chromium_renders_the_page(arena):

@@ -16,19 +16,27 @@ Only this process writes OUT: `results.jsonl` (one row per cell, failures includ
 timeout, memory, over_budget, build_failed), `cells/LABEL/agent.log`, `builds/`, and the
 tables. A row is one whole line written at once, and a line cut short by a kill is dropped on
 the next start, so a rerun resumes where the last one stopped: a cell whose key (agent, agent
-version, track, track version, seed) has a row is skipped.
+version, agent hash, track, track version, seed) has a row is skipped, unless asked to rerun
+failed cells or every cell; the file only grows, and of two rows with one key the later counts.
+A changed agent (a new hash) reruns, and its older rows stop counting (`current_rows`).
+
+Each row carries its provenance (when it ran, the git commit, the versions of the packages, the
+protocol, Python and numpy) and `command`, the `rlbench run` line that reproduces it, secret
+included: the secret is revealed once the cell is over, and with it every evaluation seed.
 """
 
 from __future__ import annotations
 
+import importlib.metadata
 import json
 import os
+import shlex
 import shutil
 import socket
 import stat
 import threading
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
@@ -56,7 +64,7 @@ class Cell:
 
     @property
     def key(self) -> tuple:
-        return (self.agent.name, self.agent.version, self.track.name, self.track.version, self.seed)
+        return (self.agent.name, self.agent.version, self.agent.hash, self.track.name, self.track.version, self.seed)
 
     @property
     def label(self) -> str:
@@ -78,7 +86,26 @@ class Arena:
 
 
 def row_key(row: dict) -> tuple:
-    return (row["agent"], row["agent_version"], row["track"], row["track_version"], row["seed"])
+    return (row["agent"], row["agent_version"], row.get("agent_hash"), row["track"], row["track_version"], row["seed"])
+
+
+def _slot(row: dict) -> tuple:
+    """What a row is the result of, whatever the agent's version: (agent, track, track version, seed)."""
+    return (row["agent"], row["track"], row["track_version"], row["seed"])
+
+
+def current_rows(rows: list[dict], agents: Iterable[Agent] = ()) -> list[dict]:
+    """The rows that count: one per (agent, track, track version, seed), the last written, and for
+    the `agents` given only rows of their current version and files (a changed agent's old rows
+    no longer count, whatever they scored)."""
+    current = {agent.name: (agent.version, agent.hash) for agent in agents}
+    latest: dict[tuple, dict] = {}
+    for row in rows:
+        if row["agent"] in current and (row["agent_version"], row.get("agent_hash")) != current[row["agent"]]:
+            continue
+        latest.pop(_slot(row), None)  # re-inserted: rows keep the order of their last run
+        latest[_slot(row)] = row
+    return list(latest.values())
 
 
 def grid(agents: Iterable[Agent], tracks: Iterable[Track], seeds: int | None = None) -> list[Cell]:
@@ -142,25 +169,29 @@ class _CappedLog:
         self._thread.join()
 
 
-def run_cell(cell: Cell, arena: Arena) -> dict:
-    """Run one cell and return its row (never raises for the agent's faults)."""
-    agent, track = cell.agent, cell.track
-    started = time.time()
-    config = SessionConfig(
+def _config(cell: Cell) -> SessionConfig:
+    track = cell.track
+    return SessionConfig(
         budget=track.budget,
         evaluation_episodes=track.episodes,
         seed=cell.seed,
         max_checkpoints=track.max_checkpoints,
         checkpoint_episodes=track.checkpoint_episodes,
     )
+
+
+def run_cell(cell: Cell, arena: Arena) -> dict:
+    """Run one cell and return its row (never raises for the agent's faults)."""
+    agent, track = cell.agent, cell.track
+    started = time.time()
     limits = Limits(memory_mb=track.memory_mb, max_processes=track.max_processes, time_limit_s=track.time_limit_s)
     log = _CappedLog(arena.out / CELL_FOLDER / cell.label / "agent.log")
     try:
         outcome = runner.run(
             track.problem,
             track.access,
-            list(agent.run),
-            config,
+            list(agent.command(track)),
+            _config(cell),
             kwargs=track.kwargs,
             limits=limits,
             cwd=agent.folder,
@@ -189,6 +220,60 @@ def run_cell(cell: Cell, arena: Arena) -> dict:
     return _row(cell, status, record, started, detail=detail)
 
 
+def reproduction(cell: Cell, secret: str | None) -> str:
+    """The shell command that runs `cell` again, sandboxed, with its limits (and, given the
+    revealed secret, its very evaluation episodes)."""
+    track, config = cell.track, _config(cell)
+    folder = (
+        Path(os.path.relpath(cell.agent.folder)) if cell.agent.folder.is_relative_to(Path.cwd()) else cell.agent.folder
+    )
+    options = ["--problem", track.problem, "--access", track.access]
+    if track.kwargs:
+        options += ["--kwargs", json.dumps(track.kwargs, sort_keys=True)]
+    options += [
+        *("--budget", str(config.budget), "--episodes", str(config.evaluation_episodes), "--seed", str(cell.seed)),
+        *(["--eval-secret", secret] if secret else []),
+        *("--max-checkpoints", str(config.max_checkpoints), "--checkpoint-episodes", str(config.checkpoint_episodes)),
+        *("--time-limit", f"{track.time_limit_s:g}", "--memory-mb", str(track.memory_mb)),
+        *("--max-processes", str(track.max_processes), "--json"),
+    ]
+    return f"cd {shlex.quote(str(folder))} && " + shlex.join(
+        ["rlbench", "run", *options, "--", *cell.agent.command(track)]
+    )
+
+
+def _leaderboard_version() -> str:
+    return importlib.metadata.version("rlbench-leaderboard")
+
+
+RECORD_FIELDS = (
+    "problem_id",
+    "problem_version",
+    "protocol_version",
+    "score",
+    "ci95",
+    "returns",
+    "samples_used",
+    "episode_lengths",
+    "mean_episode_length",
+    "terminated",
+    "truncated",
+    "failures",
+    "budget_refusals",
+    "sandbox",
+    "wall_time_s",
+    "session",
+    "eval_seed_commitment",
+    "eval_secret",
+    "git_commit",
+    "rlbench_version",
+    "server_version",
+    "python_version",
+    "numpy_version",
+)
+"""What a row copies from the cell's result record (None for a cell that wrote none)."""
+
+
 def _row(cell: Cell, status: str, record: dict | None, started: float, detail: str = "") -> dict:
     agent, track = cell.agent, cell.track
     record = record or {}
@@ -196,32 +281,27 @@ def _row(cell: Cell, status: str, record: dict | None, started: float, detail: s
     return {
         "agent": agent.name,
         "agent_version": agent.version,
+        "agent_hash": agent.hash,
         "language": agent.language,
+        "args": list(agent.args(track)),
         "track": track.name,
         "track_version": track.version,
         "seed": cell.seed,
         "status": status,
         "detail": detail,
         "problem": track.problem,
-        "problem_id": record.get("problem_id"),
-        "problem_version": record.get("problem_version"),
         "access": track.access,
-        "protocol_version": record.get("protocol_version"),
-        "score": record.get("score"),
-        "normalised_score": None if "score" not in record else track.normalise(record["score"]),
-        "returns": record.get("returns"),
-        "samples_used": record.get("samples_used"),
         "budget": track.budget,
+        **{name: record.get(name) for name in RECORD_FIELDS},
+        "normalised_score": None if "score" not in record else track.normalise(record["score"]),
         "checkpoints": [{**c, "normalised_score": track.normalise(c["score"])} for c in record.get("checkpoints", [])],
-        "budget_refusals": record.get("budget_refusals"),
-        "sandbox": record.get("sandbox"),
-        "wall_time_s": wall,
         "steps_per_s": record["samples_used"] / wall if wall else None,
+        "started_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(started)),
         "cell_time_s": time.time() - started,
         "hostname": socket.gethostname(),
-        "session": record.get("session"),
-        "eval_seed_commitment": record.get("eval_seed_commitment"),
-        "eval_secret": record.get("eval_secret"),
+        "log": f"{CELL_FOLDER}/{cell.label}/agent.log",
+        "leaderboard_version": _leaderboard_version(),
+        "command": reproduction(cell, record.get("eval_secret")),
     }
 
 
@@ -287,10 +367,13 @@ def _build_environment() -> dict[str, str]:
     return environment
 
 
-def pending(cells: list[Cell], out: Path) -> list[Cell]:
-    """The cells that `out` has no row for yet."""
-    done = {row_key(row) for row in read_rows(out)}
-    return [cell for cell in cells if cell.key not in done]
+def pending(cells: list[Cell], out: Path, *, rerun_failed: bool = False, force: bool = False) -> list[Cell]:
+    """The cells to run: those `out` has no row for yet; with `rerun_failed`, those whose row is
+    not ok too; with `force`, every one."""
+    if force:
+        return list(cells)
+    last = {row_key(row): row for row in read_rows(out)}
+    return [cell for cell in cells if cell.key not in last or (rerun_failed and last[cell.key]["status"] != "ok")]
 
 
 def run_grid(
@@ -299,9 +382,12 @@ def run_grid(
     *,
     workers: int = 1,
     dask_address: str | None = None,
-    progress: Callable[[int], None] = lambda done: None,
+    rerun_failed: bool = False,
+    force: bool = False,
+    progress: Callable[[dict], None] = lambda row: None,
 ) -> list[dict]:
-    """Run the cells not yet recorded in the arena, appending each row as it comes; returns the new rows.
+    """Run the cells `pending` picks, appending each row as it comes (and passing it to
+    `progress`); returns the new rows.
 
     An exception (Ctrl-C, SIGTERM turned into one) kills every cell still running here and records
     none of them: their rows would be the interruption's, not the agents'. (Cells on Dask workers
@@ -311,7 +397,7 @@ def run_grid(
     out.mkdir(parents=True, exist_ok=True)
     results_path = out / RESULTS_FILE
     _drop_partial_line(results_path)
-    todo = pending(cells, out)
+    todo = pending(cells, out, rerun_failed=rerun_failed, force=force)
     rows: list[dict] = []
     results = os.open(results_path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
     try:
@@ -320,7 +406,7 @@ def run_grid(
             os.write(results, (json.dumps(row) + "\n").encode())  # one write: a row is whole or absent
             os.fsync(results)
             rows.append(row)
-            progress(1)
+            progress(row)
 
         failures = build_agents({cell.agent for cell in todo}, arena)
         runnable = []
@@ -339,7 +425,14 @@ def run_grid(
     return rows
 
 
-def _execute(cells: list[Cell], arena: Arena, workers: int, dask_address: str | None):
+class SchedulerUnreachable(Exception):
+    """The Dask scheduler at the address given cannot be reached."""
+
+
+DASK_CONNECT_TIMEOUT_S = 20
+
+
+def _execute(cells: list[Cell], arena: Arena, workers: int, dask_address: str | None) -> Iterator[dict]:
     """Rows of `cells` as they finish: on local worker threads (each cell is two processes) or on Dask."""
     if not cells:
         return
@@ -347,7 +440,11 @@ def _execute(cells: list[Cell], arena: Arena, workers: int, dask_address: str | 
         from distributed import Client
         from distributed import as_completed as dask_completed
 
-        with Client(dask_address) as client:
+        try:
+            client = Client(dask_address, timeout=DASK_CONNECT_TIMEOUT_S)
+        except (OSError, TimeoutError, ValueError, TypeError) as error:
+            raise SchedulerUnreachable(f"cannot reach the Dask scheduler at {dask_address!r}: {error}") from None
+        with client:
             futures = client.map(run_cell, cells, arena=arena, pure=False)
             for future in dask_completed(futures):
                 yield future.result()

@@ -4,11 +4,29 @@ An agent in any language needs only a manifest: the runner builds it with its `b
 and runs it with its `run` command, both in the agent's folder. Its version is written once: in
 its package's `pyproject.toml` or `Cargo.toml` where it has one, else in the manifest. A track
 fixes everything a score depends on, so scores are only ever compared within one track and version.
+
+A manifest (unknown keys are refused, so a misspelt one never passes silently):
+
+    name = "psdp"                      # the folder's name too
+    language = "python"
+    description = "..."
+    build = ""                         # a shell command, run in the sandbox before any cell
+    run = "python -m rlbench_agent_psdp"
+    access = ["explicit"]              # the access models the agent supports
+    uses = ["../shared"]               # folders whose files count in the agent's hash besides its own
+    [tracks]                           # the tracks it enters (names or shell patterns)...
+    "mccallum-maze-explicit" = {}
+    "sutton-maze-explicit" = { args = ["--iterations", "3"] }    # ...and the arguments added there
+    [not-entered]                      # tracks its access models allow that it leaves, and why
+    "mountain-car-*" = "tabular: the observations are continuous"
 """
 
 from __future__ import annotations
 
 import fnmatch
+import functools
+import hashlib
+import os
 import re
 import shlex
 import sys
@@ -39,6 +57,14 @@ def _checked(pattern: re.Pattern, value, field: str, where: str) -> str:
     return value
 
 
+def _matching(entries: tuple[tuple[str, object], ...], name: str):
+    """The value of the entry for track `name`: an exact name wins over a pattern, else the first pattern."""
+    for key, value in entries:
+        if key == name:
+            return value
+    return next((value for key, value in entries if fnmatch.fnmatchcase(name, key)), None)
+
+
 @dataclass(frozen=True)
 class Agent:
     """One agent package, as its manifest describes it."""
@@ -50,11 +76,58 @@ class Agent:
     build: str
     run: tuple[str, ...]
     access: tuple[str, ...]
-    tracks: tuple[str, ...]
-    """Track names (or shell-style patterns) the agent enters, at access models it supports; "*" is every track."""
+    tracks: tuple[tuple[str, tuple[str, ...]], ...]
+    """(track name or shell-style pattern, the arguments added to `run` there) for each track entered."""
+    not_entered: tuple[tuple[str, str], ...] = ()
+    """(track name or pattern, why the agent does not enter it)."""
+    description: str = ""
+    uses: tuple[Path, ...] = ()
+    """Folders outside its own whose files it runs (shared agent code): they count in its hash."""
 
     def enters(self, track: Track) -> bool:
-        return track.access in self.access and any(fnmatch.fnmatchcase(track.name, p) for p in self.tracks)
+        return track.access in self.access and _matching(self.tracks, track.name) is not None
+
+    def args(self, track: Track) -> tuple[str, ...]:
+        """The arguments the agent gets on `track`, after its `run` command."""
+        return _matching(self.tracks, track.name) or ()
+
+    def command(self, track: Track) -> tuple[str, ...]:
+        return (*self.run, *self.args(track))
+
+    def why_not(self, track: Track) -> str | None:
+        """Why the agent does not enter `track`, or None when it does."""
+        if self.enters(track):
+            return None
+        if track.access not in self.access:
+            return f"it does not support the {track.access} access model"
+        return _matching(self.not_entered, track.name) or "no reason given in its manifest"
+
+    @functools.cached_property
+    def hash(self) -> str:
+        """SHA-256 over the agent's files (and those of the folders it `uses`): a changed agent reruns.
+        Computed once per process: the leaderboard stages a copy of the files it hashed."""
+        return files_hash([self.folder, *self.uses])
+
+
+IGNORED_PARTS = {"__pycache__", ".pytest_cache", ".mypy_cache", ".ruff_cache", "target", "build", ".git"}
+"""Build outputs and caches, which never count in an agent's hash: a build must not change it."""
+
+
+def files_hash(folders: list[Path]) -> str:
+    """ "sha256:" + the digest of every file's path (relative to its folder) and bytes, in sorted order."""
+    digest = hashlib.sha256()
+    for index, folder in enumerate(folders):
+        for root, subfolders, files in os.walk(folder):
+            subfolders[:] = sorted(d for d in subfolders if d not in IGNORED_PARTS and not d.endswith(".egg-info"))
+            for name in sorted(files):
+                path = Path(root, name)
+                if path.suffix == ".pyc" or path.is_symlink():
+                    continue
+                relative = f"{index}/{path.relative_to(folder).as_posix()}".encode()
+                digest.update(len(relative).to_bytes(8, "big") + relative)
+                content = path.read_bytes()
+                digest.update(len(content).to_bytes(8, "big") + content)
+    return "sha256:" + digest.hexdigest()
 
 
 @dataclass(frozen=True)
@@ -114,10 +187,63 @@ def _version(table: dict, manifest: Path) -> str:
     return _checked(VERSION, str(_required(table, "version", str(manifest))), "version", str(manifest))
 
 
+MANIFEST_KEYS = {
+    "name",
+    "version",
+    "language",
+    "description",
+    "build",
+    "run",
+    "access",
+    "uses",
+    "tracks",
+    "not-entered",
+}
+TRACK_ENTRY_KEYS = {"args"}
+
+
+def _refuse_unknown(table: dict, known: set[str] | tuple[str, ...], where: str) -> None:
+    unknown = sorted(set(table) - set(known))
+    if unknown:
+        raise ValueError(f"{where}: unknown keys {unknown}; known: {sorted(known)}")
+
+
+def _toml(path: Path) -> dict:
+    try:
+        return tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as error:
+        raise ValueError(f"{path}: not valid TOML: {error}") from None
+
+
+def _entered(value, where: str) -> tuple[tuple[str, tuple[str, ...]], ...]:
+    """`tracks`: a table of track name (or pattern) -> {args = [...]}, or a plain list of names."""
+    if isinstance(value, list):
+        value = {name: {} for name in value}
+    if not isinstance(value, dict):
+        raise ValueError(f"{where}: `tracks` must be a table of track names (or a list of them)")
+    entries = []
+    for name, entry in value.items():
+        if not isinstance(entry, dict):
+            raise ValueError(f"{where}: `tracks.{name}` must be a table, e.g. {{}} or {{ args = [...] }}")
+        _refuse_unknown(entry, TRACK_ENTRY_KEYS, f"{where}: tracks.{name}")
+        args = entry.get("args", [])
+        if not isinstance(args, list) or not all(isinstance(arg, str) for arg in args):
+            raise ValueError(f"{where}: `tracks.{name}.args` must be a list of strings")
+        entries.append((name, tuple(args)))
+    return tuple(entries)
+
+
+def _reasons(value, where: str) -> tuple[tuple[str, str], ...]:
+    if not isinstance(value, dict) or not all(isinstance(why, str) and why for why in value.values()):
+        raise ValueError(f"{where}: `not-entered` must map track names (or patterns) to the reason, a string")
+    return tuple(value.items())
+
+
 def load_agent(manifest: Path) -> Agent:
     """Read `agent.toml`; ValueError names the file and the field at fault."""
-    table = tomllib.loads(manifest.read_text())
     where = str(manifest)
+    table = _toml(manifest)
+    _refuse_unknown(table, MANIFEST_KEYS, where)
     access = tuple(_required(table, "access", where))
     unknown = [model for model in access if model not in ACCESS_MODELS]
     if unknown:
@@ -125,83 +251,111 @@ def load_agent(manifest: Path) -> Agent:
     run = shlex.split(_required(table, "run", where))
     if not run:
         raise ValueError(f"{where}: `run` is empty")
+    name = _checked(NAME, _required(table, "name", where), "name", where)
+    if name != manifest.parent.name:
+        raise ValueError(f"{where}: `name` = {name!r} must be its folder's name, {manifest.parent.name!r}")
+    folder = manifest.parent.resolve()
+    uses = tuple((folder / used).resolve() for used in table.get("uses", []))
+    missing = [str(used) for used in uses if not used.is_dir()]
+    if missing:
+        raise ValueError(f"{where}: `uses` names folders that do not exist: {missing}")
     return Agent(
-        name=_checked(NAME, _required(table, "name", where), "name", where),
+        name=name,
         version=_version(table, manifest),
         language=_checked(LANGUAGE, _required(table, "language", where), "language", where),
-        folder=manifest.parent.resolve(),
+        folder=folder,
         build=table.get("build", ""),
         run=tuple(run),
         access=access,
-        tracks=tuple(table.get("tracks", ["*"])),
+        tracks=_entered(table.get("tracks", ["*"]), where),
+        not_entered=_reasons(table.get("not-entered", {}), where),
+        description=str(table.get("description", "")),
+        uses=uses,
     )
 
 
-def _chosen(items: list, names: list[str] | None, kind: str, where: Path) -> list:
-    """The items with those names (all of them for None); ValueError names any that is missing."""
-    if not names:
-        return items
-    missing = set(names) - {item.name for item in items}
-    if missing:
-        raise ValueError(f"no {kind} named {', '.join(sorted(missing))} in {where}")
-    return [item for item in items if item.name in names]
-
-
 def load_agents(folder: Path, names: list[str] | None = None) -> list[Agent]:
-    """Every `folder/*/agent.toml`, or only those named; ValueError if two share a name."""
-    agents = [load_agent(path) for path in sorted(folder.glob("*/agent.toml"))]
-    seen: dict[str, Agent] = {}
-    for agent in agents:
-        if agent.name in seen:
-            raise ValueError(
-                f"two agents are named {agent.name!r}: {seen[agent.name].folder / 'agent.toml'} and "
-                f"{agent.folder / 'agent.toml'}; rename one"
-            )
-        seen[agent.name] = agent
-    return _chosen(agents, names, "agent", folder)
+    """The agents named (each `folder/NAME/agent.toml`; no other manifest is read), or every
+    `folder/*/agent.toml`; ValueError names the manifest at fault, or lists the agents on a miss."""
+    if names:
+        missing = [name for name in names if not (folder / name / "agent.toml").is_file()]
+        if missing:
+            known = sorted(path.parent.name for path in folder.glob("*/agent.toml"))
+            raise ValueError(f"no agent named {', '.join(missing)} in {folder}; the agents there: {', '.join(known)}")
+        return [load_agent(folder / name / "agent.toml") for name in dict.fromkeys(names)]
+    return [load_agent(path) for path in sorted(folder.glob("*/agent.toml"))]
 
 
-def load_tracks(path: Path, names: list[str] | None = None) -> list[Track]:
-    """The tracks of a tracks file, or only those named; ValueError on a malformed track."""
-    table = tomllib.loads(path.read_text())
+TRACK_FIELDS = (
+    "name",
+    "version",
+    "problem",
+    "access",
+    "budget",
+    "episodes",
+    "seeds",
+    "time_limit_s",
+    "memory_mb",
+    "random_score",
+    "best_score",
+    "worst_score",
+)
+OPTIONAL_TRACK_FIELDS = ("kwargs", "description", "max_processes", "max_checkpoints", "checkpoint_episodes")
+
+
+def _track(entry: dict, where: str) -> Track:
+    _refuse_unknown(entry, (*TRACK_FIELDS, *OPTIONAL_TRACK_FIELDS), where)
+    fields = {name: _required(entry, name, where) for name in TRACK_FIELDS}
+    _checked(NAME, fields["name"], "name", where)
+    track = Track(**fields, **{name: entry[name] for name in OPTIONAL_TRACK_FIELDS if name in entry})
+    if track.access not in ACCESS_MODELS:
+        raise ValueError(f"{where}: unknown access model {track.access!r}")
+    if track.seeds < MINIMUM_SEEDS:
+        raise ValueError(f"{where}: a track needs at least {MINIMUM_SEEDS} training seeds")
+    if track.best_score == track.random_score:
+        raise ValueError(f"{where}: best_score equals random_score, so scores cannot be normalised")
+    if not track.worst_score <= track.random_score < track.best_score:
+        raise ValueError(f"{where}: expected worst_score <= random_score < best_score")
+    return track
+
+
+def load_tracks(path: Path) -> list[Track]:
+    """Every track of a tracks file; ValueError names the track and the field at fault."""
+    table = _toml(path)
     if table.get("format") != 1:
         raise ValueError(f"{path}: expected `format = 1`")
+    _refuse_unknown(table, ("format", "track"), str(path))
     tracks: list[Track] = []
     for entry in table.get("track", []):
-        where = f"{path}: track {entry.get('name', '?')}"
-        fields = {
-            name: _required(entry, name, where)
-            for name in (
-                "name",
-                "version",
-                "problem",
-                "access",
-                "budget",
-                "episodes",
-                "seeds",
-                "time_limit_s",
-                "memory_mb",
-                "random_score",
-                "best_score",
-                "worst_score",
-            )
-        }
-        optional = {
-            name: entry[name]
-            for name in ("kwargs", "description", "max_processes", "max_checkpoints", "checkpoint_episodes")
-            if name in entry
-        }
-        _checked(NAME, fields["name"], "name", where)
-        track = Track(**fields, **optional)
-        if track.access not in ACCESS_MODELS:
-            raise ValueError(f"{where}: unknown access model {track.access!r}")
-        if track.seeds < MINIMUM_SEEDS:
-            raise ValueError(f"{where}: a track needs at least {MINIMUM_SEEDS} training seeds")
-        if track.best_score == track.random_score:
-            raise ValueError(f"{where}: best_score equals random_score, so scores cannot be normalised")
-        if not track.worst_score <= track.random_score < track.best_score:
-            raise ValueError(f"{where}: expected worst_score <= random_score < best_score")
+        track = _track(entry, f"{path}: track {entry.get('name', '?')}")
         if track.name in {t.name for t in tracks}:
-            raise ValueError(f"{where}: two tracks are named {track.name!r}")
+            raise ValueError(f"{path}: two tracks are named {track.name!r}")
         tracks.append(track)
-    return _chosen(tracks, names, "track", path)
+    return tracks
+
+
+def all_tracks(files: list[Path]) -> dict[Path, list[Track]]:
+    """The tracks of each file; ValueError if two files define one name (a name means one track)."""
+    found: dict[Path, list[Track]] = {}
+    where: dict[str, Path] = {}
+    for path in dict.fromkeys(files):
+        found[path] = load_tracks(path)
+        for track in found[path]:
+            if track.name in where:
+                raise ValueError(f"two tracks are named {track.name!r}: in {where[track.name]} and {path}")
+            where[track.name] = path
+    return found
+
+
+def find_tracks(files: list[Path], names: list[str]) -> list[Track]:
+    """The tracks named, by name or by the `NAME-vVERSION` the page shows, looked up in every file;
+    ValueError on a miss lists every track there is."""
+    tracks = [track for found in all_tracks(files).values() for track in found]
+    chosen = []
+    for name in dict.fromkeys(names):
+        match = next((t for t in tracks if name in (t.name, t.key)), None)
+        if match is None:
+            listing = "\n".join(f"  {t.key}  ({t.problem}, {t.access})" for t in tracks)
+            raise ValueError(f"no track named {name!r}; the tracks are:\n{listing}")
+        chosen.append(match)
+    return chosen
