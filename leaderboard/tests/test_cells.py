@@ -94,6 +94,28 @@ def test_per_track_arguments_come_from_the_exact_name_before_any_pattern(tmp_pat
     assert all(agent.enters(track) for track in (tiny, tidy, other))
 
 
+def test_a_track_entry_may_run_another_command_of_the_agent(tmp_path):
+    tracks = '[tracks]\n"tiny" = { run = "python other.py --fast", args = ["1"] }\n"*" = {}\n'
+    agent = load_agent(make_agent(tmp_path, "a", tracks=tracks) / "agent.toml")
+    assert agent.command(load_tracks_named(tmp_path, "tiny")) == ("python", "other.py", "--fast", "1")
+    assert agent.command(load_tracks_named(tmp_path, "other")) == ("python", "agent.py")
+    (tmp_path / "a" / "agent.toml").write_text(manifest("a", tracks='[tracks]\n"tiny" = { run = "" }\n'))
+    with pytest.raises(ValueError, match="`tracks.tiny.run` must be a non-empty command"):
+        load_agent(tmp_path / "a" / "agent.toml")
+
+
+def test_a_problem_file_is_named_relative_to_its_tracks_file(tmp_path):
+    (tmp_path / "problems").mkdir()
+    (tmp_path / "problems" / "tiger.pomdp").write_text("")
+    (tmp_path / "tracks").mkdir()
+    path = tmp_path / "tracks" / "t.toml"
+    path.write_text(TRACK.format(name="tiny").replace("kakade-two-state-v1", "file:../problems/tiger.pomdp"))
+    assert load_tracks(path)[0].problem == f"file:{tmp_path / 'problems' / 'tiger.pomdp'}"
+    path.write_text(TRACK.format(name="tiny").replace("kakade-two-state-v1", "file:../problems/lion.pomdp"))
+    with pytest.raises(ValueError, match="track tiny: no problem file .*lion.pomdp"):
+        load_tracks(path)
+
+
 def load_tracks_named(tmp_path: Path, name: str):
     path = tmp_path / f"{name}.toml"
     path.write_text(TRACK.format(name=name))

@@ -16,7 +16,8 @@ A manifest (unknown keys are refused, so a misspelt one never passes silently):
     uses = ["../shared"]               # folders whose files count in the agent's hash besides its own
     [tracks]                           # the tracks it enters (names or shell patterns)...
     "mccallum-maze-explicit" = {}
-    "sutton-maze-explicit" = { args = ["--iterations", "3"] }    # ...and the arguments added there
+    "sutton-maze-explicit" = { args = ["--iterations", "3"] }    # ...the arguments added there,
+    "tetris-reset" = { run = "python -m rlbench_agent_natural_policy_gradient.tetris_gradient" }  # ...or another command
     [not-entered]                      # tracks its access models allow that it leaves, and why
     "mountain-car-*" = "tabular: the observations are continuous"
 """
@@ -66,6 +67,14 @@ def _matching(entries: tuple[tuple[str, object], ...], name: str):
 
 
 @dataclass(frozen=True)
+class Entry:
+    """How an agent enters a track: its `run` command, or this one, followed by `args`."""
+
+    run: tuple[str, ...] | None = None
+    args: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
 class Agent:
     """One agent package, as its manifest describes it."""
 
@@ -76,8 +85,8 @@ class Agent:
     build: str
     run: tuple[str, ...]
     access: tuple[str, ...]
-    tracks: tuple[tuple[str, tuple[str, ...]], ...]
-    """(track name or shell-style pattern, the arguments added to `run` there) for each track entered."""
+    tracks: tuple[tuple[str, Entry], ...]
+    """(track name or shell-style pattern, how the agent runs there) for each track entered."""
     not_entered: tuple[tuple[str, str], ...] = ()
     """(track name or pattern, why the agent does not enter it)."""
     description: str = ""
@@ -89,10 +98,15 @@ class Agent:
 
     def args(self, track: Track) -> tuple[str, ...]:
         """The arguments the agent gets on `track`, after its `run` command."""
-        return _matching(self.tracks, track.name) or ()
+        return self._entry(track).args
 
     def command(self, track: Track) -> tuple[str, ...]:
-        return (*self.run, *self.args(track))
+        """What runs on `track`, in the agent's folder."""
+        entry = self._entry(track)
+        return (*(entry.run or self.run), *entry.args)
+
+    def _entry(self, track: Track) -> Entry:
+        return _matching(self.tracks, track.name) or Entry()
 
     def why_not(self, track: Track) -> str | None:
         """Why the agent does not enter `track`, or None when it does."""
@@ -199,7 +213,7 @@ MANIFEST_KEYS = {
     "tracks",
     "not-entered",
 }
-TRACK_ENTRY_KEYS = {"args"}
+TRACK_ENTRY_KEYS = {"run", "args"}
 
 
 def _refuse_unknown(table: dict, known: set[str] | tuple[str, ...], where: str) -> None:
@@ -215,8 +229,8 @@ def _toml(path: Path) -> dict:
         raise ValueError(f"{path}: not valid TOML: {error}") from None
 
 
-def _entered(value, where: str) -> tuple[tuple[str, tuple[str, ...]], ...]:
-    """`tracks`: a table of track name (or pattern) -> {args = [...]}, or a plain list of names."""
+def _entered(value, where: str) -> tuple[tuple[str, Entry], ...]:
+    """`tracks`: a table of track name (or pattern) -> {run = "...", args = [...]}, or a list of names."""
     if isinstance(value, list):
         value = {name: {} for name in value}
     if not isinstance(value, dict):
@@ -229,7 +243,12 @@ def _entered(value, where: str) -> tuple[tuple[str, tuple[str, ...]], ...]:
         args = entry.get("args", [])
         if not isinstance(args, list) or not all(isinstance(arg, str) for arg in args):
             raise ValueError(f"{where}: `tracks.{name}.args` must be a list of strings")
-        entries.append((name, tuple(args)))
+        run = None
+        if "run" in entry:
+            run = tuple(shlex.split(entry["run"])) if isinstance(entry["run"], str) else ()
+            if not run:
+                raise ValueError(f"{where}: `tracks.{name}.run` must be a non-empty command")
+        entries.append((name, Entry(run, tuple(args))))
     return tuple(entries)
 
 
@@ -303,9 +322,18 @@ TRACK_FIELDS = (
 OPTIONAL_TRACK_FIELDS = ("kwargs", "description", "max_processes", "max_checkpoints", "checkpoint_episodes")
 
 
-def _track(entry: dict, where: str) -> Track:
+FILE_SOURCE = "file:"
+
+
+def _track(entry: dict, where: str, folder: Path) -> Track:
     _refuse_unknown(entry, (*TRACK_FIELDS, *OPTIONAL_TRACK_FIELDS), where)
     fields = {name: _required(entry, name, where) for name in TRACK_FIELDS}
+    if isinstance(fields["problem"], str) and fields["problem"].startswith(FILE_SOURCE):
+        # A problem file is named relative to the tracks file, so tracks run from any folder.
+        path = (folder / fields["problem"][len(FILE_SOURCE) :]).resolve()
+        if not path.is_file():
+            raise ValueError(f"{where}: no problem file {path}")
+        fields["problem"] = FILE_SOURCE + str(path)
     _checked(NAME, fields["name"], "name", where)
     track = Track(**fields, **{name: entry[name] for name in OPTIONAL_TRACK_FIELDS if name in entry})
     if track.access not in ACCESS_MODELS:
@@ -327,7 +355,7 @@ def load_tracks(path: Path) -> list[Track]:
     _refuse_unknown(table, ("format", "track"), str(path))
     tracks: list[Track] = []
     for entry in table.get("track", []):
-        track = _track(entry, f"{path}: track {entry.get('name', '?')}")
+        track = _track(entry, f"{path}: track {entry.get('name', '?')}", path.parent)
         if track.name in {t.name for t in tracks}:
             raise ValueError(f"{path}: two tracks are named {track.name!r}")
         tracks.append(track)
