@@ -292,7 +292,7 @@ def test_each_finished_cell_is_a_progress_line(tmp_path):
 def test_an_agent_that_enters_no_chosen_track_is_told_why(tmp_path):
     make_agent(tmp_path / "agents", "a", tracks='[tracks]\n"other" = {}\n[not-entered]\n"tiny" = "not ready"\n')
     result = leaderboard(tmp_path)
-    assert "a enters none of the chosen tracks (tiny: not ready)" in result.stderr
+    assert "a enters none of the chosen tracks: tiny: not ready\n" in result.stderr
     assert "0 cells" in result.stderr
 
 

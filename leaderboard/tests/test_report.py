@@ -371,3 +371,18 @@ def test_headless_chromium_renders_a_synthetic_page_and_loads_every_figure(tmp_p
     assert check_page.figure_problems(page) == ["figure figures/profiles.svg is missing or not an SVG"]
     dom = check_page.render(page, tmp_path / "again.png")  # the browser, too, fails to decode it
     assert check_page.problems(dom, page.read_text()) == ["only 4 of 5 figures loaded"]
+
+
+def test_the_cost_table_puts_the_track_that_took_longest_first_with_its_share_and_slowest_cell():
+    rows = [
+        row("a", 0, cell_time_s=2.0),
+        row("b", 0, cell_time_s=4.0),
+        row("a", 0, track=OTHER, cell_time_s=14.0),
+        row("old", 0),  # a row from before cells were timed
+    ]
+    body = report.cost_cells(rows, [TINY, OTHER])
+    assert [[text for text, _ in cells] for cells in body] == [
+        ["other-v1", "1", "14", "70%", "14.0", "a"],
+        [TINY.key, "2", "6", "30%", "4.0", "b"],
+    ]
+    assert "## What the cells cost" in report.markdown(rows, [TINY, OTHER], report.standings(rows, [TINY, OTHER]))

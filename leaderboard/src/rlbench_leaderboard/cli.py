@@ -77,12 +77,17 @@ def _report_failures(rows: list[dict], out: Path) -> None:
 
 
 def _explain_empty(agents: list[Agent], tracks: list[Track], cells: list[engine.Cell]) -> None:
-    """Say why an agent chosen gets no cell: which tracks it leaves, and why."""
+    """Say why an agent chosen gets no cell: the reasons its manifest gives for the tracks at
+    access models it supports, and how many tracks are at models it does not."""
     busy = {cell.agent.name for cell in cells}
     for agent in agents:
-        if agent.name not in busy:
-            reasons = "; ".join(f"{track.name}: {agent.why_not(track)}" for track in tracks)
-            click.echo(f"{agent.name} enters none of the chosen tracks ({reasons})", err=True)
+        if agent.name in busy:
+            continue
+        reasons = [f"{t.name}: {agent.why_not(t)}" for t in tracks if t.access in agent.access]
+        others = sum(t.access not in agent.access for t in tracks)
+        if others:
+            reasons.append(f"{others} at access models it does not support ({', '.join(agent.access)} only)")
+        click.echo(f"{agent.name} enters none of the chosen tracks: {'; '.join(reasons)}", err=True)
 
 
 def _summary(rows: list[dict], tracks: list[Track], page: Path) -> dict:

@@ -419,6 +419,33 @@ def _cell(text) -> str:
     return " ".join(str(text).split()).replace("|", "\\|")
 
 
+COST_HEADER = ["track", "cells", "cell time (s)", "share", "slowest cell (s)", "slowest agent"]
+
+
+def cost_cells(rows: list[dict], tracks: list[Track]) -> list[list[Cell]]:
+    """Per track, slowest first: its cells and the seconds they took (each cell's start to its row),
+    its share of the total, and its slowest cell: where a board's time goes."""
+    timed = {t.key: [r for r in _of_track(rows, t) if r.get("cell_time_s") is not None] for t in tracks}
+    total = sum(r["cell_time_s"] for mine in timed.values() for r in mine) or 1.0
+    body = []
+    for key, mine in sorted(timed.items(), key=lambda item: -sum(r["cell_time_s"] for r in item[1])):
+        if not mine:
+            continue
+        seconds = sum(r["cell_time_s"] for r in mine)
+        slowest = max(mine, key=lambda r: r["cell_time_s"])
+        body.append(
+            [
+                (key, None),
+                (str(len(mine)), len(mine)),
+                (f"{seconds:.0f}", seconds),
+                (f"{seconds / total:.0%}", seconds / total),
+                (f"{slowest['cell_time_s']:.1f}", slowest["cell_time_s"]),
+                (slowest["agent"], None),
+            ]
+        )
+    return body
+
+
 def _markdown_table(header: list[str], body: Iterable[list[Cell]], empty: str = "no runs yet") -> list[str]:
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     rows = ["| " + " | ".join(_cell(text) for text, _ in cells) + " |" for cells in body]
@@ -440,6 +467,8 @@ def markdown(rows: list[dict], tracks: list[Track], ranked: Standings) -> str:
         lines += _markdown_table(TRACK_HEADER, [_track_cells(entries, e) for e in entries])
         if entries:
             lines += ["", f"![{track.key}]({FIGURES}/track-{track.key}.svg)"]
+    lines += ["", "## What the cells cost", "", COST_TEXT, ""]
+    lines += _markdown_table(COST_HEADER, cost_cells(rows, tracks))
     failures = _failures(rows, tracks)
     if failures:
         lines += ["", "## Runs that did not finish cleanly", ""]
@@ -596,6 +625,18 @@ def _agents_section(rows: list[dict], agents: list[Agent], out: Path) -> str:
     return f'<h2 id="agents">Agents</h2><table><thead><tr>{head}</tr></thead><tbody>{"".join(body)}</tbody></table>'
 
 
+COST_TEXT = (
+    "Seconds from each cell's start to its row (build, server, agent and evaluation), summed per track; "
+    "with several workers the board's wall time is about the total over the workers."
+)
+
+
+def _cost_section(rows: list[dict], tracks: list[Track]) -> str:
+    return f'<h2 id="cost">What the cells cost</h2><p>{_e(COST_TEXT)}</p>' + _table(
+        COST_HEADER, cost_cells(rows, tracks)
+    )
+
+
 def _failures_section(rows: list[dict], tracks: list[Track]) -> str:
     failures = _failures(rows, tracks)
     if not failures:
@@ -647,6 +688,7 @@ def page(
         + "".join(_track_section(rows, t, ranked.tracks[t.key], t.key in curves) for t in tracks)
         + _agents_section(rows, agents, out)
         + _failures_section(rows, tracks)
+        + _cost_section(rows, tracks)
         + f'<h2 id="runs">Every run ({len(rows)})</h2>{runs}'
         + f"<script>{SCRIPT}</script></body></html>\n"
     )
