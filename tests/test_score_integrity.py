@@ -668,13 +668,13 @@ def test_an_unsafe_agent_name_is_refused_naming_its_manifest(tmp_path, name):
     assert rows == [] and not out.exists() and not (tmp_path / "escape").exists()
 
 
-def test_two_agents_with_one_name_are_refused_naming_both_manifests(tmp_path):
+def test_two_agents_cannot_share_a_name_since_each_is_named_after_its_folder(tmp_path):
     folder = tmp_path / "agents"
     for home in ("first", "second"):
         make_agent(folder, home, "")
         manifest = folder / home / "agent.toml"
         manifest.write_text(manifest.read_text().replace(f'name = "{home}"', 'name = "twin"'))
-    with pytest.raises(ValueError, match="first/agent.toml and .*second/agent.toml"):
+    with pytest.raises(ValueError, match="first/agent.toml: `name` = 'twin' must be its folder's name, 'first'"):
         load_agents(folder)
     rows, out, result = leaderboard(tmp_path, {})
     assert result.returncode == 1 and "twin" in result.stderr and rows == [] and not out.exists()

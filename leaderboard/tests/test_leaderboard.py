@@ -395,7 +395,7 @@ def test_the_markdown_and_the_page_hold_a_table_per_track(arena):
     text = (out / "leaderboard.md").read_text()
     assert "## tiny-v3" in text and "| 1 | stay 1.2 (python) |" in text and "crash" in text
     page = (out / "index.html").read_text()
-    assert page.count("<table>") == 4  # across tracks, the track, the agents, the failures
+    assert page.count("<table>") == 5  # across tracks, the track, the agents, the failures, the cost
     assert '<img src="figures/track-tiny-v3.svg"' in page and (out / "figures/track-tiny-v3.svg").is_file()
     assert "://" not in page  # no network dependencies
     assert report.per_track(rows, load_tracks(tracks)[0])[0].runs_ok == 2
