@@ -1,5 +1,6 @@
 """The leaderboard's statistics, rank rule, figures, tables and page, from synthetic rows."""
 
+import csv
 import html
 import itertools
 import re
@@ -386,3 +387,21 @@ def test_the_cost_table_puts_the_track_that_took_longest_first_with_its_share_an
         [TINY.key, "2", "6", "30%", "4.0", "b"],
     ]
     assert "## What the cells cost" in report.markdown(rows, [TINY, OTHER], report.standings(rows, [TINY, OTHER]))
+
+
+def test_no_two_of_twenty_agents_share_a_colour():
+    palette = figures.colours(f"agent-{i}" for i in range(20))
+    assert len(set(palette.values())) == 20
+
+
+def test_cells_csv_holds_one_line_per_current_row_with_its_reproduction_command(tmp_path):
+    rows = [
+        row("a", 0, 0.25, cell_time_s=2.0, command="cd agents/a && rlbench run ... -- python agent.py"),
+        row("a", 1, status="crash", command='echo "quoted, with a comma"'),
+        row("a", 0, track=Track(**{**TINY.__dict__, "version": 99})),  # another version: not current
+    ]
+    report.write_cells(tmp_path / "cells.csv", rows, [TINY])
+    with open(tmp_path / "cells.csv", newline="") as handle:
+        lines = list(csv.DictReader(handle))
+    assert [(r["seed"], r["status"], r["normalised_score"]) for r in lines] == [("0", "ok", "0.25"), ("1", "crash", "")]
+    assert lines[1]["command"] == 'echo "quoted, with a comma"' and lines[0]["cell_time_s"] == "2.0"

@@ -23,8 +23,12 @@ Interval = tuple[float, tuple[float, float]]
 CurvePoint = tuple[float, float, float, float]
 """Samples used, the median normalised score over seeds, and the band around it (low, high)."""
 
-# matplotlib's tab10: distinguishable, and the colours readers of rliable's plots know.
-PALETTE = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22", "#17becf")
+# matplotlib's tab10 (the colours readers of rliable's plots know), then tab20's light shades:
+# twenty agents before a colour repeats (the board has seventeen).
+PALETTE = (
+    *("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22", "#17becf"),
+    *("#aec7e8", "#ffbb78", "#98df8a", "#ff9896", "#c5b0d5", "#c49c94", "#f7b6d2", "#c7c7c7", "#dbdb8d", "#9edae5"),
+)
 SVG_SALT = "rlbench-leaderboard"  # svg.hashsalt: fixed ids make the same numbers give the same file
 
 

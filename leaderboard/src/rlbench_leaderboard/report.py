@@ -11,6 +11,7 @@ first leaderboard's are read with `row.get`.
 from __future__ import annotations
 
 import base64
+import csv
 import hashlib
 import html
 import os
@@ -731,11 +732,45 @@ def write_figures(out: Path, rows: list[dict], tracks: list[Track], ranked: Stan
     return with_curves
 
 
+CSV_FIELDS = (
+    "agent",
+    "agent_version",
+    "agent_hash",
+    "track",
+    "track_version",
+    "seed",
+    "status",
+    "score",
+    "normalised_score",
+    "mean_episode_length",
+    "terminated",
+    "truncated",
+    "failures",
+    "samples_used",
+    "cell_time_s",
+    "started_at",
+    "git_commit",
+    "command",
+)
+"""A row's columns in cells.csv: what the tables are computed from, small enough to publish."""
+
+
+def write_cells(path: Path, rows: list[dict], tracks: list[Track]) -> None:
+    """The rows of the current tracks as CSV, one per cell (empty where a row has no value)."""
+    current = _current(rows, tracks)
+    with open(path, "w", newline="") as handle:
+        writer = csv.DictWriter(handle, CSV_FIELDS, extrasaction="ignore", lineterminator="\n")
+        writer.writeheader()
+        writer.writerows(current)
+
+
 def write(out: Path, rows: list[dict], tracks: list[Track], agents: list[Agent]) -> tuple[Path, Path]:
-    """Write out/leaderboard.md, out/index.html and the figures in out/figures; returns the two pages."""
+    """Write out/leaderboard.md, out/index.html, out/cells.csv and the figures in out/figures;
+    returns the two pages."""
     out.mkdir(parents=True, exist_ok=True)
     ranked = standings(rows, tracks)
     curves = write_figures(out, rows, tracks, ranked)
+    write_cells(out / "cells.csv", rows, tracks)
     (out / "leaderboard.md").write_text(markdown(rows, tracks, ranked))
     (out / "index.html").write_text(page(rows, tracks, agents, out, ranked, curves))
     return out / "leaderboard.md", out / "index.html"
