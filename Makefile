@@ -148,6 +148,7 @@ bench: $(STAMP) c rust
 	$(BIN)/python -m pip install -q envpool
 	$(BIN)/python benchmarks/bench.py
 	$(BIN)/python benchmarks/round_trips.py
+	$(BIN)/python benchmarks/single_step.py --profile
 
 clean:
 	rm -rf $(VENV) .pytest_cache .hypothesis
