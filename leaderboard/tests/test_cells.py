@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from rlbench_leaderboard import engine as board
-from rlbench_leaderboard.manifest import find_tracks, load_agent, load_agents, load_tracks
+from rlbench_leaderboard.manifest import find_tracks, ignored, load_agent, load_agents, load_tracks
 
 ROOT = Path(__file__).resolve().parents[2]
 GAMMA, HORIZON = 0.9, 100
@@ -178,6 +178,7 @@ def test_the_agent_hash_follows_its_files_and_the_shared_code_it_uses_but_not_it
         (home / output).parent.mkdir(parents=True, exist_ok=True)
         (home / output).write_bytes(b"built")
     assert agent_hash() == first
+    assert ignored(str(home), sorted(os.listdir(home))) == {"__pycache__", "target", "build"}  # nor staged
     (shared / "lib.py").write_text("X = 2\n")
     second = agent_hash()
     assert second != first
@@ -254,29 +255,108 @@ def test_a_changed_agent_reruns_and_its_old_rows_stop_counting(tmp_path):
 
 CRASH_ON_SEED_1 = """
 import os, sys, rlbench
-if os.environ["RLBENCH_SEED"] == "1" and not os.path.exists("build/fixed"):
+if os.environ["RLBENCH_SEED"] == "1" and not os.path.exists(os.path.join(sys.argv[1], "fixed")):
     sys.exit(3)
 with rlbench.connect() as session:
     session.evaluate(lambda observation: 0)
 """
 
 
+def fixable(tmp_path: Path) -> tuple[Path, str]:
+    """A folder outside the agent that the sandbox shows it, and the track entry naming it: the
+    agent is fixed from outside its files, so its hash and its cells' keys stay the same."""
+    toggle = tmp_path / "toggle"
+    toggle.mkdir()
+    return toggle, f'[tracks]\n"tiny" = {{ args = ["{toggle}"] }}\n'
+
+
 def test_rerun_failed_reruns_only_the_failed_cells_and_force_reruns_all(tmp_path):
-    home = make_agent(tmp_path / "agents", "a", script=CRASH_ON_SEED_1)
-    first = leaderboard(tmp_path, "--seeds", "3", "--workers", "1")
+    toggle, tracks = fixable(tmp_path)
+    make_agent(tmp_path / "agents", "a", script=CRASH_ON_SEED_1, tracks=tracks)
+    first = leaderboard(tmp_path, "--seeds", "3", "--workers", "1", "--readable", str(toggle))
     assert [(r["seed"], r["status"]) for r in rows(tmp_path)] == [(0, "ok"), (1, "crash"), (2, "ok")]
     assert "1 of 3 cells did not finish cleanly (1 crash):" in first.stderr
     assert "a on tiny-v3 seed 1: crash in " in first.stderr and "agent.log" in first.stderr
-    # Fixed by a file its hash ignores (a build output): the cell key stays the same.
-    (home / "build").mkdir()
-    (home / "build" / "fixed").write_text("")
-    rerun = leaderboard(tmp_path, "--seeds", "3", "--rerun-failed")
+    (toggle / "fixed").write_text("")
+    rerun = leaderboard(tmp_path, "--seeds", "3", "--rerun-failed", "--readable", str(toggle))
     assert "3 cells, 2 already recorded" in rerun.stderr
     assert len(rows(tmp_path)) == 4 and rows(tmp_path)[-1]["seed"] == 1 and rows(tmp_path)[-1]["status"] == "ok"
-    leaderboard(tmp_path, "--seeds", "3", "--force")
+    leaderboard(tmp_path, "--seeds", "3", "--force", "--readable", str(toggle))
     assert len(rows(tmp_path)) == 7
     counted = board.current_rows(rows(tmp_path), load_agents(tmp_path / "agents"))
     assert len(counted) == 3 and sorted(r["seed"] for r in counted) == [0, 1, 2]
+
+
+# Sees the evaluation's first start (mountain car's are random), prints it, and quits in the middle
+# of the evaluation unless fixed: the agent that fails on purpose when it dislikes its episodes.
+QUIT_ON_SEEING_THE_EPISODES = """
+import os, sys, rlbench
+seen = []
+
+def policy(observation):
+    if not seen:
+        seen.append(observation)
+        print("first start", list(observation), flush=True)
+        if not os.path.exists(os.path.join(sys.argv[1], "fixed")):
+            os._exit(3)
+    return 2
+
+with rlbench.connect() as session:
+    session.evaluate(policy)
+"""
+
+MOUNTAIN_CAR_TRACK = (
+    TRACK.replace('"kakade-two-state-v1"', '"mountain-car-v1"')
+    .replace("best_score = 18.0", "best_score = 0.0")
+    .replace("random_score = 7.0", "random_score = -200.0")
+    .replace("worst_score = 0.0", "worst_score = -200.0")
+)
+
+
+def test_a_rerun_meets_the_same_evaluation_episodes_so_failing_on_purpose_never_redraws_them(tmp_path):
+    (tmp_path / "tracks").mkdir()
+    (tmp_path / "tracks" / "main.toml").write_text(MOUNTAIN_CAR_TRACK.format(name="tiny"))
+    toggle, tracks = fixable(tmp_path)
+    make_agent(tmp_path / "agents", "a", script=QUIT_ON_SEEING_THE_EPISODES, tracks=tracks)
+    log = tmp_path / "out" / "cells" / "a-1.2_tiny-v3_seed0" / "agent.log"
+
+    def first_start() -> str:
+        return next(line for line in log.read_text().splitlines() if line.startswith("first start"))
+
+    leaderboard(tmp_path, "--seeds", "1", "--readable", str(toggle))
+    (crashed,) = rows(tmp_path)
+    seen_before = first_start()
+    assert crashed["status"] == "crash" and len(crashed["eval_secret"]) == 64
+    (toggle / "fixed").write_text("")
+    leaderboard(tmp_path, "--seeds", "1", "--rerun-failed", "--readable", str(toggle))
+    rerun = rows(tmp_path)[-1]
+    assert rerun["status"] == "ok" and first_start() == seen_before
+    assert rerun["eval_secret"] == crashed["eval_secret"]
+    leaderboard(tmp_path, "--seeds", "1", "--force", "--readable", str(toggle))
+    forced = rows(tmp_path)[-1]
+    assert first_start() == seen_before and (forced["score"], forced["returns"]) == (rerun["score"], rerun["returns"])
+    # A new agent (another hash) is a new cell, with a secret of its own.
+    (tmp_path / "agents" / "a" / "agent.py").write_text(QUIT_ON_SEEING_THE_EPISODES + "# changed\n")
+    leaderboard(tmp_path, "--seeds", "1", "--readable", str(toggle))
+    assert rows(tmp_path)[-1]["eval_secret"] != crashed["eval_secret"]
+
+
+def test_a_fifo_in_an_agents_folder_neither_blocks_the_runner_nor_is_staged(tmp_path):
+    home = make_agent(tmp_path / "agents", "a")
+    before = load_agent(home / "agent.toml").hash
+    os.mkfifo(home / "pipe")  # opening it to copy or hash it would wait for a writer forever
+    assert load_agent(home / "agent.toml").hash == before
+    result = leaderboard(tmp_path, "--seeds", "1")
+    assert [r["status"] for r in rows(tmp_path)] == ["ok"], result.stderr
+    stage = tmp_path / "out" / "stage" / "a-1.2"
+    assert (stage / "agent.py").is_file() and not (stage / "pipe").exists()
+
+
+@pytest.mark.parametrize("uses", ["../../..", "/proc", "/etc"])
+def test_an_agent_cannot_have_the_runner_read_folders_outside_the_agents_folder(tmp_path, uses):
+    home = make_agent(tmp_path / "agents", "a", extra=f'uses = ["{uses}"]\n')
+    with pytest.raises(ValueError, match="`uses` names folders outside"):
+        load_agent(home / "agent.toml")
 
 
 def test_each_finished_cell_is_a_progress_line(tmp_path):

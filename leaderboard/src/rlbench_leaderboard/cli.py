@@ -195,7 +195,7 @@ def leaderboard(
     arena = engine.Arena(folder, (*engine.default_readable(Path(agents_dir)), *(Path(p).resolve() for p in readable)))
     cells = engine.grid(chosen_agents, chosen_tracks, seeds)
     _explain_empty(chosen_agents, chosen_tracks, cells)
-    todo = engine.pending(cells, folder, rerun_failed=rerun_failed, force=force)
+    todo = engine.pending(cells, engine.read_rows(folder), rerun_failed=rerun_failed, force=force)
     click.echo(
         f"{len(cells)} cells, {len(cells) - len(todo)} already recorded in {folder}; running {len(todo)}", err=True
     )

@@ -3,13 +3,15 @@
 Each cell is one `rlbench run` (`runner.run`): a problem server and the agent, sandboxed, as
 two processes wired by pipes. The agent is untrusted, and so is its build:
 
-- each agent folder is copied to `OUT/stage/NAME-VERSION/` and built there in the sandbox
+- each agent folder is copied to `OUT/stage/NAME-VERSION/` (less its caches and build outputs:
+  exactly the files its hash covers) and built there in the sandbox
   (`rlbench_server.sandbox`), the copy bound read-write at the folder's own path, with no
   network and a minimal environment; its cells then run from that copy, read-only;
 - a cell sees the system, Python, the thin clients, its staged folder and a private /tmp, and
   nothing of OUT: no other cell, no results, no logs;
-- the evaluation secret reaches the server by a pipe and the record comes back by another
-  (the row reveals the secret once the cell is over); whatever the agent prints goes to its
+- the evaluation secret, drawn here once per cell key and reused by any rerun of that key, reaches
+  the server by a pipe and the record comes back by another (the row reveals the secret once the
+  cell is over); whatever the agent prints goes to its
   cell's log through the runner, cut at `LOG_LIMIT_BYTES`.
 
 Only this process writes OUT: `results.jsonl` (one row per cell, failures included: crash,
@@ -30,6 +32,7 @@ from __future__ import annotations
 import importlib.metadata
 import json
 import os
+import secrets
 import shlex
 import shutil
 import socket
@@ -38,10 +41,10 @@ import threading
 import time
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ThreadPoolExecutor, as_completed
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-from rlbench_leaderboard.manifest import Agent, Track
+from rlbench_leaderboard.manifest import Agent, Track, ignored
 from rlbench_server import runner
 from rlbench_server.config import SessionConfig
 from rlbench_server.sandbox import Bind, Limits, Sandbox, toolchain_homes, uid_slot
@@ -61,6 +64,9 @@ class Cell:
     agent: Agent
     track: Track
     seed: int
+    secret: bytes = field(default_factory=lambda: secrets.token_bytes(32), repr=False, compare=False)
+    """The evaluation secret, drawn once per key: a rerun of the cell reuses its recorded one (`run_grid`),
+    so an agent that fails on purpose meets the same evaluation episodes again, never fresh ones."""
 
     @property
     def key(self) -> tuple:
@@ -172,6 +178,7 @@ class _CappedLog:
 def _config(cell: Cell) -> SessionConfig:
     track = cell.track
     return SessionConfig(
+        eval_secret=cell.secret,
         budget=track.budget,
         evaluation_episodes=track.episodes,
         seed=cell.seed,
@@ -220,9 +227,9 @@ def run_cell(cell: Cell, arena: Arena) -> dict:
     return _row(cell, status, record, started, detail=detail)
 
 
-def reproduction(cell: Cell, secret: str | None) -> str:
-    """The shell command that runs `cell` again, sandboxed, with its limits (and, given the
-    revealed secret, its very evaluation episodes)."""
+def reproduction(cell: Cell) -> str:
+    """The shell command that runs `cell` again, sandboxed, with its limits and its secret (revealed
+    once the cell is over): its very evaluation episodes."""
     track, config = cell.track, _config(cell)
     folder = (
         Path(os.path.relpath(cell.agent.folder)) if cell.agent.folder.is_relative_to(Path.cwd()) else cell.agent.folder
@@ -232,7 +239,7 @@ def reproduction(cell: Cell, secret: str | None) -> str:
         options += ["--kwargs", json.dumps(track.kwargs, sort_keys=True)]
     options += [
         *("--budget", str(config.budget), "--episodes", str(config.evaluation_episodes), "--seed", str(cell.seed)),
-        *(["--eval-secret", secret] if secret else []),
+        *("--eval-secret", cell.secret.hex()),
         *("--max-checkpoints", str(config.max_checkpoints), "--checkpoint-episodes", str(config.checkpoint_episodes)),
         *("--time-limit", f"{track.time_limit_s:g}", "--memory-mb", str(track.memory_mb)),
         *("--max-processes", str(track.max_processes), "--json"),
@@ -264,7 +271,6 @@ RECORD_FIELDS = (
     "wall_time_s",
     "session",
     "eval_seed_commitment",
-    "eval_secret",
     "git_commit",
     "rlbench_version",
     "server_version",
@@ -301,7 +307,8 @@ def _row(cell: Cell, status: str, record: dict | None, started: float, detail: s
         "hostname": socket.gethostname(),
         "log": f"{CELL_FOLDER}/{cell.label}/agent.log",
         "leaderboard_version": _leaderboard_version(),
-        "command": reproduction(cell, record.get("eval_secret")),
+        "eval_secret": cell.secret.hex(),
+        "command": reproduction(cell),
     }
 
 
@@ -313,7 +320,7 @@ def build_agents(agents: Iterable[Agent], arena: Arena) -> dict[str, str]:
         stage = arena.stage(agent)
         if stage.exists():
             shutil.rmtree(stage)
-        shutil.copytree(agent.folder, stage, symlinks=True)
+        shutil.copytree(agent.folder, stage, symlinks=True, ignore=ignored)  # exactly what Agent.hash covers
         _readable_by_anyone(stage)  # as root, builds and cells run as other uids
         if not agent.build:
             continue
@@ -367,12 +374,12 @@ def _build_environment() -> dict[str, str]:
     return environment
 
 
-def pending(cells: list[Cell], out: Path, *, rerun_failed: bool = False, force: bool = False) -> list[Cell]:
-    """The cells to run: those `out` has no row for yet; with `rerun_failed`, those whose row is
-    not ok too; with `force`, every one."""
+def pending(cells: list[Cell], rows: list[dict], *, rerun_failed: bool = False, force: bool = False) -> list[Cell]:
+    """The cells to run given the rows recorded: those without a row; with `rerun_failed`, those
+    whose row is not ok too; with `force`, every one."""
     if force:
         return list(cells)
-    last = {row_key(row): row for row in read_rows(out)}
+    last = {row_key(row): row for row in rows}
     return [cell for cell in cells if cell.key not in last or (rerun_failed and last[cell.key]["status"] != "ok")]
 
 
@@ -397,7 +404,12 @@ def run_grid(
     out.mkdir(parents=True, exist_ok=True)
     results_path = out / RESULTS_FILE
     _drop_partial_line(results_path)
-    todo = pending(cells, out, rerun_failed=rerun_failed, force=force)
+    before = read_rows(out)
+    recorded = {row_key(row): bytes.fromhex(row["eval_secret"]) for row in before if row.get("eval_secret")}
+    todo = [
+        replace(cell, secret=recorded[cell.key]) if cell.key in recorded else cell
+        for cell in pending(cells, before, rerun_failed=rerun_failed, force=force)
+    ]
     rows: list[dict] = []
     results = os.open(results_path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
     try:

@@ -30,7 +30,9 @@ import hashlib
 import os
 import re
 import shlex
+import stat
 import sys
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -123,24 +125,53 @@ class Agent:
         return files_hash([self.folder, *self.uses])
 
 
-IGNORED_PARTS = {"__pycache__", ".pytest_cache", ".mypy_cache", ".ruff_cache", "target", "build", ".git"}
-"""Build outputs and caches, which never count in an agent's hash: a build must not change it."""
+IGNORED_FOLDERS = {"__pycache__", ".pytest_cache", ".mypy_cache", ".ruff_cache", "target", "build", ".git"}
+"""Caches and build outputs: never staged (a build remakes them in the stage), so never hashed."""
+
+
+def ignored(folder: str, names: list[str]) -> set[str]:
+    """Of `names` in `folder`, those the leaderboard neither stages nor hashes (shutil.copytree's
+    `ignore`): caches, build outputs, compiled Python, and anything but folders, regular files and
+    symlinks: opening a FIFO or a device could block the runner. What is staged is what is hashed."""
+    skipped = set()
+    for name in names:
+        mode = os.lstat(os.path.join(folder, name)).st_mode
+        if stat.S_ISDIR(mode):
+            if name in IGNORED_FOLDERS or name.endswith(".egg-info"):
+                skipped.add(name)
+        elif stat.S_ISREG(mode):
+            if name.endswith(".pyc"):
+                skipped.add(name)
+        elif not stat.S_ISLNK(mode):
+            skipped.add(name)
+    return skipped
+
+
+def _staged(folder: Path, relative: str = "") -> Iterator[tuple[str, Path]]:
+    """(path relative to `folder`, path) of every staged file and symlink below it, in sorted order."""
+    here = folder / relative
+    names = sorted(os.listdir(here))
+    skipped = ignored(str(here), names)
+    for name in names:
+        if name in skipped:
+            continue
+        path, inner = here / name, f"{relative}{name}"
+        if path.is_dir() and not path.is_symlink():
+            yield from _staged(folder, f"{inner}/")
+        else:
+            yield inner, path
 
 
 def files_hash(folders: list[Path]) -> str:
-    """ "sha256:" + the digest of every file's path (relative to its folder) and bytes, in sorted order."""
+    """ "sha256:" + the digest of every staged file's path (relative to its folder) and bytes (a
+    symlink's target path), in sorted order."""
     digest = hashlib.sha256()
     for index, folder in enumerate(folders):
-        for root, subfolders, files in os.walk(folder):
-            subfolders[:] = sorted(d for d in subfolders if d not in IGNORED_PARTS and not d.endswith(".egg-info"))
-            for name in sorted(files):
-                path = Path(root, name)
-                if path.suffix == ".pyc" or path.is_symlink():
-                    continue
-                relative = f"{index}/{path.relative_to(folder).as_posix()}".encode()
-                digest.update(len(relative).to_bytes(8, "big") + relative)
-                content = path.read_bytes()
-                digest.update(len(content).to_bytes(8, "big") + content)
+        for relative, path in _staged(folder):
+            name = f"{index}/{relative}".encode()
+            content = os.readlink(path).encode() if path.is_symlink() else path.read_bytes()
+            digest.update(len(name).to_bytes(8, "big") + name)
+            digest.update(len(content).to_bytes(8, "big") + content)
     return "sha256:" + digest.hexdigest()
 
 
@@ -278,6 +309,9 @@ def load_agent(manifest: Path) -> Agent:
     missing = [str(used) for used in uses if not used.is_dir()]
     if missing:
         raise ValueError(f"{where}: `uses` names folders that do not exist: {missing}")
+    outside = [str(used) for used in uses if not used.is_relative_to(folder.parent)]
+    if outside:  # the runner reads every file of them, as whoever runs it
+        raise ValueError(f"{where}: `uses` names folders outside {folder.parent}: {outside}")
     return Agent(
         name=name,
         version=_version(table, manifest),
