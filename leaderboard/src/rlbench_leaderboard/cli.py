@@ -31,7 +31,7 @@ def _names(context: click.Context, parameter: click.Parameter, values: tuple[str
 
 def _track_files(tracks_file: Path) -> list[Path]:
     """Every track file beside `tracks_file`, it first: where `--tracks` looks names up."""
-    return [tracks_file, *sorted(tracks_file.parent.glob("*.toml"))]
+    return list(dict.fromkeys(path.resolve() for path in [tracks_file, *sorted(tracks_file.parent.glob("*.toml"))]))
 
 
 def choose_tracks(tracks_file: Path, names: list[str] | None) -> list[Track]:
@@ -90,9 +90,8 @@ def _explain_empty(agents: list[Agent], tracks: list[Track], cells: list[engine.
         click.echo(f"{agent.name} enters none of the chosen tracks: {'; '.join(reasons)}", err=True)
 
 
-def _summary(rows: list[dict], tracks: list[Track], page: Path) -> dict:
+def _summary(rows: list[dict], standings: report.Standings, page: Path) -> dict:
     """What `--json` prints: each track's ranked entries, the cross-track ranking, the failures."""
-    standings = report.standings(rows, tracks)
     return {
         "page": str(page.resolve()),
         "rank_rule": RANK_RULE,
@@ -105,6 +104,25 @@ def _summary(rows: list[dict], tracks: list[Track], page: Path) -> dict:
     }
 
 
+def tracks_file_option(help_text: str):
+    return click.option(
+        "--tracks-file",
+        type=click.Path(exists=True, dir_okay=False),
+        default=DEFAULT_TRACKS_FILE,
+        show_default=True,
+        help=help_text,
+    )
+
+
+agents_dir_option = click.option(
+    "--agents-dir",
+    type=click.Path(exists=True, file_okay=False),
+    default="agents",
+    show_default=True,
+    help="The folder of agent packages, each with an agent.toml.",
+)
+
+
 @click.command()
 @click.option("--agents", multiple=True, callback=_names, help="Agents to run (default: every agent's manifest).")
 @click.option(
@@ -113,20 +131,8 @@ def _summary(rows: list[dict], tracks: list[Track], page: Path) -> dict:
     callback=_names,
     help="Tracks to run, by name or NAME-vVERSION, from any track file beside --tracks-file (default: that file's).",
 )
-@click.option(
-    "--tracks-file",
-    type=click.Path(exists=True, dir_okay=False),
-    default=DEFAULT_TRACKS_FILE,
-    show_default=True,
-    help="The versioned track definitions run by default.",
-)
-@click.option(
-    "--agents-dir",
-    type=click.Path(exists=True, file_okay=False),
-    default="agents",
-    show_default=True,
-    help="The folder of agent packages, each with an agent.toml.",
-)
+@tracks_file_option("The versioned track definitions run by default.")
+@agents_dir_option
 @click.option(
     "--out",
     type=click.Path(file_okay=False),
@@ -219,22 +225,17 @@ def leaderboard(
             progress.close()
     _report_failures(new_rows, folder)
     rows = engine.current_rows(engine.read_rows(folder), chosen_agents)
-    table, page = report.write(folder, rows, chosen_tracks, chosen_agents)
+    standings = report.standings(rows, chosen_tracks)
+    table, page = report.write(folder, rows, chosen_tracks, chosen_agents, standings)
     if as_json:
-        click.echo(json.dumps(_summary(rows, chosen_tracks, page), indent=1))
+        click.echo(json.dumps(_summary(rows, standings, page), indent=1))
     else:
         click.echo(table.read_text())
         click.echo(f"page: {page.resolve()}")
 
 
 @click.command("tracks")
-@click.option(
-    "--tracks-file",
-    type=click.Path(exists=True, dir_okay=False),
-    default=DEFAULT_TRACKS_FILE,
-    show_default=True,
-    help="A track file: its tracks and those of every track file beside it are listed.",
-)
+@tracks_file_option("A track file: its tracks and those of every track file beside it are listed.")
 @click.option("--json", "as_json", is_flag=True, help="Print the tracks as JSON.")
 def tracks_command(tracks_file: str, as_json: bool) -> None:
     """List every leaderboard track: its name as the page shows it, problem, access model and budget."""
@@ -274,20 +275,8 @@ def _agent_listing(agent: Agent, tracks: list[Track]) -> dict:
 
 
 @click.command("agents")
-@click.option(
-    "--agents-dir",
-    type=click.Path(exists=True, file_okay=False),
-    default="agents",
-    show_default=True,
-    help="The folder of agent packages, each with an agent.toml.",
-)
-@click.option(
-    "--tracks-file",
-    type=click.Path(exists=True, dir_okay=False),
-    default=DEFAULT_TRACKS_FILE,
-    show_default=True,
-    help="The tracks each agent enters are those of this file and every track file beside it.",
-)
+@agents_dir_option
+@tracks_file_option("The tracks each agent enters are those of this file and every track file beside it.")
 @click.option("--json", "as_json", is_flag=True, help="Print the agents as JSON.")
 def agents_command(agents_dir: str, tracks_file: str, as_json: bool) -> None:
     """List every agent: version, language, the tracks it enters (with their arguments) and why it

@@ -29,6 +29,7 @@ included: the secret is revealed once the cell is over, and with it every evalua
 
 from __future__ import annotations
 
+import functools
 import importlib.metadata
 import json
 import os
@@ -249,6 +250,7 @@ def reproduction(cell: Cell) -> str:
     )
 
 
+@functools.cache
 def _leaderboard_version() -> str:
     return importlib.metadata.version("rlbench-leaderboard")
 

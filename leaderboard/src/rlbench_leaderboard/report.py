@@ -764,11 +764,13 @@ def write_cells(path: Path, rows: list[dict], tracks: list[Track]) -> None:
         writer.writerows(current)
 
 
-def write(out: Path, rows: list[dict], tracks: list[Track], agents: list[Agent]) -> tuple[Path, Path]:
+def write(
+    out: Path, rows: list[dict], tracks: list[Track], agents: list[Agent], ranked: Standings | None = None
+) -> tuple[Path, Path]:
     """Write out/leaderboard.md, out/index.html, out/cells.csv and the figures in out/figures;
-    returns the two pages."""
+    returns the two pages. `ranked` is `standings(rows, tracks)`, computed here if not given."""
     out.mkdir(parents=True, exist_ok=True)
-    ranked = standings(rows, tracks)
+    ranked = ranked or standings(rows, tracks)
     curves = write_figures(out, rows, tracks, ranked)
     write_cells(out / "cells.csv", rows, tracks)
     (out / "leaderboard.md").write_text(markdown(rows, tracks, ranked))
