@@ -21,6 +21,7 @@ import io
 import math
 import os
 import struct
+import threading
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -70,9 +71,19 @@ def _padded(length: int) -> int:
 
 # One header layout per ndim: dtype code, ndim, 2 reserved bytes, the dimensions, zero padding.
 _HEADERS = [struct.Struct(f"<BBxx{ndim}I{_padded(4 + 4 * ndim) - 4 - 4 * ndim}x") for ndim in range(MAX_NDIM + 1)]
-
-
 _SHAPES = [struct.Struct(f"<{ndim}I") for ndim in range(MAX_NDIM + 1)]
+
+MAX_CACHED_HEADERS = 256
+"""Headers each direction remembers (a session sends and receives the same few shapes over and
+over); past this many the memory is cleared, so a peer sending ever new shapes costs no memory."""
+_encoded_headers: dict[tuple[int, tuple[int, ...]], bytes] = {}
+_decoded_headers: dict[bytes, tuple[np.dtype, tuple[int, ...], int, int]] = {}
+
+
+def _remember(cache: dict, key, value) -> None:
+    if len(cache) >= MAX_CACHED_HEADERS:
+        cache.clear()
+    cache[key] = value
 
 
 def ndarray_to_ext(array: np.ndarray) -> msgpack.ExtType:
@@ -83,18 +94,40 @@ def ndarray_to_ext(array: np.ndarray) -> msgpack.ExtType:
             raise TypeError(f"dtype {array.dtype} cannot travel; use one of {sorted(DTYPE_CODES)}")
         array = array.astype(array.dtype.newbyteorder("<"))
         code = DTYPE_CODES[array.dtype.name]
-    if array.ndim > MAX_NDIM:
-        raise TypeError(f"arrays of more than {MAX_NDIM} dimensions cannot travel")
-    header = _HEADERS[array.ndim].pack(code, array.ndim, *array.shape)
-    return msgpack.ExtType(NDARRAY_EXT, header + array.tobytes())  # tobytes is always C order
+    key = (code, array.shape)
+    header = _encoded_headers.get(key)
+    if header is None:
+        if array.ndim > MAX_NDIM:
+            raise TypeError(f"arrays of more than {MAX_NDIM} dimensions cannot travel")
+        header = _HEADERS[array.ndim].pack(code, array.ndim, *array.shape)
+        _remember(_encoded_headers, key, header)
+    # ExtType's own constructor re-checks in Python what holds here (an int code, bytes data)
+    # and costs more than the rest of the encoding of a small array.
+    return tuple.__new__(msgpack.ExtType, (NDARRAY_EXT, header + array.tobytes()))  # tobytes is always C order
 
 
 def ndarray_from_ext(payload: bytes) -> np.ndarray:
     """Decode the v1 ndarray extension; raises ValueError on any inconsistency.
 
-    The result is a read-only view of `payload` (no copy): this runs for every array of every
-    message, so each check is a bytes operation rather than a numpy call where it can be.
+    The result is a read-only view of `payload` (no copy). This runs for every array of every
+    message: a header seen before is not parsed again, and the checks are bytes operations.
     """
+    ndim = payload[1] if len(payload) > 1 else 0
+    header = payload[: _padded(4 + 4 * ndim)]
+    layout = _decoded_headers.get(header)
+    if layout is None:
+        layout = _parse_header(payload)
+        _remember(_decoded_headers, header, layout)
+    dtype, shape, data_offset, data_length = layout
+    if len(payload) - data_offset != data_length:
+        raise ValueError(f"ndarray of shape {shape} and dtype {dtype.name} has the wrong data length")
+    if dtype.kind == "b" and payload[data_offset:].translate(None, b"\0\1"):
+        raise ValueError("bool ndarray elements must be 0 or 1")
+    return np.ndarray(shape, dtype, payload, data_offset)
+
+
+def _parse_header(payload: bytes) -> tuple[np.dtype, tuple[int, ...], int, int]:
+    """An ndarray extension's (dtype, shape, data offset, data length); ValueError unless the header is valid."""
     if len(payload) < 4:
         raise ValueError("ndarray extension shorter than its 4-byte header")
     code, ndim = payload[0], payload[1]
@@ -111,12 +144,7 @@ def ndarray_from_ext(payload: bytes) -> np.ndarray:
     shape = _SHAPES[ndim].unpack_from(payload, 4)
     if dtype.itemsize * math.prod(dim for dim in shape if dim) > MAX_NDARRAY_BYTES:
         raise ValueError(f"ndarray of shape {shape} and dtype {dtype.name} is too large for any machine")
-    count = math.prod(shape)  # exact: Python integers do not overflow
-    if len(payload) - data_offset != count * dtype.itemsize:
-        raise ValueError(f"ndarray of shape {shape} and dtype {dtype.name} has the wrong data length")
-    if dtype.kind == "b" and payload[data_offset:].translate(None, b"\0\1"):
-        raise ValueError("bool ndarray elements must be 0 or 1")
-    return np.frombuffer(payload, dtype=dtype, count=count, offset=data_offset).reshape(shape)
+    return dtype, shape, data_offset, math.prod(shape) * dtype.itemsize  # exact: Python integers do not overflow
 
 
 @dataclass(frozen=True)
@@ -150,14 +178,23 @@ def _ext_hook(code: int, payload: bytes):
 def _map(pairs: list[tuple]) -> dict:
     """Build a decoded map; keys must be distinct str (msgpack itself also allows bin and repeats)."""
     result = dict(pairs)
-    if len(result) != len(pairs) or not all(type(key) is str for key in result):
+    if len(result) != len(pairs):
         raise ValueError("map keys must be distinct strings")
+    for key in result:
+        if type(key) is not str:
+            raise ValueError("map keys must be distinct strings")
     return result
+
+
+_packers = threading.local()
 
 
 def encode(message: dict) -> bytes:
     """Encode one message as msgpack (no frame header)."""
-    return msgpack.packb(message, default=_default, use_bin_type=True)
+    packer = getattr(_packers, "packer", None)
+    if packer is None:  # one per thread: making a Packer costs as much as packing a small message
+        packer = _packers.packer = msgpack.Packer(default=_default, use_bin_type=True)
+    return packer.pack(message)
 
 
 def decode(body: bytes, bounded: bool = False) -> dict:
@@ -167,6 +204,8 @@ def decode(body: bytes, bounded: bool = False) -> dict:
     values (each container and each of its elements counts one) and MAX_REQUEST_MAPS maps, so
     that decoding a hostile body allocates, and takes, a bounded amount whatever its size.
     """
+    # Every msgpack value takes at least a byte, so a body this short is within both bounds.
+    bounded = bounded and len(body) > MAX_REQUEST_MAPS
     bounds = _RequestBounds() if bounded else None
     limit = MAX_REQUEST_VALUES if bounded else -1
     try:
