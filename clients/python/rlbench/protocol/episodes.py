@@ -17,13 +17,17 @@ class EpisodeClock:
         self.steps = np.zeros(instances, dtype=np.int64)
         self.horizon = horizon
 
-    def truncated(self, terminated: np.ndarray, rows=slice(None)) -> np.ndarray:
-        """Which of the steps about to be taken by `rows` are truncated, given which are terminated."""
-        return ~terminated & (self.steps[rows] >= self.horizon - 1)
+    def truncated(self, terminated: np.ndarray, rows=None) -> np.ndarray:
+        """Which of the steps about to be taken by `rows` (all by default) are truncated, given which are terminated."""
+        steps = self.steps if rows is None else self.steps[rows]
+        return ~terminated & (steps >= self.horizon - 1)
 
-    def advance(self, rows=slice(None)) -> None:
+    def advance(self, rows=None) -> None:
         """Count one step of `rows` (every instance by default)."""
-        self.steps[rows] += 1
+        if rows is None:
+            self.steps += 1
+        else:
+            self.steps[rows] += 1
 
     def restart(self, rows) -> None:
         """New episodes begin on `rows`."""

@@ -42,6 +42,8 @@ class _ArraySpace:
         raise NotImplementedError
 
     def stack(self, values) -> np.ndarray:
+        if len(values) == 1:  # one instance, the common case: no list for numpy to walk
+            return np.array(values[0], dtype=self.dtype).reshape((1, *self.shape))
         return np.asarray(values, dtype=self.dtype).reshape((-1, *self.shape))
 
     def as_batch(self, batch) -> np.ndarray:
@@ -61,7 +63,7 @@ class _ArraySpace:
 
     def items(self, batch: Batch) -> list:
         """Per-item values the caller may change: writable copies of the rows."""
-        return list(np.array(batch))
+        return [np.array(batch[0])] if len(batch) == 1 else list(np.array(batch))
 
 
 @dataclass(frozen=True)
@@ -83,7 +85,8 @@ class Discrete(_ArraySpace):
 
     def validate_batch(self, values, name: str, size: int | None = None) -> np.ndarray:
         array = _integer_batch(values, name, (), size)
-        if array.size and (array.min() < self.start or array.max() >= self.start + self.n):
+        lowest, highest = _extremes(array)
+        if array.size and (lowest < self.start or highest >= self.start + self.n):
             raise OutOfRange(f"{name}: values must lie in [{self.start}, {self.start + self.n - 1}]")
         return array.astype(np.int64, copy=False)
 
@@ -227,7 +230,8 @@ class MultiBinary(_ArraySpace):
         if array.size and array.dtype.kind not in "iub":
             raise InvalidArgument(f"{name}: expected bits, got dtype {array.dtype}")
         _check_shape(array, self.shape, name, size)
-        if array.size and (array.min() < 0 or array.max() > 1):
+        lowest, highest = _extremes(array)
+        if array.size and (lowest < 0 or highest > 1):
             raise OutOfRange(f"{name}: every element must be 0 or 1")
         return array.astype(np.int8, copy=False)
 
@@ -356,6 +360,14 @@ def _integer_batch(values, name: str, item_shape: tuple, size: int | None) -> np
         raise InvalidArgument(f"{name}: expected integers, got dtype {array.dtype}")
     _check_shape(array, item_shape, name, size)
     return array
+
+
+def _extremes(array: np.ndarray) -> tuple:
+    """The smallest and largest element (0, 0 when empty); one element is read without numpy's reductions."""
+    if array.size == 1:
+        value = array.item()
+        return value, value
+    return (array.min(), array.max()) if array.size else (0, 0)
 
 
 def _check_equal_sizes(batches, name: str) -> None:
