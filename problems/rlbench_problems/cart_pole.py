@@ -99,7 +99,7 @@ class CartPole(GenerativeProblem):
         return state, state.astype(np.float32)
 
     def sample(self, state, action, rng):
-        x, x_dot, theta, theta_dot = (float(v) for v in state)
+        x, x_dot, theta, theta_dot = state.tolist()  # Python floats: math is faster than numpy on scalars
         x, x_dot, theta, theta_dot = dynamics(
             x, x_dot, theta, theta_dot, FORCE if action == 1 else -FORCE, math.cos, math.sin
         )

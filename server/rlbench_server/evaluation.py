@@ -84,7 +84,7 @@ class Evaluation:
 
     def __init__(self, hosted: Hosted, generators: list[np.random.Generator], checkpoint: bool):
         self.hosted, self.generators, self.checkpoint = hosted, generators, checkpoint
-        self.states, self.observations = hosted.simulator.start_batch(generators)
+        self.states, self.observations = hosted.start_batch(generators)
         count = len(generators)
         self.clock = EpisodeClock(count, hosted.problem.horizon)
         self.weight = np.ones(count)
@@ -117,7 +117,7 @@ class Evaluation:
         """Step the running episodes with the agent's validated actions; True once all are done."""
         problem, batches = self.hosted.problem, self.hosted.state_batches
         running = np.flatnonzero(~self.done)
-        batch = self.hosted.simulator.sample_batch(
+        batch = self.hosted.sample_batch(
             batches.take(self.states, running), actions, [self.generators[i] for i in running]
         )
         self.returns[running] += self.weight[running] * batch.rewards

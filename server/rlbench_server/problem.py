@@ -48,7 +48,7 @@ def _rows(generators: Sequence[np.random.Generator], size: int, method: str) -> 
     first = generators[0] if len(generators) else None
     if first is None:
         return np.zeros((0, size))
-    if all(generator is first for generator in generators):
+    if generators.count(first) == len(generators):  # all one stream; a Generator equals only itself
         return getattr(first, method)((len(generators), size))
     return np.stack([getattr(generator, method)(size) for generator in generators])
 

@@ -23,7 +23,7 @@ def with_id(reply: dict, request_id: Any) -> dict:
     """The reply with the request's `id` copied in, directly after `type` (SPEC.md 3.1); NO_ID adds none."""
     if request_id is NO_ID:
         return reply
-    return {"type": reply["type"], "id": request_id, **{k: v for k, v in reply.items() if k != "type"}}
+    return {"type": reply["type"], "id": request_id, **reply}  # a key keeps its first place when reassigned
 
 
 def id_fits(request_id: Any) -> bool:

@@ -98,8 +98,10 @@ class Session:
 
         A field at nil is a field not given (SPEC.md 3.1); `id` alone is copied back whatever it holds.
         """
-        if any(value is None for value in message.values()):
-            message = {key: value for key, value in message.items() if value is not None or key == "id"}
+        for value in message.values():
+            if value is None:
+                message = {key: value for key, value in message.items() if value is not None or key == "id"}
+                break
         kind = message.get("type")
         self._id, self._encoded, self._rewind = NO_ID, None, None
         try:
@@ -227,7 +229,7 @@ class Session:
         self.budget.charge("start", len(generators))
         if seeds is None:
             self._rewind_point()
-        states, observations = self.hosted.simulator.start_batch(generators)
+        states, observations = self.hosted.start_batch(generators)
         reply = self._checked({"type": "start_reply", "states": states, "observations": observations})
         self.budget.spend("start", len(generators))
         return reply
@@ -242,7 +244,7 @@ class Session:
         self.budget.charge("sample", count)
         if seeds is None:
             self._rewind_point()
-        batch = self.hosted.simulator.sample_batch(states, actions, generators)
+        batch = self.hosted.sample_batch(states, actions, generators)
         fields = {"states": batch.states, "observations": batch.observations, "rewards": batch.rewards}
         reply = self._checked({"type": "sample_reply", **fields, "terminal": batch.terminal})
         self.budget.spend("sample", count)
@@ -271,9 +273,14 @@ class Session:
         if self._step_refusable:
             self._rewind_point()
         step = self.episodes.advance(actions)
-        fields = {"observations": step.observations, "rewards": step.batch.rewards}
         reply = self._checked(
-            {"type": "step_reply", **fields, "terminated": step.batch.terminal, "truncated": step.truncated}
+            {
+                "type": "step_reply",
+                "observations": step.observations,
+                "rewards": step.batch.rewards,
+                "terminated": step.batch.terminal,
+                "truncated": step.truncated,
+            }
         )
         self.episodes.commit(step)
         self.budget.spend("step", self.instances)

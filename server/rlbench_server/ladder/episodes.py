@@ -57,19 +57,23 @@ class Episodes:
         """The instances' hidden states, one batch; set by the first start."""
         self.clock = EpisodeClock(instances, hosted.problem.horizon)
         self.running = np.zeros(instances, dtype=bool)
+        self._indices = Discrete(instances)
+        """The instances' numbers, as a space: what a reset may name."""
 
     def chosen(self, requested) -> np.ndarray:
         """The instances a reset names (all of them if None); InvalidArgument unless distinct and in range."""
         if requested is None:
             return np.arange(self.instances)
-        instances = Discrete(self.instances).validate_batch(requested, "instances")
-        if len(np.unique(instances)) != len(instances):
+        instances = self._indices.validate_batch(requested, "instances")
+        named = np.zeros(self.instances, dtype=bool)
+        named[instances] = True
+        if np.count_nonzero(named) != len(instances):
             raise InvalidArgument("reset.instances must not repeat an instance")
         return instances
 
     def draw_starts(self, count: int) -> tuple[Any, Any]:
         """Start states and first observations for `count` episodes, drawn but not yet placed."""
-        return self.hosted.simulator.start_batch([self.generator] * count)
+        return self.hosted.start_batch([self.generator] * count)
 
     def place(self, instances: np.ndarray, states) -> None:
         """Commit freshly drawn start states to `instances`."""
@@ -95,7 +99,7 @@ class Episodes:
     def advance(self, actions) -> Step:
         """Draw one step of every instance from validated actions; nothing is committed."""
         try:
-            batch = self.hosted.simulator.sample_batch(self.states, actions, [self.generator] * self.instances)
+            batch = self.hosted.sample_batch(self.states, actions, [self.generator] * self.instances)
         except EnvironmentsMoved:
             self.environments_moved()
             raise

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from typing import Any
+
 import numpy as np
 
 from rlbench.protocol.access import derivable_from
@@ -16,6 +19,7 @@ from rlbench_server.problem import (
     GenerativeProblem,
     Problem,
     Tables,
+    TransitionBatch,
 )
 
 
@@ -27,6 +31,12 @@ class Hosted:
     its richer description; `state_batches` takes and puts hidden states in a batch (the state
     space's, or live environments'); `models` is every access model the server can offer;
     `declares_failures` whether the problem says which terminal states are failures (`failed`).
+
+    Sessions draw through `start_batch` and `sample_batch` here. A batch of one item (one
+    instance: most agents) takes the scalar path, the simulator's own `start` and `sample`,
+    which a vectorised batch method must match bit for bit anyway (`GenerativeProblem`) and which
+    costs a fraction of it; `scalar_path=False` sends every batch to the batch methods (the
+    tests compare the two paths' replies byte for byte).
     """
 
     simulator: GenerativeProblem
@@ -34,7 +44,7 @@ class Hosted:
     tables: Tables | None = None
     factored: FactoredTables | None = None
 
-    def __init__(self, problem: Problem):
+    def __init__(self, problem: Problem, scalar_path: bool = True):
         self.problem = problem
         self.models = derivable_from(problem.richest_access)
         if isinstance(problem, ExplicitProblem):
@@ -60,6 +70,20 @@ class Hosted:
             else self.simulator.state_space
         )
         self.declares_failures = problem.terminal_is_failure or problem.failed is not None
+        # Live environments have their own one-by-one loop, which also marks a failure as unrewindable.
+        self.scalar_path = scalar_path and not isinstance(self.simulator, EnvironmentDynamics)
+
+    def start_batch(self, generators: Sequence[np.random.Generator]) -> tuple[Any, Any]:
+        """The simulator's `start_batch` (GenerativeProblem); one item through `start`."""
+        if self.scalar_path and len(generators) == 1:
+            return GenerativeProblem.start_batch(self.simulator, generators)
+        return self.simulator.start_batch(generators)
+
+    def sample_batch(self, states, actions, generators: Sequence[np.random.Generator]) -> TransitionBatch:
+        """The simulator's `sample_batch` (GenerativeProblem); one item through `sample`."""
+        if self.scalar_path and len(generators) == 1:
+            return GenerativeProblem.sample_batch(self.simulator, states, actions, generators)
+        return self.simulator.sample_batch(states, actions, generators)
 
     def failed(self, states, terminated: np.ndarray) -> np.ndarray:
         """Which of the `terminated` rows (indices) of a batch of next states are failures, one bool each.
