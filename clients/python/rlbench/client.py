@@ -261,9 +261,9 @@ class Session:
         batch = self.step_batch(_single(self.action_space, action))
         return Step(
             self.observation_space.item(batch.observations, 0),
-            float(batch.rewards[0]),
-            bool(batch.terminated[0]),
-            bool(batch.truncated[0]),
+            float(batch.rewards.item(0)),  # .item: no numpy scalar made on the way
+            bool(batch.terminated.item(0)),
+            bool(batch.truncated.item(0)),
         )
 
     def step_batch(self, actions) -> StepBatch:
