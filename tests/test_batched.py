@@ -8,10 +8,13 @@ generator (the session's own stream) or each has its own (seeded calls, evaluati
 import numpy as np
 import pytest
 
+from rlbench.protocol.wire import decode, encode
 from rlbench_server import registry
+from rlbench_server.config import SessionConfig
 from rlbench_server.ladder import Hosted
 from rlbench_server.ladder.environment import EnvironmentDynamics
 from rlbench_server.problem import GenerativeProblem
+from rlbench_server.session import Session
 
 SIZES = [0, 1, 7, 300]
 PROBLEMS = sorted(registry.problem_classes())
@@ -107,3 +110,46 @@ def test_many_instances_step_exactly_as_one_instance_run_episode_after_episode(s
     single = spawn("cart-pole-v1", "reset", "--seed", "3")
     one_by_one = [first_episodes(single, 1)[0] for _ in range(64)]
     assert batched == one_by_one
+
+
+def session_replies(name: str, scalar_path: bool) -> list[bytes]:
+    """Every reply body of one scripted single-instance session: the handshake, resets and steps
+    under reset (at the richest model the problem allows, its seeded and unseeded `start` and
+    `sample` too), and a scored evaluation of a fixed policy, its record's timings left out."""
+    problem = registry.make(name)
+    hosted = Hosted(problem, scalar_path=scalar_path)
+    config = SessionConfig(budget=10**6, evaluation_episodes=2, eval_secret=bytes(32), seed=4)
+    session = Session(hosted, config)
+    access = "seeded-generative" if "seeded-generative" in hosted.models else "reset"
+    replies = [session.respond(encode({"type": "hello", "id": 0, "protocol": [1], "access": access}))]
+    rng = np.random.default_rng(5)
+
+    def call(message: dict) -> dict:
+        replies.append(session.respond(encode(message)))
+        return decode(replies[-1])
+
+    if access == "seeded-generative":
+        for seeds in ([11], None):
+            start = call({"type": "start", **({"seeds": seeds} if seeds else {"count": 1})})
+            actions = problem.action_space.sample(rng, 1)
+            call(
+                {"type": "sample", "states": start["states"], "actions": actions, **({"seeds": [12]} if seeds else {})}
+            )
+    call({"type": "reset"})
+    for _ in range(40):
+        step = call({"type": "step", "actions": problem.action_space.sample(rng, 1)})
+        if step["terminated"][0] or step["truncated"][0]:
+            call({"type": "reset"})
+    message = call({"type": "evaluate"})
+    while message["type"] == "observe":
+        message = call({"type": "act", "actions": problem.action_space.sample(rng, len(message["episodes"]))})
+    record = {key: value for key, value in message["record"].items() if key != "wall_time_s"}
+    replies[-1] = encode(record)
+    return replies
+
+
+@pytest.mark.parametrize("name", PROBLEMS)
+def test_one_instance_takes_the_scalar_path_with_the_batched_paths_bytes(name):
+    """A single instance goes through the problem's own `start` and `sample`; every reply of a
+    session, evaluation included, is byte for byte what the batch methods give."""
+    assert session_replies(name, scalar_path=True) == session_replies(name, scalar_path=False)
