@@ -92,7 +92,7 @@ class Episodes:
 
     def check_running(self) -> None:
         """OutOfSequence unless every instance has a running episode (a step advances them all)."""
-        if not self.running.all():
+        if np.count_nonzero(self.running) < self.instances:  # cheaper than .all() on small batches
             idle = int((~self.running).nonzero()[0][0])
             raise OutOfSequence(f"instance {idle} has no running episode: call reset first")
 
