@@ -15,11 +15,11 @@ RUN := $(BIN)/rlbench run
 # headless Chromium checks the leaderboard page; bubblewrap sandboxes every agent; clang-format
 # checks the C (.clang-format).
 NATIVE_PACKAGES := libmsgpack-dev libzmq3-dev pkg-config valgrind chromium bubblewrap clang-format
-C_SOURCES = $(shell find clients/c agents -name '*.[ch]' -not -path '*/build/*')
+C_SOURCES = $(shell find clients/c agents benchmarks -name '*.[ch]' -not -path '*/build/*')
 CARGO := cargo --quiet
 RUST_PACKAGES := clients/rust agents/sparse-sampling-rust
 
-.PHONY: install native c c-agents rust demo lint test bench leaderboard leaderboard-ci reproduce-psdp reproduce-robust reproduce-npg reproduce-reinforce reproduce-kernel reproduce-dp reproduce-tetris reproduce-portfolio reproduce-guaranteed reproduce-helicopter reproduce-robust-psdp clean
+.PHONY: install native c c-agents bench-native rust demo lint test bench leaderboard leaderboard-ci reproduce-psdp reproduce-robust reproduce-npg reproduce-reinforce reproduce-kernel reproduce-dp reproduce-tetris reproduce-portfolio reproduce-guaranteed reproduce-helicopter reproduce-robust-psdp clean
 
 install: $(STAMP)
 
@@ -38,6 +38,10 @@ rust: native
 
 c-agents: c
 	@$(MAKE) --no-print-directory -C agents/reinforce-c
+
+# The bench's C programs (the bare server driven from C, the prototype native core); tests use the core.
+bench-native: native
+	@$(MAKE) --no-print-directory -C benchmarks/native
 
 # pip's output goes to $(VENV)/install.log and is shown only if the install fails.
 $(STAMP): $(foreach p,$(PACKAGES),$(firstword $(subst [, ,$(p)))/pyproject.toml)
@@ -71,7 +75,7 @@ lint: $(STAMP) native
 	$(BIN)/mypy
 	clang-format --dry-run --Werror $(C_SOURCES)
 
-test: $(STAMP) lint c c-agents rust
+test: $(STAMP) lint c c-agents bench-native rust
 	@$(MAKE) --no-print-directory -C clients/c test valgrind
 	@for package in $(RUST_PACKAGES); do \
 	  manifest="--manifest-path $$package/Cargo.toml"; \
@@ -144,11 +148,11 @@ reproduce-helicopter: $(STAMP)
 reproduce-robust-psdp: $(STAMP)
 	$(BIN)/python -m rlbench_agent_robust_psdp.posterior_study
 
-bench: $(STAMP) c rust
+bench: $(STAMP) c bench-native rust
 	$(BIN)/python -m pip install -q envpool
 	$(BIN)/python benchmarks/bench.py
 	$(BIN)/python benchmarks/round_trips.py
-	$(BIN)/python benchmarks/single_step.py --profile
+	$(BIN)/python benchmarks/overhead.py --profile
 
 clean:
 	rm -rf $(VENV) .pytest_cache .hypothesis

@@ -4,7 +4,7 @@ It reads a frame (4-byte big-endian length, then a msgpack body: {"action": int}
 steps CartPole's equations in plain floats (`rlbench_problems.cart_pole.dynamics`, the problem's
 own arithmetic, with math's cos and sin), and writes {"observation": [4 floats], "reward",
 "terminated"} as a frame to stdout. No sessions, no checks, no budget, no numpy in the loop: what
-`single_step.py` compares `rlbench serve cart-pole-v1` with.
+`overhead.py` compares `rlbench serve cart-pole-v1` with, driven from Python and from C.
 
     python benchmarks/bare_server.py        # speaks on stdin/stdout until end of stream
 """

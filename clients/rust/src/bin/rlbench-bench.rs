@@ -2,6 +2,7 @@
 //! model and seeded batched `sample` throughput, printed as JSON.
 //!
 //!     rlbench-bench ../../.venv/bin/python -m rlbench_server serve mountain-car-v1 --budget 1000000000
+//!     rlbench-bench --latency-only SERVER-COMMAND...   # step latency alone (a server without seeded-generative)
 
 use std::time::{Duration, Instant};
 
@@ -83,13 +84,25 @@ fn throughput(command: &[String]) -> Result<serde_json::Value, Error> {
 }
 
 fn main() {
-    let command: Vec<String> = std::env::args().skip(1).collect();
+    let mut command: Vec<String> = std::env::args().skip(1).collect();
+    let latency_only = command
+        .first()
+        .is_some_and(|first| first == "--latency-only");
+    if latency_only {
+        command.remove(0);
+    }
     if command.is_empty() {
-        eprintln!("usage: rlbench-bench SERVER-COMMAND... (a server speaking on stdin/stdout)");
+        eprintln!(
+            "usage: rlbench-bench [--latency-only] SERVER-COMMAND... (a server speaking on stdin/stdout)"
+        );
         std::process::exit(2);
     }
     let outcome = latency(&command).and_then(|step| {
-        Ok(serde_json::json!({ "server": command.join(" "), "step_latency": step, "sample_throughput": throughput(&command)? }))
+        let mut report = serde_json::json!({ "server": command.join(" "), "step_latency": step });
+        if !latency_only {
+            report["sample_throughput"] = throughput(&command)?;
+        }
+        Ok(report)
     });
     match outcome {
         Ok(report) => println!(
