@@ -101,9 +101,11 @@ def ndarray_to_ext(array: np.ndarray) -> msgpack.ExtType:
             raise TypeError(f"arrays of more than {MAX_NDIM} dimensions cannot travel")
         header = _HEADERS[array.ndim].pack(code, array.ndim, *array.shape)
         _remember(_encoded_headers, key, header)
+    # The data joins the header in one copy (tobytes would make a second); C order, as on the wire.
+    data = array if array.flags.c_contiguous else np.ascontiguousarray(array)
     # ExtType's own constructor re-checks in Python what holds here (an int code, bytes data)
     # and costs more than the rest of the encoding of a small array.
-    return tuple.__new__(msgpack.ExtType, (NDARRAY_EXT, header + array.tobytes()))  # tobytes is always C order
+    return tuple.__new__(msgpack.ExtType, (NDARRAY_EXT, b"".join((header, data))))
 
 
 def ndarray_from_ext(payload: bytes) -> np.ndarray:
@@ -249,11 +251,16 @@ class _RequestBounds:
         return _map(pairs)
 
 
-def frame(body: bytes) -> bytes:
-    """Prefix a message body with its length."""
+def frame_header(body: bytes) -> bytes:
+    """The length prefix of a message body; FrameTooLarge past MAX_FRAME_BYTES."""
     if len(body) > MAX_FRAME_BYTES:
         raise FrameTooLarge(f"message of {len(body)} bytes exceeds the {MAX_FRAME_BYTES}-byte frame limit")
-    return FRAME_HEADER.pack(len(body)) + body
+    return FRAME_HEADER.pack(len(body))
+
+
+def frame(body: bytes) -> bytes:
+    """Prefix a message body with its length."""
+    return frame_header(body) + body
 
 
 class Transport(Protocol):
@@ -299,11 +306,13 @@ class StreamTransport:
     def send(self, body: bytes) -> None:
         if self._write_fd < 0:
             raise ConnectionClosed("the transport is closed")
-        view = memoryview(frame(body))
-        try:
-            while view:
-                written = os.write(self._write_fd, view)
-                view = view[written:]
+        header = frame_header(body)
+        try:  # header and body in one system call, without copying them into one buffer first
+            written = os.writev(self._write_fd, (header, body))
+            if written < len(header) + len(body):  # the pipe was full: the rest, however it goes
+                view = memoryview(header + body)[written:]
+                while view:
+                    view = view[os.write(self._write_fd, view) :]
         except (BrokenPipeError, ConnectionResetError) as exc:
             raise ConnectionClosed(f"peer closed the connection: {exc}") from None
 
