@@ -13,7 +13,9 @@ equations):
 | batched_1024          | `step` of 1024 instances over a pipe, and a   | the same work in process: the problem's own         | >= 0.5   |
 |                       | `reset` of those that ended, env-steps/s      | `sample_batch`, and `start_batch` of those ended    |          |
 
-The single steps are medians of every round trip; throughputs are the median over blocks.
+The single steps are medians of every round trip; throughputs are the median over blocks; each
+ratio is given as the median and the range over `--runs` whole runs (3 by default), since this
+machine's speed drifts from one minute to the next.
 `native/step_core.c` is a prototype native server core (cart-pole under reset, one instance):
 the same clients against it show what moving the session's step path out of CPython would buy.
 The results go to benchmarks/overhead.json.
@@ -324,18 +326,25 @@ def profiles() -> tuple[str, str]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--runs", type=int, default=3, help="whole runs; each ratio is reported over them")
     parser.add_argument("--profile", action="store_true", help="also profile the client and the server")
     options = parser.parse_args()
-    figures = {**python_steps(), **native_steps(), **gym_steps(), **sample_rates(), **batched_rates()}
-    measured = ratios(figures)
-    print("| measure (cart-pole; one run) | value |\n|---|---|")
-    for name, value in figures.items():
+    runs = []
+    for run in range(options.runs):
+        figures = {**python_steps(), **native_steps(), **gym_steps(), **sample_rates(), **batched_rates()}
+        runs.append({"figures": figures, "ratios": ratios(figures)})
+        print(f"run {run + 1} of {options.runs} done", file=sys.stderr, flush=True)
+    print(f"| measure (cart-pole; median of {options.runs} runs) | value |\n|---|---|")
+    for name in runs[0]["figures"]:
+        value = statistics.median(r["figures"][name] for r in runs)
         print(f"| {name} | {value:,.1f} {'µs' if name.endswith('_us') else ''} |")
-    print("\n| ratio | measured | target |\n|---|---|---|")
-    for name, value in measured.items():
-        print(f"| {name} | {value:.2f} | {verdict(name, value)} |")
+    print(f"\n| ratio | median of {options.runs} runs | range | target |\n|---|---|---|---|")
+    for name in runs[0]["ratios"]:
+        values = [r["ratios"][name] for r in runs]
+        middle = statistics.median(values)
+        print(f"| {name} | {middle:.2f} | {min(values):.2f} to {max(values):.2f} | {verdict(name, middle)} |")
     out = Path(__file__).with_name("overhead.json")
-    out.write_text(json.dumps({"cpus": os.cpu_count(), "figures": figures, "ratios": measured}, indent=2) + "\n")
+    out.write_text(json.dumps({"cpus": os.cpu_count(), "runs": runs}, indent=2) + "\n")
     print(f"\nwritten to {out.relative_to(ROOT)}")
     if options.profile:
         client, server = profiles()
