@@ -7,7 +7,7 @@ equations):
 | ratio                 | ours                                          | baseline                                            | target   |
 |-----------------------|-----------------------------------------------|-----------------------------------------------------|----------|
 | python_step           | `session.step` against `rlbench serve`        | a bare Python msgpack server (`bare_server.py`)     | <= 1.5   |
-| c_step, rust_step     | the C and Rust clients' step, same server     | the bare server driven from C (`native/bare_client`) | <= 1.5   |
+| c_step, rust_step     | the C and Rust clients' step, same server     | the bare server driven from C (`rlb-bench --bare`) | <= 1.5   |
 | gym_step              | `rlbench.gym.make("cart-pole-v1")` steps/s    | in-process `gymnasium.make("CartPole-v1")` steps/s  | >= 0.5   |
 | seeded_sample_1, _1024| seeded `sample` of 1 and 1024 items, items/s  | the same calls unseeded                             | >= 0.5   |
 | batched_1024          | `step` of 1024 instances over a pipe, and a   | the same work in process: the problem's own         | >= 0.5   |
@@ -44,6 +44,7 @@ from pathlib import Path
 import gymnasium
 import msgpack
 import numpy as np
+from bench import BATCH_ENV_STEPS, batched_throughput
 
 import rlbench
 import rlbench.gym
@@ -156,7 +157,7 @@ def native_steps() -> dict[str, float]:
     from C, over NATIVE_ROUNDS interleaved rounds."""
     runs: dict[str, Callable[[], float]] = {
         "bare_from_c_us": lambda: tool_median(
-            [str(NATIVE / "rlb-bare-client"), *BARE_SERVER], lambda r: r["bare_server_from_c_us_median"]
+            [str(C_BENCH), "--bare", *BARE_SERVER], lambda r: r["bare_server_step_us_median"]
         ),
         "c_client_us": lambda: tool_median([str(C_BENCH), *SERVER], lambda r: r["c_client_step_us_median"]),
         "rust_client_us": lambda: tool_median(
@@ -239,12 +240,11 @@ def sample_rates() -> dict[str, float]:
 
 
 def batched_rates() -> dict[str, float]:
-    """Env-steps per second of WIDTH instances: over a pipe (step, then reset the ended), and the
-    same work in process through the problem's own batch methods."""
+    """Env-steps per second of WIDTH instances: over a pipe (step, then reset the ended: bench.py's
+    loop), and the same work in process through the problem's own batch methods."""
     problem = registry.make("cart-pole-v1")
-    rng = np.random.default_rng(0)
-    iterations = 50
-    actions = rng.integers(2, size=(iterations, WIDTH))
+    iterations = BATCH_ENV_STEPS // WIDTH
+    actions = np.random.default_rng(0).integers(2, size=(iterations, WIDTH))
     generator = np.random.default_rng(1)
     states, _ = problem.start_batch([generator] * WIDTH)
     steps = np.zeros(WIDTH, dtype=np.int64)
@@ -263,18 +263,9 @@ def batched_rates() -> dict[str, float]:
         return [iterations * WIDTH / (time.perf_counter() - started)]
 
     with rlbench.spawn(BATCH_SERVER, access="reset", instances=WIDTH) as session:
-        session.reset_batch()
-
-        def over_pipe() -> list[float]:
-            started = time.perf_counter()
-            for index in range(iterations):
-                step = session.step_batch(actions[index])
-                ended = np.flatnonzero(step.terminated | step.truncated)
-                if ended.size:
-                    session.reset_batch(ended)
-            return [iterations * WIDTH / (time.perf_counter() - started)]
-
-        samples = interleaved({"in_process_steps_per_s": in_process, "pipe_steps_per_s": over_pipe})
+        samples = interleaved(
+            {"in_process_steps_per_s": in_process, "pipe_steps_per_s": lambda: [batched_throughput(session)]}
+        )
     return {f"batched_{WIDTH}_{name}": statistics.median(rates) for name, rates in samples.items()}
 
 

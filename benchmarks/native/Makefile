@@ -1,17 +1,13 @@
-# The native programs of `make bench` (issue 22): the bare server driven from C, and a prototype
-# native server core. Built under build/ with Debian's libmsgpack-c.
+# A prototype native server core for `make bench` (issue 22), built under build/ with Debian's
+# libmsgpack-c. The bare server driven from C is `rlb-bench --bare` (clients/c/tools/bench.c).
 CC ?= cc
 CFLAGS := -std=gnu11 -Wall -Wextra -Werror -O2 $(shell pkg-config --cflags msgpack)
 LIBS := $(shell pkg-config --libs msgpack) -lm
 BUILD := build
 
-all: $(BUILD)/rlb-bare-client $(BUILD)/rlb-step-core
+all: $(BUILD)/rlb-step-core
 
-$(BUILD)/rlb-bare-client: bare_client.c frames.h
-	@mkdir -p $(BUILD)
-	$(CC) $(CFLAGS) -o $@ $< $(LIBS)
-
-$(BUILD)/rlb-step-core: step_core.c frames.h
+$(BUILD)/rlb-step-core: step_core.c
 	@mkdir -p $(BUILD)
 	$(CC) $(CFLAGS) -o $@ $< $(LIBS)
 

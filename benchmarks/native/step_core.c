@@ -13,12 +13,13 @@
  * session stream SPEC.md specifies, so its episodes are not the reference server's. The benchmark
  * (`benchmarks/overhead.py`) drives it with each client to show what a native core would buy. */
 #define _GNU_SOURCE
+#include <errno.h>
 #include <math.h>
 #include <msgpack.h>
+#include <stdint.h>
 #include <stdio.h>
 #include <string.h>
-
-#include "frames.h"
+#include <unistd.h>
 
 #define MAX_REQUEST (1 << 20)
 #define HORIZON 500
@@ -30,6 +31,57 @@
 #define FLOAT32_CODE 10
 #define FLOAT64_CODE 11
 #define BOOL_CODE 1
+
+/* Read exactly `size` bytes; 0 at the end of the stream or on an error. */
+static inline int read_exact(int fd, void *buffer, size_t size)
+{
+    char *at = buffer;
+    while (size > 0) {
+        ssize_t got = read(fd, at, size);
+        if (got < 0 && errno == EINTR)
+            continue;
+        if (got <= 0)
+            return 0;
+        at += got;
+        size -= (size_t)got;
+    }
+    return 1;
+}
+
+static inline int write_all(int fd, const void *buffer, size_t size)
+{
+    const char *at = buffer;
+    while (size > 0) {
+        ssize_t put = write(fd, at, size);
+        if (put < 0 && errno == EINTR)
+            continue;
+        if (put <= 0)
+            return 0;
+        at += put;
+        size -= (size_t)put;
+    }
+    return 1;
+}
+
+/* Read one frame's length prefix; 0 at the end of the stream. */
+static inline int read_length(int fd, uint32_t *length)
+{
+    unsigned char header[4];
+    if (!read_exact(fd, header, sizeof header))
+        return 0;
+    *length = (uint32_t)header[0] << 24 | (uint32_t)header[1] << 16 | (uint32_t)header[2] << 8
+              | header[3];
+    return 1;
+}
+
+/* Write the big-endian length of a body that follows the 4 bytes at `frame`. */
+static inline void put_length(char *frame, size_t body)
+{
+    frame[0] = (char)(body >> 24);
+    frame[1] = (char)(body >> 16);
+    frame[2] = (char)(body >> 8);
+    frame[3] = (char)body;
+}
 
 typedef struct {
     double state[4]; /* x, x_dot, theta, theta_dot */
