@@ -105,7 +105,7 @@ def ndarray_to_ext(array: np.ndarray) -> msgpack.ExtType:
     data = array if array.flags.c_contiguous else np.ascontiguousarray(array)
     # ExtType's own constructor re-checks in Python what holds here (an int code, bytes data)
     # and costs more than the rest of the encoding of a small array.
-    return tuple.__new__(msgpack.ExtType, (NDARRAY_EXT, b"".join((header, data))))
+    return tuple.__new__(msgpack.ExtType, (NDARRAY_EXT, b"".join((header, data.data))))
 
 
 def ndarray_from_ext(payload: bytes) -> np.ndarray:
