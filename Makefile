@@ -153,6 +153,7 @@ bench: $(STAMP) c bench-native rust
 	$(BIN)/python benchmarks/bench.py
 	$(BIN)/python benchmarks/round_trips.py
 	$(BIN)/python benchmarks/overhead.py --profile
+	$(BIN)/python benchmarks/instructions.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache .hypothesis
