@@ -38,7 +38,7 @@ session = Session(Hosted(registry.make("cart-pole-v1")), SessionConfig(budget=10
 session.respond(encode({{"type": "hello", "protocol": [1], "access": access, "instances": width}}))
 actions = np.random.default_rng(0).integers(2, size=(most, width))
 if measure == "seeded_sample_1024":  # the requests are encoded whatever `calls` is: the client's work cancels out
-    states = session.hosted.start_batch([session.generator] * width)[0]
+    states = session.hosted.simulator.start_batch([session.generator] * width)[0]
     seeds = np.arange(most * width, dtype=np.uint64).reshape(most, width)
     bodies = [encode({{"type": "sample", "states": states, "actions": a, "seeds": s}}) for a, s in zip(actions, seeds)]
     for body in bodies[:calls]:
