@@ -46,3 +46,37 @@ def test_decoded_arrays_are_read_only_views():
 def test_arrays_that_cannot_travel_are_refused_at_encoding(array):
     with pytest.raises(TypeError):
         wire.encode({"type": "t", "v": array})
+
+
+def test_a_cached_header_still_checks_each_payload():
+    """Headers are parsed once per shape; the data length and bool bytes are checked every time."""
+    payload = wire.ndarray_to_ext(np.zeros(2, dtype=bool)).data
+    assert wire.ndarray_from_ext(payload).tolist() == [False, False]  # the header is now cached
+    with pytest.raises(ValueError, match="wrong data length"):
+        wire.ndarray_from_ext(payload + b"\0")
+    with pytest.raises(ValueError, match="0 or 1"):
+        wire.ndarray_from_ext(payload[:-1] + b"\2")
+
+
+def test_headers_of_ever_new_shapes_cost_no_memory():
+    for length in range(3 * wire.MAX_CACHED_HEADERS):
+        wire.ndarray_from_ext(wire.ndarray_to_ext(np.zeros(length, dtype=np.int8)).data)
+    assert len(wire._decoded_headers) <= wire.MAX_CACHED_HEADERS
+    assert len(wire._encoded_headers) <= wire.MAX_CACHED_HEADERS
+
+
+def test_a_frame_written_in_part_arrives_whole(monkeypatch):
+    """When a write takes only part of a frame (a full pipe, a signal), the rest follows."""
+    import os
+
+    read_fd, write_fd = os.pipe()
+    sender, receiver = (
+        wire.StreamTransport(os.open(os.devnull, os.O_RDONLY), write_fd),
+        wire.StreamTransport(read_fd, os.open(os.devnull, os.O_WRONLY)),
+    )
+    monkeypatch.setattr(os, "writev", lambda fd, buffers: os.write(fd, b"".join(buffers)[:3]))
+    body = wire.encode({"type": "t", "v": np.arange(100)})
+    sender.send(body)
+    sender.close()  # a frame left unfinished would now end the stream mid-frame: TruncatedFrame
+    assert receiver.recv() == body
+    receiver.close()
