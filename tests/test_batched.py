@@ -7,11 +7,13 @@ generator (the session's own stream) or each has its own (seeded calls, evaluati
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from rlbench.protocol.wire import decode, encode
 from rlbench_server import registry
 from rlbench_server.config import SessionConfig
-from rlbench_server.ladder import Hosted
+from rlbench_server.ladder import Hosted, generative
 from rlbench_server.ladder.environment import EnvironmentDynamics
 from rlbench_server.problem import GenerativeProblem
 from rlbench_server.session import Session
@@ -153,3 +155,31 @@ def test_one_instance_takes_the_scalar_path_with_the_batched_paths_bytes(name):
     """A single instance goes through the problem's own `start` and `sample`; every reply of a
     session, evaluation included, is byte for byte what the batch methods give."""
     assert session_replies(name, scalar_path=True) == session_replies(name, scalar_path=False)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.lists(st.integers(0, 12) | st.integers(0, 2**64 - 1), max_size=40), min_size=1, max_size=4))
+def test_seeded_items_start_in_the_state_of_their_own_default_rng(calls):
+    """Pooled and rewound or freshly built, item i's generator is `default_rng(seeds[i])`, and the
+    generators of one call are distinct (a seed repeated within a call draws twice the same)."""
+    make = generative.SeededGenerators()
+    for seeds in calls:
+        generators = make(seeds)
+        assert len({id(generator) for generator in generators}) == len(seeds)
+        for generator, seed in zip(generators, seeds):
+            expected = np.random.default_rng(seed)
+            assert generator.bit_generator.state == expected.bit_generator.state
+            assert generator.random(3).tobytes() == expected.random(3).tobytes()
+
+
+def test_seeded_generators_are_bounded_in_number_and_memory(monkeypatch):
+    monkeypatch.setattr(generative, "REMEMBERED_SEEDS", 8)
+    monkeypatch.setattr(generative, "POOLED_GENERATORS", 4)
+    monkeypatch.setattr(generative, "_first_states", {})
+    monkeypatch.setattr(generative, "_seen", set())
+    make = generative.SeededGenerators()
+    seeds = list(range(20))
+    for _ in range(3):
+        generators = make(seeds)
+        assert len(make._pool) <= 4 and len(generative._first_states) + len(generative._seen) <= 8
+        assert [g.random() for g in generators] == [np.random.default_rng(seed).random() for seed in seeds]

@@ -38,7 +38,7 @@ from rlbench_server.config import SessionConfig
 from rlbench_server.ladder import Hosted
 from rlbench_server.ladder.environment import EnvironmentsMoved
 from rlbench_server.ladder.episodes import Episodes, Life
-from rlbench_server.ladder.generative import sample_generators, start_generators, training_generator
+from rlbench_server.ladder.generative import SeededGenerators, sample_generators, start_generators, training_generator
 from rlbench_server.replies import NO_ID, checked_id, encoded_within, error_reply, required, with_id
 
 log = logging.getLogger("rlbench.server")
@@ -69,6 +69,8 @@ class Session:
         self.budget = Budget(config.budget)
         self.scoring = evaluation.Scoring(hosted, config, self.id)
         self.generator = training_generator(config.eval_secret, self.id, config.seed)
+        self.seeded = SeededGenerators()
+        """The generators of the items of seeded calls."""
         self._id: Any = NO_ID
         """The `id` of the request being answered, copied into its reply."""
         self._encoded: tuple[dict, bytes] | None = None
@@ -225,7 +227,7 @@ class Session:
     def _start(self, message: dict) -> dict:
         seeds = message.get("seeds")
         self._require_seeded("start", seeds)
-        generators = start_generators(message, self.generator, self.config.max_batch)
+        generators = start_generators(message, self.generator, self.config.max_batch, self.seeded)
         self.budget.charge("start", len(generators))
         if seeds is None:
             self._rewind_point()
@@ -240,7 +242,7 @@ class Session:
         states = self.problem.state_space.validate_batch(required(message, "states"), "states")
         count = batch_size(self.problem.state_space, states)
         actions = self.problem.action_space.validate_batch(required(message, "actions"), "actions", count)
-        generators = sample_generators(seeds, count, self.generator, self.config.max_batch)
+        generators = sample_generators(seeds, count, self.generator, self.config.max_batch, self.seeded)
         self.budget.charge("sample", count)
         if seeds is None:
             self._rewind_point()
