@@ -9,7 +9,8 @@ equations):
 | python_step           | `session.step` against `rlbench serve`        | a bare Python msgpack server (`bare_server.py`)     | <= 1.5   |
 | c_step, rust_step     | the C and Rust clients' step, same server     | the bare server driven from C (`rlb-bench --bare`) | <= 1.5   |
 | gym_step              | `rlbench.gym.make("cart-pole-v1")` steps/s    | in-process `gymnasium.make("CartPole-v1")` steps/s  | >= 0.5   |
-| seeded_sample_1, _1024| seeded `sample` of 1 and 1024 items, items/s  | the same calls unseeded                             | >= 0.5   |
+| *_seeds_sample_1, _1024 | seeded `sample` of 1 and 1024 items, items/s, | the same calls unseeded                           | >= 0.5   |
+|                       | with new seeds each call, or the same ones    |                                                     |          |
 | batched_1024          | `step` of 1024 instances over a pipe, and a   | the same work in process: the problem's own         | >= 0.5   |
 |                       | `reset` of those that ended, env-steps/s      | `sample_batch`, and `start_batch` of those ended    |          |
 
@@ -212,15 +213,19 @@ def gym_steps() -> dict[str, float]:
 # ---- seeded sampling and batches ---------------------------------------------------------------
 
 
-def sample_rate(session: rlbench.Session, count: int, seeded: bool) -> list[float]:
-    """Items per second of one block of `sample` calls of `count` items (seeded: each call its own seeds)."""
+def sample_rate(session: rlbench.Session, count: int, seeds: str) -> list[float]:
+    """Items per second of one block of `sample` calls of `count` items: unseeded, with new seeds
+    at every call ("fresh"), or with the same seeds at every call ("repeated", as PEGASUS does)."""
     states, _ = session.start_batch(count=count)
     actions = np.arange(count, dtype=np.int64) % 2
     calls = max(4, 2000 // count)
+    first = int(time.perf_counter_ns())  # new seeds for every block of fresh ones
     started = time.perf_counter()
     for call in range(calls):
-        seeds = np.arange(call * count, (call + 1) * count, dtype=np.uint64) if seeded else None
-        session.sample_batch(states, actions, seeds)
+        offset = {"fresh": first + call * count, "repeated": 0}.get(seeds)
+        session.sample_batch(
+            states, actions, None if offset is None else np.arange(offset, offset + count, dtype=np.uint64)
+        )
     return [calls * count / (time.perf_counter() - started)]
 
 
@@ -231,8 +236,8 @@ def sample_rates() -> dict[str, float]:
         for count in (1, WIDTH):
             samples = interleaved(
                 {
-                    f"unseeded_sample_{count}_per_s": lambda count=count: sample_rate(session, count, False),
-                    f"seeded_sample_{count}_per_s": lambda count=count: sample_rate(session, count, True),
+                    f"{seeds}_sample_{count}_per_s": lambda count=count, seeds=seeds: sample_rate(session, count, seeds)
+                    for seeds in ("unseeded", "fresh", "repeated")
                 }
             )
             figures.update({name: statistics.median(rates) for name, rates in samples.items()})
@@ -278,8 +283,12 @@ def ratios(figures: dict[str, float]) -> dict[str, float]:
         "c_step": figures["c_client_us"] / figures["bare_from_c_us"],
         "rust_step": figures["rust_client_us"] / figures["bare_from_c_us"],
         "gym_step": figures["rlbench_gym_steps_per_s"] / figures["gymnasium_steps_per_s"],
-        "seeded_sample_1": figures["seeded_sample_1_per_s"] / figures["unseeded_sample_1_per_s"],
-        f"seeded_sample_{WIDTH}": figures[f"seeded_sample_{WIDTH}_per_s"] / figures[f"unseeded_sample_{WIDTH}_per_s"],
+        **{
+            f"{seeds}_seeds_sample_{count}": figures[f"{seeds}_sample_{count}_per_s"]
+            / figures[f"unseeded_sample_{count}_per_s"]
+            for seeds in ("fresh", "repeated")
+            for count in (1, WIDTH)
+        },
         f"batched_{WIDTH}": figures[f"batched_{WIDTH}_pipe_steps_per_s"]
         / figures[f"batched_{WIDTH}_in_process_steps_per_s"],
         "native_core_python_step": figures["python_client_native_core_us"] / figures["bare_python_us"],
