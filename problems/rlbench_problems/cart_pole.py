@@ -19,8 +19,6 @@ TAU = 0.02
 X_THRESHOLD = 2.4
 THETA_THRESHOLD = 12 * 2 * np.pi / 360
 START_LOW, START_HIGH = -0.05, 0.05
-SMALL_BATCH = 2
-"""Below this many instances `sample_batch` steps them one by one (measured: the loop is faster there)."""
 BOUNDS = np.array([2 * X_THRESHOLD, np.inf, 2 * THETA_THRESHOLD, np.inf])
 
 
@@ -113,7 +111,5 @@ class CartPole(GenerativeProblem):
         return states, states.astype(np.float32)
 
     def sample_batch(self, states, actions, generators):
-        if len(states) < SMALL_BATCH:  # numpy's per-call overhead outweighs a loop of float arithmetic
-            return super().sample_batch(states, actions, generators)
         next_states, terminated = step(states, actions)
         return TransitionBatch(next_states, next_states.astype(np.float32), np.ones(len(next_states)), terminated)
