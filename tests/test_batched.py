@@ -183,3 +183,25 @@ def test_seeded_generators_are_bounded_in_number_and_memory(monkeypatch):
         generators = make(seeds)
         assert len(make._pool) <= 4 and len(generative._first_states) + len(generative._seen) <= 8
         assert [g.random() for g in generators] == [np.random.default_rng(seed).random() for seed in seeds]
+
+
+def test_sessions_share_the_memory_of_seeds_but_no_generators_and_no_randomness():
+    """Hostile neighbours: what the server remembers of seeds is shared by its sessions, the
+    generators are not. Two sessions asking for the same seeds, in turn and again, get the draws a
+    seed always gives; one session's seeded calls leave the other's generators and stream alone."""
+
+    def opened() -> Session:
+        session = Session(Hosted(registry.make("mountain-car-v1")), SessionConfig(eval_secret=bytes(32), seed=0))
+        session.respond(encode({"type": "hello", "protocol": [1], "access": "seeded-generative"}))
+        return session
+
+    first, second = opened(), opened()
+    start = encode({"type": "start", "seeds": [7, 8, 7]})
+    replies = [session.respond(start) for session in (first, second, first, second, first)]
+    assert len(set(replies)) == 1
+    states = decode(replies[0])["states"]
+    assert states[0].tobytes() == states[2].tobytes() != states[1].tobytes()
+    assert not {id(g) for g in first.seeded._pool.values()} & {id(g) for g in second.seeded._pool.values()}
+    untouched = second.generator.bit_generator.state
+    first.respond(encode({"type": "sample", "states": states, "actions": np.zeros(3, np.int64), "seeds": [7, 8, 9]}))
+    assert second.generator.bit_generator.state == untouched
